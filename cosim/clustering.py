@@ -1,0 +1,55 @@
+"""Cluster centres of the MSD population (SPEC §4): k-means++ then warm-started Lloyd."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+
+def kmeans_pp(y: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    """k-means++ seeding: each new centre drawn with probability ∝ squared distance."""
+    centers = np.empty((k, 2))
+    centers[0] = y[rng.integers(len(y))]
+    d2 = ((y - centers[0]) ** 2).sum(axis=1)
+    for c in range(1, k):
+        total = d2.sum()
+        idx = rng.choice(len(y), p=d2 / total) if total > 0 else rng.integers(len(y))
+        centers[c] = y[idx]
+        d2 = np.minimum(d2, ((y - centers[c]) ** 2).sum(axis=1))
+    return centers
+
+
+def nearest_label(y: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """Index of the nearest centre of each point: argmin of ‖c‖² − 2y·c (one matmul)."""
+    score = y @ (-2.0 * centers.T)
+    score += (centers * centers).sum(axis=1)
+    return np.argmin(score, axis=1)
+
+
+def lloyd(y: np.ndarray, centers: np.ndarray, iters: int = 1) -> np.ndarray:
+    """`iters` Lloyd iterations from `centers`; an empty cluster keeps its centre."""
+    k = len(centers)
+    for _ in range(iters):
+        label = nearest_label(y, centers)
+        counts = np.bincount(label, minlength=k)
+        sx = np.bincount(label, weights=y[:, 0], minlength=k)
+        sy = np.bincount(label, weights=y[:, 1], minlength=k)
+        new = centers.copy()
+        nz = counts > 0
+        new[nz, 0] = sx[nz] / counts[nz]
+        new[nz, 1] = sy[nz] / counts[nz]
+        centers = new
+    return centers
+
+
+def kmeans(y: np.ndarray, k: int, rng: np.random.Generator, max_iters: int = 300) -> np.ndarray:
+    """k-means++ seeds refined by Lloyd until the assignment stops changing."""
+    centers = kmeans_pp(y, k, rng)
+    label = None
+    for _ in range(max_iters):
+        new_label = nearest_label(y, centers)
+        if label is not None and np.array_equal(new_label, label):
+            break
+        label = new_label
+        centers = lloyd(y, centers, 1)
+    return centers

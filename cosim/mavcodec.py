@@ -1,0 +1,567 @@
+"""Batched MAVLink 2 codec: pack/parse many frames of one message type with numpy.
+
+Byte-identical to pymavlink (the test oracle) for unsigned MAVLink 2 frames. The frame is
+``0xFD, len, incompat, compat, seq, sysid, compid, msgid[3], payload[len], crc[2]``; the
+payload is truncated after its last non-zero byte (at least one byte kept) and the checksum is
+CRC-16/MCRF4XX over bytes ``1 .. end of payload`` followed by the message's CRC_EXTRA byte.
+
+CRC in numpy: the CRC is affine over GF(2), so the checksum of a frame is the XOR of one table
+entry per byte position (``T[position][byte]``, the position's contribution shifted to the end
+of the frame) plus a constant that depends only on the payload length. A batch whose frames
+share one payload length costs one gather and one XOR-reduce; mixed lengths are first reduced
+as if untruncated, then corrected per frame by undoing the surplus zero bytes (two 256-entry
+look-ups keyed by the number of truncated bytes).
+
+Thread safety: codecs hold read-only tables; the CRC index scratch buffer is thread-local.
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+import sys
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+__all__ = [
+    "BatchCodec",
+    "FrameBatch",
+    "ParsedBatch",
+    "crc16_mcrf4xx",
+    "frame_msgids",
+]
+
+MAGIC_V2 = 0xFD
+HEADER_LEN = 10  # magic .. msgid[3]
+CRC_LEN = 2
+_POLY_REFLECTED = 0x8408
+_STRUCT_TO_NUMPY = {
+    "b": "i1", "B": "u1", "h": "<i2", "H": "<u2", "i": "<i4", "I": "<u4",
+    "q": "<i8", "Q": "<u8", "f": "<f4", "d": "<f8",
+}  # fmt: skip
+_HDR_MASK = np.uint64(0xFFFFFF00000000FF)  # bytes 2..9 as <u8: keep incompat and msgid[3]
+
+
+# ----------------------------------------------------------------------------- CRC tables
+
+
+def _byte_table() -> np.ndarray:
+    """CRC-16/MCRF4XX state after one byte from state 0 (reflected poly 0x8408), per byte."""
+    s = np.arange(256, dtype=np.uint32)
+    for _ in range(8):
+        s = np.where(s & 1, (s >> 1) ^ _POLY_REFLECTED, s >> 1)
+    return s.astype(np.uint16)
+
+
+_BYTE_TABLE = _byte_table()
+
+
+def crc16_mcrf4xx(data: bytes, crc: int = 0xFFFF) -> int:
+    """Reference CRC-16/MCRF4XX (X.25 without final xor) of `data`, as pymavlink's x25crc."""
+    table = _BYTE_TABLE
+    for b in data:
+        crc = (crc >> 8) ^ int(table[(crc ^ b) & 0xFF])
+    return crc
+
+
+def _zero_byte(s: np.ndarray) -> np.ndarray:
+    """Linear CRC step for one zero input byte, elementwise over 16-bit states."""
+    return (s >> 8) ^ _BYTE_TABLE[s & 0xFF]
+
+
+def _unzero_byte(s: np.ndarray) -> np.ndarray:
+    """Inverse of `_zero_byte`: the state before a zero byte was processed."""
+    s = s.astype(np.uint32)
+    for _ in range(8):
+        s = np.where(s & 0x8000, ((s ^ _POLY_REFLECTED) << 1) | 1, s << 1) & 0xFFFF
+    return s.astype(np.uint16)
+
+
+@lru_cache(maxsize=32)
+def _position_tables(payload_size: int) -> np.ndarray:
+    """(12+P, 256) table: linear CRC contribution of byte b at column c of an untruncated frame.
+
+    The contribution is taken at the state after the CRC_EXTRA byte; the magic byte and the
+    checksum columns contribute nothing.
+    """
+    width = HEADER_LEN + payload_size + CRC_LEN
+    tab = np.zeros((width, 256), dtype=np.uint16)
+    v = _zero_byte(_BYTE_TABLE)  # the last payload byte is followed by CRC_EXTRA only
+    for c in range(HEADER_LEN + payload_size - 1, 0, -1):
+        tab[c] = v
+        v = _zero_byte(v)
+    tab.setflags(write=False)
+    return tab
+
+
+@lru_cache(maxsize=4096)
+def _length_constant(payload_len: int, crc_extra: int) -> int:
+    """Affine part of the CRC for a `payload_len` payload: CRC of zeros(9+len) + CRC_EXTRA."""
+    return crc16_mcrf4xx(bytes(HEADER_LEN - 1 + payload_len) + bytes([crc_extra]))
+
+
+@lru_cache(maxsize=64)
+def _uniform_table(payload_size: int, crc_extra: int, payload_len: int) -> np.ndarray:
+    """Flat (12+P)*256 table giving the full CRC of frames whose payload is `payload_len` long."""
+    full = _position_tables(payload_size)
+    pad = payload_size - payload_len
+    tab = np.zeros_like(full)
+    tab[1 : HEADER_LEN + payload_len] = full[1 + pad : HEADER_LEN + payload_size]
+    tab[0] = _length_constant(payload_len, crc_extra)  # magic column carries the constant
+    flat = tab.reshape(-1)
+    flat.setflags(write=False)
+    return flat
+
+
+@lru_cache(maxsize=32)
+def _correction_tables(payload_size: int, crc_extra: int) -> np.ndarray:
+    """Flat (P+1)*512 table mapping an untruncated-frame CRC sum to the CRC for `pad` zeros cut.
+
+    Row `pad`: entries 0..255 for the low byte (with the length constant folded in), 256..511
+    for the high byte of the sum.
+    """
+    basis = np.concatenate([np.arange(256), np.arange(256) << 8]).astype(np.uint16)
+    k_full = np.array([_length_constant(payload_size, crc_extra)], dtype=np.uint16)
+    rows = np.empty((payload_size + 1, 512), dtype=np.uint16)
+    for pad in range(payload_size + 1):
+        rows[pad] = basis
+        rows[pad, :256] ^= k_full[0] ^ _length_constant(payload_size - pad, crc_extra)
+        basis, k_full = _unzero_byte(basis), _unzero_byte(k_full)
+    flat = rows.reshape(-1)
+    flat.setflags(write=False)
+    return flat
+
+
+_SCRATCH = threading.local()
+_LOW_BYTE = 0 if sys.byteorder == "little" else np.dtype(np.intp).itemsize - 1
+
+
+def _index_scratch(n: int, width: int) -> np.ndarray:
+    """Thread-local (n, width) intp array holding column*256 with its low byte free to fill.
+
+    Writing frame bytes into the low bytes yields the table index column*256 + byte in one
+    strided copy, cheaper than a cast plus an add.
+    """
+    arrays: dict[int, np.ndarray] | None = getattr(_SCRATCH, "arrays", None)
+    if arrays is None:
+        arrays = _SCRATCH.arrays = {}
+    scratch = arrays.get(width)
+    if scratch is None or len(scratch) < n:
+        rows = max(n, 2 * len(scratch) if scratch is not None else 128)
+        base = np.arange(width, dtype=np.intp) * 256
+        scratch = arrays[width] = np.broadcast_to(base, (rows, width)).copy()
+    return scratch[:n]
+
+
+def _xor_lookup(frames: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """XOR over columns of table[column*256 + frames[:, column]] for a (n, w) uint8 matrix."""
+    idx = _index_scratch(*frames.shape)
+    idx.view(np.uint8)[:, _LOW_BYTE :: idx.itemsize] = frames
+    return np.bitwise_xor.reduce(table.take(idx), axis=1)
+
+
+# ----------------------------------------------------------------------------- frame batches
+
+
+def _segment_index(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Flat indices of the concatenated segments buf[starts[i] : starts[i] + lengths[i]]."""
+    total = int(lengths.sum())
+    out_starts = np.cumsum(lengths) - lengths
+    return np.arange(total, dtype=np.int64) + np.repeat(starts - out_starts, lengths)
+
+
+def _offsets_from_lengths(lengths: np.ndarray) -> np.ndarray:
+    """Offsets (n+1, int64) of segments laid end to end."""
+    offsets = np.zeros(len(lengths) + 1, dtype=np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    return offsets
+
+
+@lru_cache(maxsize=512)
+def _uniform_offsets(n: int, width: int) -> np.ndarray:
+    """Read-only offsets of n frames of `width` bytes each (shared between batches)."""
+    offsets = np.arange(0, (n + 1) * width, width, dtype=np.int64)
+    offsets.setflags(write=False)
+    return offsets
+
+
+@lru_cache(maxsize=512)
+def _uniform_offsets_bytes(n: int, width: int) -> bytes:
+    """`_uniform_offsets` as bytes, for a memcmp-speed uniformity test."""
+    return _uniform_offsets(n, width).tobytes()
+
+
+@dataclass(frozen=True, eq=False)
+class FrameBatch:
+    """Concatenated frames: buf (uint8 1-D) and offsets (int64, n+1) so frame i is buf[offsets[i]:offsets[i+1]].
+
+    Treat both arrays as read-only: batches may share them (offsets of equal-length frames are
+    a cached read-only array). Offsets must be non-decreasing.
+    """
+
+    buf: np.ndarray
+    offsets: np.ndarray
+
+    def __post_init__(self) -> None:
+        """Coerce to uint8/int64 1-D arrays and check the offsets stay inside buf."""
+        buf = np.asarray(self.buf, dtype=np.uint8).reshape(-1)
+        offsets = np.asarray(self.offsets, dtype=np.int64).reshape(-1)
+        if len(offsets) == 0 or offsets[0] < 0 or offsets[-1] > len(buf):
+            raise ValueError("offsets must be non-empty and lie within buf")
+        object.__setattr__(self, "buf", buf)
+        object.__setattr__(self, "offsets", offsets)
+
+    @classmethod
+    def _make(cls, buf: np.ndarray, offsets: np.ndarray) -> FrameBatch:
+        """Construct from arrays already known to be well formed (skips coercion and checks)."""
+        batch = object.__new__(cls)
+        object.__setattr__(batch, "buf", buf)
+        object.__setattr__(batch, "offsets", offsets)
+        return batch
+
+    def __len__(self) -> int:
+        """Number of frames."""
+        return len(self.offsets) - 1
+
+    def lengths(self) -> np.ndarray:
+        """Byte length of each frame (int64)."""
+        return np.diff(self.offsets)
+
+    def frame(self, i: int) -> bytes:
+        """Frame i as bytes."""
+        return self.buf[self.offsets[i] : self.offsets[i + 1]].tobytes()
+
+    def frames(self) -> list[bytes]:
+        """All frames as a list of bytes (e.g. to hand to a socket or to pymavlink)."""
+        data = self.buf.tobytes()
+        bounds = self.offsets.tolist()
+        return [data[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+
+    @staticmethod
+    def from_frames(frames: Sequence[bytes]) -> FrameBatch:
+        """Batch of the given frames (copied into one writable buffer)."""
+        lengths = np.fromiter(map(len, frames), dtype=np.int64, count=len(frames))
+        buf = np.frombuffer(bytearray(b"".join(frames)), dtype=np.uint8)
+        return FrameBatch._make(buf, _offsets_from_lengths(lengths))
+
+    def select(self, idx: np.ndarray | Sequence[int]) -> FrameBatch:
+        """Subset of frames by integer indices or boolean mask, in the order given."""
+        idx = np.asarray(idx)
+        starts = self.offsets[:-1][idx]
+        lengths = (self.offsets[1:] - self.offsets[:-1])[idx]
+        buf = self.buf[_segment_index(starts, lengths)]
+        return FrameBatch._make(buf, _offsets_from_lengths(lengths))
+
+    @staticmethod
+    def concat(batches: Sequence[FrameBatch]) -> FrameBatch:
+        """All frames of `batches`, in order, as one batch."""
+        if not batches:
+            return FrameBatch._make(np.zeros(0, np.uint8), np.zeros(1, np.int64))
+        bufs = [b.buf[b.offsets[0] : b.offsets[-1]] for b in batches]
+        shifts = np.cumsum([0] + [len(b) for b in bufs])
+        offs = [b.offsets[:-1] - b.offsets[0] + s for b, s in zip(batches, shifts, strict=False)]
+        return FrameBatch._make(np.concatenate(bufs), np.concatenate([*offs, shifts[-1:]]))
+
+
+@dataclass(frozen=True, eq=False)
+class ParsedBatch:
+    """Decoded fields (wire dtypes) of every frame, its validity, and its header ids.
+
+    Arrays are views into one private copy of the frames; fields of invalid frames hold
+    whatever their bytes decode to.
+    """
+
+    fields: dict[str, np.ndarray]
+    valid: np.ndarray  # bool (n,)
+    seq: np.ndarray
+    sysid: np.ndarray
+    compid: np.ndarray
+
+
+def frame_msgids(batch: FrameBatch) -> np.ndarray:
+    """MAVLink 2 message id of each frame (int64); -1 when too short or not 0xFD-framed."""
+    starts = batch.offsets[:-1]
+    if len(batch.buf) == 0:
+        return np.full(len(starts), -1, dtype=np.int64)
+    buf = batch.buf
+
+    def byte(k: int) -> np.ndarray:
+        return buf.take(starts + k, mode="clip").astype(np.int64)
+
+    ok = ((batch.offsets[1:] - starts) >= HEADER_LEN) & (byte(0) == MAGIC_V2)
+    return np.where(ok, byte(7) | (byte(8) << 8) | (byte(9) << 16), -1)
+
+
+# ----------------------------------------------------------------------------- codec
+
+Layout = list[tuple[str, "str | tuple[str, tuple[int]]", int]]
+
+
+def _payload_layout(msg_class: type[mav.MAVLink_message]) -> Layout:
+    """(name, numpy format, payload offset) per field in wire order, from the struct format.
+
+    The struct format (not `fieldtypes`, which is in declaration order) is the wire truth; it
+    includes MAVLink 2 extension fields, which follow the size-sorted base fields unsorted.
+    """
+    fmt = msg_class.unpacker.format
+    fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+    tokens = re.findall(r"(\d*)([a-zA-Z])", fmt.lstrip("<"))
+    names = list(msg_class.ordered_fieldnames)
+    if len(tokens) != len(names):
+        raise ValueError(f"{msg_class.msgname}: format {fmt!r} does not match its fields")
+    layout: Layout = []
+    offset = 0
+    for name, (count, code) in zip(names, tokens, strict=True):
+        if code == "s":
+            np_fmt: str | tuple[str, tuple[int]] = f"S{int(count or 1)}"
+        elif count:
+            np_fmt = (_STRUCT_TO_NUMPY[code], (int(count),))
+        else:
+            np_fmt = _STRUCT_TO_NUMPY[code]
+        layout.append((name, np_fmt, offset))
+        offset += struct.calcsize("<" + count + code)
+    if offset != msg_class.unpacker.size:
+        raise ValueError(f"{msg_class.msgname}: payload layout size mismatch")
+    return layout
+
+
+# Overlapping header views (names start with "_" so they never clash with MAVLink fields).
+_HEADER_FIELDS: Layout = [
+    ("_h01", "<u2", 0),  # magic, len
+    ("_h29", "<u8", 2),  # incompat, compat, seq, sysid, compid, msgid[3]
+    ("_h69", "<u4", 6),  # compid, msgid[3]
+    ("_seq", "u1", 4),
+    ("_sysid", "u1", 5),
+    ("_compid", "u1", 6),
+]
+
+
+def _struct_dtype(fields: Layout, itemsize: int) -> np.dtype:
+    """Packed little-endian structured dtype with explicit (possibly overlapping) offsets."""
+    return np.dtype(
+        {
+            "names": [f[0] for f in fields],
+            "formats": [f[1] for f in fields],
+            "offsets": [f[2] for f in fields],
+            "itemsize": itemsize,
+        }
+    )
+
+
+def _batch_len(value: object, frame_ndim: int) -> int | None:
+    """Number of frames implied by `value` (None for a value broadcast to every frame)."""
+    ndim = value.ndim if isinstance(value, np.ndarray) else np.ndim(value)
+    if ndim == frame_ndim + 1:
+        return len(value)  # type: ignore[arg-type]
+    if ndim == frame_ndim:
+        return None
+    raise ValueError(f"expected a {frame_ndim}-d value per frame, got {ndim}-d")
+
+
+def _is_zero_scalar(value: object) -> bool:
+    """True for a Python int 0 or float +0.0, which need no write into a zeroed buffer."""
+    if type(value) is int:
+        return value == 0
+    return type(value) is float and value == 0.0 and str(value)[0] != "-"
+
+
+class BatchCodec:
+    """Packs/parses many MAVLink 2 frames of one message type with numpy."""
+
+    def __init__(self, msg_class: type[mav.MAVLink_message]) -> None:
+        """Derive wire layout, dtypes and CRC tables from a pymavlink message class."""
+        self.msg_class = msg_class
+        self.msg_id: int = int(msg_class.id)
+        self.crc_extra: int = int(msg_class.crc_extra)
+        layout = _payload_layout(msg_class)
+        self.field_names: tuple[str, ...] = tuple(f[0] for f in layout)
+        self.payload_size: int = int(msg_class.unpacker.size)
+        self.frame_size: int = HEADER_LEN + self.payload_size + CRC_LEN
+        # char arrays ("S<k>") take one value per frame, other arrays a 1-d value per frame
+        self._frame_ndim = {name: int(not isinstance(fmt, str)) for name, fmt, _ in layout}
+        self._payload_dtype = _struct_dtype(layout, self.payload_size)
+        self._in_frame: Layout = [(n, f, o + HEADER_LEN) for n, f, o in layout]
+        self._pack_dtype = _struct_dtype(_HEADER_FIELDS + self._in_frame, self.frame_size)
+        self._hdr29 = np.uint64(self.msg_id << 40)
+        self._corr = _correction_tables(self.payload_size, self.crc_extra)
+        self._view_dtypes: dict[tuple[int, int], np.dtype] = {}
+
+    # ------------------------------------------------------------------ helpers
+
+    def _view_dtype(self, payload_len: int, itemsize: int) -> np.dtype:
+        """Header views, the checksum after `payload_len` bytes, payload fields if untruncated."""
+        key = (payload_len, itemsize)
+        dt = self._view_dtypes.get(key)
+        if dt is None:
+            fields = [*_HEADER_FIELDS, ("_crc", "<u2", HEADER_LEN + payload_len)]
+            if payload_len == self.payload_size:
+                fields += self._in_frame
+            dt = self._view_dtypes[key] = _struct_dtype(fields, itemsize)
+        return dt
+
+    def _uniform_crc(self, frames: np.ndarray, payload_len: int) -> np.ndarray:
+        """CRC of (n, w) frames that all carry `payload_len` payload bytes."""
+        table = _uniform_table(self.payload_size, self.crc_extra, payload_len)
+        return _xor_lookup(frames, table[: frames.shape[1] * 256])
+
+    def _mixed_crc(self, frames: np.ndarray, payload_len: np.ndarray) -> np.ndarray:
+        """CRC of (n, 12+P) frames, zero after their payload of per-frame length `payload_len`."""
+        table = _uniform_table(self.payload_size, self.crc_extra, self.payload_size)
+        s = _xor_lookup(frames, table)
+        row = (self.payload_size - payload_len) * 512
+        return self._corr.take(row + (s & 0xFF)) ^ self._corr.take(row + 256 + (s >> 8))
+
+    def _batch_size(self, fields: Mapping[str, object], ids: Sequence[object]) -> int:
+        """Number of frames implied by the per-frame inputs (1 if everything is scalar)."""
+        for v in ids:
+            if isinstance(v, np.ndarray) and v.ndim == 1:
+                return len(v)
+        for name, value in fields.items():
+            ndim = self._frame_ndim.get(name)
+            if ndim is None:
+                raise KeyError(f"{self.msg_class.msgname} has no field {name!r}")
+            n = _batch_len(value, ndim)
+            if n is not None:
+                return n
+        for v in ids:
+            n = _batch_len(v, 0)
+            if n is not None:
+                return n
+        return 1
+
+    def _payload_lengths(self, frames: np.ndarray) -> np.ndarray:
+        """MAVLink 2 truncated payload length per frame: last non-zero byte + 1, at least 1."""
+        nonzero = frames[:, HEADER_LEN : HEADER_LEN + self.payload_size] != 0
+        last = self.payload_size - np.argmax(nonzero[:, ::-1], axis=1)
+        return np.where(nonzero.any(axis=1), last, 1)
+
+    # ------------------------------------------------------------------ pack
+
+    def pack(
+        self,
+        fields: Mapping[str, np.ndarray | float | int | bytes],
+        *,
+        sysid: np.ndarray | int,
+        compid: np.ndarray | int = 1,
+        seq: np.ndarray | int = 0,
+    ) -> FrameBatch:
+        """Encode n frames; fields are length-n arrays ((n, k) for arrays) or broadcast scalars.
+
+        Missing fields are zero. Values are cast like numpy assignment (floats round to
+        float32, integer arrays wrap); seq/sysid/compid wrap mod 256.
+        """
+        n = self._batch_size(fields, (sysid, compid, seq))
+        size = self.frame_size
+        raw = np.zeros(n * size, dtype=np.uint8)
+        rec = np.frombuffer(raw, self._pack_dtype)
+        for name, value in fields.items():
+            if name not in self._frame_ndim:
+                raise KeyError(f"{self.msg_class.msgname} has no field {name!r}")
+            if not _is_zero_scalar(value):
+                rec[name] = value
+        rec["_h69"] = self.msg_id << 8  # the compid byte is written next
+        for key, value in (("_seq", seq), ("_sysid", sysid), ("_compid", compid)):
+            rec[key] = value if isinstance(value, np.ndarray) else int(value) & 0xFF
+        frames = raw.reshape(n, size)
+        if n == 0:
+            return FrameBatch._make(raw, np.zeros(1, np.int64))
+        if b"\0" not in raw[size - CRC_LEN - 1 :: size].tobytes():  # no frame truncates
+            return self._finish_uniform(raw, frames, self.payload_size)
+        lengths = self._payload_lengths(frames)
+        first = int(lengths[0])
+        if (lengths == first).all():
+            return self._finish_uniform(raw, frames, first)
+        return self._finish_mixed(raw, frames, lengths)
+
+    def _finish_uniform(self, raw: np.ndarray, frames: np.ndarray, plen: int) -> FrameBatch:
+        """Header length, CRC and layout for frames that all carry `plen` payload bytes."""
+        n, size = frames.shape
+        rec = np.frombuffer(raw, self._view_dtype(plen, size))
+        rec["_h01"] = MAGIC_V2 | (plen << 8)
+        rec["_crc"] = self._uniform_crc(frames, plen)
+        width = HEADER_LEN + plen + CRC_LEN
+        buf = raw if width == size else frames[:, :width].reshape(-1)
+        return FrameBatch._make(buf, _uniform_offsets(n, width))
+
+    def _finish_mixed(self, raw: np.ndarray, frames: np.ndarray, plen: np.ndarray) -> FrameBatch:
+        """Header length, CRC and compaction for frames of differing payload lengths."""
+        n, size = frames.shape
+        rec = np.frombuffer(raw, self._pack_dtype)
+        rec["_h01"] = (plen << 8) | MAGIC_V2
+        crc = self._mixed_crc(frames, plen)
+        pos = np.arange(0, n * size, size) + HEADER_LEN + plen
+        raw[pos] = crc  # integer assignment keeps the low 8 bits
+        raw[pos + 1] = crc >> 8
+        width = plen + HEADER_LEN + CRC_LEN
+        keep = np.arange(size) < width[:, None]
+        return FrameBatch._make(frames[keep], _offsets_from_lengths(width))
+
+    # ------------------------------------------------------------------ parse
+
+    def parse(self, batch: FrameBatch) -> ParsedBatch:
+        """Decode every frame; `valid` flags bad magic, length, msgid, incompat flags or CRC.
+
+        Rejected as invalid (never raised): wrong magic (MAVLink 1 included), a len byte that
+        disagrees with the frame size or exceeds this message's payload, incompat_flags != 0
+        (signed frames are not supported), another msgid, a bad checksum.
+        """
+        offsets = batch.offsets
+        n = len(offsets) - 1
+        start, end = int(offsets[0]), int(offsets[-1])
+        width, rem = divmod(end - start, n) if n else (0, 1)
+        plen = width - HEADER_LEN - CRC_LEN
+        if rem == 0 and 0 <= plen <= self.payload_size:
+            rel = offsets if start == 0 else offsets - start
+            if rel.tobytes() == _uniform_offsets_bytes(n, width):
+                return self._parse_uniform(batch.buf[start:end], n, plen)
+        return self._parse_mixed(batch)
+
+    def _parse_uniform(self, buf: np.ndarray, n: int, plen: int) -> ParsedBatch:
+        """Parse n back-to-back frames of one length (the common case: no gathering)."""
+        buf = buf.copy()  # private storage for the returned views
+        width = HEADER_LEN + plen + CRC_LEN
+        frames = buf.reshape(n, width)
+        rec = np.frombuffer(buf, self._view_dtype(plen, width))
+        valid = (rec["_h29"] & _HDR_MASK) == self._hdr29
+        valid &= rec["_h01"] == MAGIC_V2 | (plen << 8)
+        valid &= rec["_crc"] == self._uniform_crc(frames, plen)
+        if plen == self.payload_size:
+            return self._result(rec, valid, rec)
+        padded = np.zeros((n, self.payload_size), dtype=np.uint8)
+        padded[:, :plen] = frames[:, HEADER_LEN : HEADER_LEN + plen]
+        return self._result(np.frombuffer(padded, self._payload_dtype), valid, rec)
+
+    def _parse_mixed(self, batch: FrameBatch) -> ParsedBatch:
+        """Parse frames of differing lengths: gather each into a zero-padded (n, 12+P) row."""
+        buf, offsets = batch.buf, batch.offsets
+        n, size = len(offsets) - 1, self.frame_size
+        starts = offsets[:-1]
+        lengths = np.maximum(offsets[1:] - starts, 0)
+        if len(buf) == 0:
+            buf = np.zeros(1, dtype=np.uint8)  # every frame is empty: reads below see zeros
+        stated = buf.take(starts + 1, mode="clip").astype(np.int64)
+        length_ok = (lengths >= HEADER_LEN + CRC_LEN) & (stated <= self.payload_size)
+        length_ok &= lengths == stated + HEADER_LEN + CRC_LEN
+        plen = np.where(length_ok, stated, 0)
+        copy_len = np.where(length_ok, HEADER_LEN + plen, np.minimum(lengths, HEADER_LEN))
+        frames = np.zeros((n, size), dtype=np.uint8)
+        frames[np.arange(size) < copy_len[:, None]] = buf[_segment_index(starts, copy_len)]
+        crc_at = starts + HEADER_LEN + plen
+        received = buf.take(crc_at, mode="clip") | (
+            buf.take(crc_at + 1, mode="clip").astype(np.uint16) << 8
+        )
+        rec = np.frombuffer(frames, self._pack_dtype)
+        valid = length_ok & ((rec["_h29"] & _HDR_MASK) == self._hdr29)
+        valid &= (rec["_h01"] & 0xFF) == MAGIC_V2
+        valid &= received == self._mixed_crc(frames, plen)
+        return self._result(rec, valid, rec)
+
+    def _result(self, payload: np.ndarray, valid: np.ndarray, header: np.ndarray) -> ParsedBatch:
+        """Bundle field views of `payload` records and the ids of `header` records."""
+        fields = {name: payload[name] for name in self.field_names}
+        return ParsedBatch(fields, valid, header["_seq"], header["_sysid"], header["_compid"])
