@@ -32,6 +32,7 @@ class Snapshot:
     n_users: np.ndarray  # per alive MAP
     sample: Sample
     candidates: Callable[[], Candidates]
+    extra: dict[str, float] | None = None  # mode-specific columns (e.g. radio counters)
 
     def assignment(self, params: Params) -> np.ndarray:
         """MAP index (into all MAPs) serving each MSD, or −1."""

@@ -6,17 +6,20 @@ payload is truncated after its last non-zero byte (at least one byte kept) and t
 CRC-16/MCRF4XX over bytes ``1 .. end of payload`` followed by the message's CRC_EXTRA byte.
 
 CRC in numpy: the CRC is affine over GF(2), so the checksum of a frame is the XOR of one table
-entry per byte position (``T[position][byte]``, the position's contribution shifted to the end
-of the frame) plus a constant that depends only on the payload length. A batch whose frames
-share one payload length costs one gather and one XOR-reduce; mixed lengths are first reduced
-as if untruncated, then corrected per frame by undoing the surplus zero bytes (two 256-entry
-look-ups keyed by the number of truncated bytes).
+entry per byte column (the column's contribution carried to the end of the frame) plus a
+constant that depends only on the payload length. A batch of equal-length frames therefore
+costs one gather and one XOR-reduce. The parse table also maps the two received checksum bytes
+to themselves and sets a flag bit when a header byte (magic, len, incompat flags, msgid)
+differs from its expected value, so a frame is valid exactly when its XOR-reduce is zero.
+Frames of mixed lengths are reduced as if untruncated and corrected per frame by undoing the
+surplus zero bytes (two 256-entry look-ups keyed by the number of bytes cut).
 
 Thread safety: codecs hold read-only tables; the CRC index scratch buffer is thread-local.
 """
 
 from __future__ import annotations
 
+import math
 import re
 import struct
 import sys
@@ -44,7 +47,9 @@ _STRUCT_TO_NUMPY = {
     "b": "i1", "B": "u1", "h": "<i2", "H": "<u2", "i": "<i4", "I": "<u4",
     "q": "<i8", "Q": "<u8", "f": "<f4", "d": "<f8",
 }  # fmt: skip
-_HDR_MASK = np.uint64(0xFFFFFF00000000FF)  # bytes 2..9 as <u8: keep incompat and msgid[3]
+_CHECKED_COLUMNS = (0, 1, 2, 7, 8, 9)  # magic, len, incompat flags, msgid[3]: flag bits 16..21
+_LEN_FLAG = np.uint32(1 << 17)
+_PLAIN_SCALARS = (int, float)
 
 
 # ----------------------------------------------------------------------------- CRC tables
@@ -84,18 +89,16 @@ def _unzero_byte(s: np.ndarray) -> np.ndarray:
 
 @lru_cache(maxsize=32)
 def _position_tables(payload_size: int) -> np.ndarray:
-    """(12+P, 256) table: linear CRC contribution of byte b at column c of an untruncated frame.
+    """(12+P, 256): linear CRC contribution of byte b at column c of an untruncated frame.
 
-    The contribution is taken at the state after the CRC_EXTRA byte; the magic byte and the
-    checksum columns contribute nothing.
+    Contributions are taken at the state after the CRC_EXTRA byte; the magic and checksum
+    columns contribute nothing.
     """
-    width = HEADER_LEN + payload_size + CRC_LEN
-    tab = np.zeros((width, 256), dtype=np.uint16)
+    tab = np.zeros((HEADER_LEN + payload_size + CRC_LEN, 256), dtype=np.uint16)
     v = _zero_byte(_BYTE_TABLE)  # the last payload byte is followed by CRC_EXTRA only
     for c in range(HEADER_LEN + payload_size - 1, 0, -1):
         tab[c] = v
         v = _zero_byte(v)
-    tab.setflags(write=False)
     return tab
 
 
@@ -105,25 +108,37 @@ def _length_constant(payload_len: int, crc_extra: int) -> int:
     return crc16_mcrf4xx(bytes(HEADER_LEN - 1 + payload_len) + bytes([crc_extra]))
 
 
-@lru_cache(maxsize=64)
-def _uniform_table(payload_size: int, crc_extra: int, payload_len: int) -> np.ndarray:
-    """Flat (12+P)*256 table giving the full CRC of frames whose payload is `payload_len` long."""
+@lru_cache(maxsize=32)
+def _frame_table(payload_size: int, crc_extra: int, msg_id: int, payload_len: int) -> np.ndarray:
+    """Flat (12+P)*256 uint32 table for frames carrying `payload_len` payload bytes.
+
+    XOR over a frame's columns of table[col*256 + byte] gives, in the low 16 bits, the CRC
+    xor the received checksum (the CRC itself while the checksum bytes are still zero), and
+    in bits 16..21 one flag per checked header byte that differs from its expected value.
+    """
     full = _position_tables(payload_size)
     pad = payload_size - payload_len
-    tab = np.zeros_like(full)
-    tab[1 : HEADER_LEN + payload_len] = full[1 + pad : HEADER_LEN + payload_size]
-    tab[0] = _length_constant(payload_len, crc_extra)  # magic column carries the constant
+    end = HEADER_LEN + payload_len
+    tab = np.zeros(full.shape, dtype=np.uint32)
+    tab[1:end] = full[1 + pad : HEADER_LEN + payload_size]
+    tab[0] = _length_constant(payload_len, crc_extra)  # the magic column carries the constant
+    byte = np.arange(256, dtype=np.uint32)
+    tab[end] = byte
+    tab[end + 1] = byte << 8
+    expected = (MAGIC_V2, payload_len, 0, msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16)
+    for bit, (col, value) in enumerate(zip(_CHECKED_COLUMNS, expected, strict=True)):
+        tab[col] |= (byte != value).astype(np.uint32) << (16 + bit)
     flat = tab.reshape(-1)
     flat.setflags(write=False)
     return flat
 
 
 @lru_cache(maxsize=32)
-def _correction_tables(payload_size: int, crc_extra: int) -> np.ndarray:
-    """Flat (P+1)*512 table mapping an untruncated-frame CRC sum to the CRC for `pad` zeros cut.
+def _correction_table(payload_size: int, crc_extra: int) -> np.ndarray:
+    """Flat (P+1)*512: CRC of a frame with `pad` payload bytes cut, from its untruncated sum.
 
-    Row `pad`: entries 0..255 for the low byte (with the length constant folded in), 256..511
-    for the high byte of the sum.
+    Row `pad`: entries 0..255 for the low byte of the sum (with the length constants folded
+    in), 256..511 for its high byte.
     """
     basis = np.concatenate([np.arange(256), np.arange(256) << 8]).astype(np.uint16)
     k_full = np.array([_length_constant(payload_size, crc_extra)], dtype=np.uint16)
@@ -147,15 +162,22 @@ def _index_scratch(n: int, width: int) -> np.ndarray:
     Writing frame bytes into the low bytes yields the table index column*256 + byte in one
     strided copy, cheaper than a cast plus an add.
     """
-    arrays: dict[int, np.ndarray] | None = getattr(_SCRATCH, "arrays", None)
-    if arrays is None:
-        arrays = _SCRATCH.arrays = {}
-    scratch = arrays.get(width)
+    try:
+        return _SCRATCH.views[n, width]
+    except AttributeError:
+        _SCRATCH.views, _SCRATCH.arrays = {}, {}
+    except KeyError:
+        pass
+    scratch = _SCRATCH.arrays.get(width)
     if scratch is None or len(scratch) < n:
         rows = max(n, 2 * len(scratch) if scratch is not None else 128)
         base = np.arange(width, dtype=np.intp) * 256
-        scratch = arrays[width] = np.broadcast_to(base, (rows, width)).copy()
-    return scratch[:n]
+        scratch = _SCRATCH.arrays[width] = np.broadcast_to(base, (rows, width)).copy()
+        _SCRATCH.views.clear()  # views of the old array would no longer be shared
+    if len(_SCRATCH.views) >= 256:
+        _SCRATCH.views.clear()
+    view = _SCRATCH.views[n, width] = scratch[:n]
+    return view
 
 
 def _xor_lookup(frames: np.ndarray, table: np.ndarray) -> np.ndarray:
@@ -209,7 +231,7 @@ class FrameBatch:
 
     def __post_init__(self) -> None:
         """Coerce to uint8/int64 1-D arrays and check the offsets stay inside buf."""
-        buf = np.asarray(self.buf, dtype=np.uint8).reshape(-1)
+        buf = np.ascontiguousarray(self.buf, dtype=np.uint8).reshape(-1)
         offsets = np.asarray(self.offsets, dtype=np.int64).reshape(-1)
         if len(offsets) == 0 or offsets[0] < 0 or offsets[-1] > len(buf):
             raise ValueError("offsets must be non-empty and lie within buf")
@@ -272,8 +294,9 @@ class FrameBatch:
 class ParsedBatch:
     """Decoded fields (wire dtypes) of every frame, its validity, and its header ids.
 
-    Arrays are views into one private copy of the frames; fields of invalid frames hold
-    whatever their bytes decode to.
+    Arrays are read-only views (of the batch's own buffer when all frames have one length:
+    zero-copy); copy them to modify. Fields of invalid frames hold whatever their bytes
+    decode to.
     """
 
     fields: dict[str, np.ndarray]
@@ -281,6 +304,18 @@ class ParsedBatch:
     seq: np.ndarray
     sysid: np.ndarray
     compid: np.ndarray
+
+    @classmethod
+    def _make(cls, fields: dict[str, np.ndarray], valid: np.ndarray, *ids: np.ndarray) -> ParsedBatch:
+        """Construct without the frozen dataclass __init__ overhead (hot path)."""
+        parsed = object.__new__(cls)
+        setattr_ = object.__setattr__
+        setattr_(parsed, "fields", fields)
+        setattr_(parsed, "valid", valid)
+        setattr_(parsed, "seq", ids[0])
+        setattr_(parsed, "sysid", ids[1])
+        setattr_(parsed, "compid", ids[2])
+        return parsed
 
 
 def frame_msgids(batch: FrameBatch) -> np.ndarray:
@@ -363,13 +398,6 @@ def _batch_len(value: object, frame_ndim: int) -> int | None:
     raise ValueError(f"expected a {frame_ndim}-d value per frame, got {ndim}-d")
 
 
-def _is_zero_scalar(value: object) -> bool:
-    """True for a Python int 0 or float +0.0, which need no write into a zeroed buffer."""
-    if type(value) is int:
-        return value == 0
-    return type(value) is float and value == 0.0 and str(value)[0] != "-"
-
-
 class BatchCodec:
     """Packs/parses many MAVLink 2 frames of one message type with numpy."""
 
@@ -386,10 +414,11 @@ class BatchCodec:
         self._frame_ndim = {name: int(not isinstance(fmt, str)) for name, fmt, _ in layout}
         self._payload_dtype = _struct_dtype(layout, self.payload_size)
         self._in_frame: Layout = [(n, f, o + HEADER_LEN) for n, f, o in layout]
-        self._pack_dtype = _struct_dtype(_HEADER_FIELDS + self._in_frame, self.frame_size)
-        self._hdr29 = np.uint64(self.msg_id << 40)
-        self._corr = _correction_tables(self.payload_size, self.crc_extra)
         self._view_dtypes: dict[tuple[int, int], np.dtype] = {}
+        self._full_dtype = self._view_dtype(self.payload_size, self.frame_size)
+        self._corr = _correction_table(self.payload_size, self.crc_extra)
+        self._tables: dict[int, np.ndarray] = {}
+        self._template_buf = np.zeros(0, dtype=np.uint8)
 
     # ------------------------------------------------------------------ helpers
 
@@ -404,17 +433,35 @@ class BatchCodec:
             dt = self._view_dtypes[key] = _struct_dtype(fields, itemsize)
         return dt
 
-    def _uniform_crc(self, frames: np.ndarray, payload_len: int) -> np.ndarray:
-        """CRC of (n, w) frames that all carry `payload_len` payload bytes."""
-        table = _uniform_table(self.payload_size, self.crc_extra, payload_len)
-        return _xor_lookup(frames, table[: frames.shape[1] * 256])
+    def _table(self, payload_len: int) -> np.ndarray:
+        """Check/CRC table for frames carrying `payload_len` payload bytes (cached per codec)."""
+        table = self._tables.get(payload_len)
+        if table is None:
+            args = (self.payload_size, self.crc_extra, self.msg_id, payload_len)
+            table = self._tables[payload_len] = _frame_table(*args)
+        return table
 
-    def _mixed_crc(self, frames: np.ndarray, payload_len: np.ndarray) -> np.ndarray:
-        """CRC of (n, 12+P) frames, zero after their payload of per-frame length `payload_len`."""
-        table = _uniform_table(self.payload_size, self.crc_extra, self.payload_size)
-        s = _xor_lookup(frames, table)
+    def _template(self, n: int) -> np.ndarray:
+        """Fresh writable n-frame buffer: zeros with magic, len=P and msgid filled in."""
+        size = n * self.frame_size
+        if len(self._template_buf) < size:
+            rows = max(n, 2 * len(self._template_buf) // self.frame_size, 128)
+            buf = np.zeros(rows * self.frame_size, dtype=np.uint8)
+            rec = np.frombuffer(buf, self._full_dtype)
+            rec["_h01"] = MAGIC_V2 | (self.payload_size << 8)
+            rec["_h69"] = self.msg_id << 8
+            buf.setflags(write=False)
+            self._template_buf = buf
+        return self._template_buf[:size].copy()
+
+    def _mixed_crc(
+        self, frames: np.ndarray, payload_len: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(CRC, raw XOR-reduce) of (n, 12+P) frames zero after their per-frame payload."""
+        syndrome = _xor_lookup(frames, self._table(self.payload_size))
         row = (self.payload_size - payload_len) * 512
-        return self._corr.take(row + (s & 0xFF)) ^ self._corr.take(row + 256 + (s >> 8))
+        lo = self._corr.take(row + (syndrome & 0xFF))
+        return lo ^ self._corr.take(row + 256 + ((syndrome >> 8) & 0xFF)), syndrome
 
     def _batch_size(self, fields: Mapping[str, object], ids: Sequence[object]) -> int:
         """Number of frames implied by the per-frame inputs (1 if everything is scalar)."""
@@ -453,25 +500,25 @@ class BatchCodec:
         """Encode n frames; fields are length-n arrays ((n, k) for arrays) or broadcast scalars.
 
         Missing fields are zero. Values are cast like numpy assignment (floats round to
-        float32, integer arrays wrap); seq/sysid/compid wrap mod 256.
+        float32, integer arrays wrap, out-of-range Python ints raise); seq/sysid/compid wrap
+        mod 256.
         """
         n = self._batch_size(fields, (sysid, compid, seq))
         size = self.frame_size
-        raw = np.zeros(n * size, dtype=np.uint8)
-        rec = np.frombuffer(raw, self._pack_dtype)
+        raw = self._template(n)
+        rec = np.frombuffer(raw, self._full_dtype)
         for name, value in fields.items():
             if name not in self._frame_ndim:
                 raise KeyError(f"{self.msg_class.msgname} has no field {name!r}")
-            if not _is_zero_scalar(value):
-                rec[name] = value
-        rec["_h69"] = self.msg_id << 8  # the compid byte is written next
+            if value.__class__ in _PLAIN_SCALARS and value == 0 and math.copysign(1, value) > 0:
+                continue  # +0 needs no write into the zeroed buffer (-0.0 does)
+            rec[name] = value
         for key, value in (("_seq", seq), ("_sysid", sysid), ("_compid", compid)):
             rec[key] = value if isinstance(value, np.ndarray) else int(value) & 0xFF
         frames = raw.reshape(n, size)
-        if n == 0:
-            return FrameBatch._make(raw, np.zeros(1, np.int64))
-        if b"\0" not in raw[size - CRC_LEN - 1 :: size].tobytes():  # no frame truncates
-            return self._finish_uniform(raw, frames, self.payload_size)
+        if b"\0" not in raw[size - CRC_LEN - 1 :: size].tobytes():  # nothing to truncate
+            rec["_crc"] = _xor_lookup(frames, self._table(self.payload_size))
+            return FrameBatch._make(raw, _uniform_offsets(n, size))
         lengths = self._payload_lengths(frames)
         first = int(lengths[0])
         if (lengths == first).all():
@@ -479,21 +526,19 @@ class BatchCodec:
         return self._finish_mixed(raw, frames, lengths)
 
     def _finish_uniform(self, raw: np.ndarray, frames: np.ndarray, plen: int) -> FrameBatch:
-        """Header length, CRC and layout for frames that all carry `plen` payload bytes."""
+        """Length, CRC and layout for frames that all truncate to `plen` payload bytes."""
         n, size = frames.shape
         rec = np.frombuffer(raw, self._view_dtype(plen, size))
         rec["_h01"] = MAGIC_V2 | (plen << 8)
-        rec["_crc"] = self._uniform_crc(frames, plen)
+        rec["_crc"] = _xor_lookup(frames, self._table(plen))  # keeps the low 16 bits
         width = HEADER_LEN + plen + CRC_LEN
-        buf = raw if width == size else frames[:, :width].reshape(-1)
-        return FrameBatch._make(buf, _uniform_offsets(n, width))
+        return FrameBatch._make(frames[:, :width].reshape(-1), _uniform_offsets(n, width))
 
     def _finish_mixed(self, raw: np.ndarray, frames: np.ndarray, plen: np.ndarray) -> FrameBatch:
-        """Header length, CRC and compaction for frames of differing payload lengths."""
+        """Length, CRC and compaction for frames that truncate to differing lengths."""
         n, size = frames.shape
-        rec = np.frombuffer(raw, self._pack_dtype)
-        rec["_h01"] = (plen << 8) | MAGIC_V2
-        crc = self._mixed_crc(frames, plen)
+        np.frombuffer(raw, self._full_dtype)["_h01"] = (plen << 8) | MAGIC_V2
+        crc, _ = self._mixed_crc(frames, plen)
         pos = np.arange(0, n * size, size) + HEADER_LEN + plen
         raw[pos] = crc  # integer assignment keeps the low 8 bits
         raw[pos + 1] = crc >> 8
@@ -504,11 +549,11 @@ class BatchCodec:
     # ------------------------------------------------------------------ parse
 
     def parse(self, batch: FrameBatch) -> ParsedBatch:
-        """Decode every frame; `valid` flags bad magic, length, msgid, incompat flags or CRC.
+        """Decode every frame; `valid` is False for frames that fail any check (never raises).
 
-        Rejected as invalid (never raised): wrong magic (MAVLink 1 included), a len byte that
-        disagrees with the frame size or exceeds this message's payload, incompat_flags != 0
-        (signed frames are not supported), another msgid, a bad checksum.
+        Invalid: magic other than 0xFD (MAVLink 1 included), a len byte that disagrees with the
+        frame size or exceeds this message's payload, incompat_flags != 0 (signed frames are
+        not supported), another msgid, a bad checksum. Truncated payloads are zero-padded.
         """
         offsets = batch.offsets
         n = len(offsets) - 1
@@ -522,14 +567,12 @@ class BatchCodec:
         return self._parse_mixed(batch)
 
     def _parse_uniform(self, buf: np.ndarray, n: int, plen: int) -> ParsedBatch:
-        """Parse n back-to-back frames of one length (the common case: no gathering)."""
-        buf = buf.copy()  # private storage for the returned views
+        """Parse n back-to-back frames of one length (the common case: no gathering, no copy)."""
         width = HEADER_LEN + plen + CRC_LEN
         frames = buf.reshape(n, width)
+        valid = _xor_lookup(frames, self._table(plen)) == 0
         rec = np.frombuffer(buf, self._view_dtype(plen, width))
-        valid = (rec["_h29"] & _HDR_MASK) == self._hdr29
-        valid &= rec["_h01"] == MAGIC_V2 | (plen << 8)
-        valid &= rec["_crc"] == self._uniform_crc(frames, plen)
+        rec.flags.writeable = False  # the views below alias the batch's buffer
         if plen == self.payload_size:
             return self._result(rec, valid, rec)
         padded = np.zeros((n, self.payload_size), dtype=np.uint8)
@@ -555,13 +598,14 @@ class BatchCodec:
         received = buf.take(crc_at, mode="clip") | (
             buf.take(crc_at + 1, mode="clip").astype(np.uint16) << 8
         )
-        rec = np.frombuffer(frames, self._pack_dtype)
-        valid = length_ok & ((rec["_h29"] & _HDR_MASK) == self._hdr29)
-        valid &= (rec["_h01"] & 0xFF) == MAGIC_V2
-        valid &= received == self._mixed_crc(frames, plen)
+        crc, syndrome = self._mixed_crc(frames, plen)
+        header_ok = (syndrome >> 16) & ~(_LEN_FLAG >> 16) == 0  # len was checked above
+        valid = length_ok & header_ok & (received == crc)
+        rec = np.frombuffer(frames, self._full_dtype)
+        rec.flags.writeable = False
         return self._result(rec, valid, rec)
 
     def _result(self, payload: np.ndarray, valid: np.ndarray, header: np.ndarray) -> ParsedBatch:
         """Bundle field views of `payload` records and the ids of `header` records."""
         fields = {name: payload[name] for name in self.field_names}
-        return ParsedBatch(fields, valid, header["_seq"], header["_sysid"], header["_compid"])
+        return ParsedBatch._make(fields, valid, header["_seq"], header["_sysid"], header["_compid"])

@@ -12,6 +12,11 @@ Point = tuple[float, float]
 Cov = tuple[float, float]
 
 
+def _bad(key: str, value: object, allowed: str) -> str:
+    """The one-line message of a cross-field check: key, value and what is allowed."""
+    return f"key {key!r}: value {value!r} is not allowed: {allowed}"
+
+
 class FailureEvent(BaseModel):
     """MAPs that fail permanently at `t_s` (SPEC §9)."""
 
@@ -39,9 +44,7 @@ class JammingEvent(BaseModel):
     @model_validator(mode="after")
     def _ordered(self) -> JammingEvent:
         if self.t_end_s < self.t_start_s:
-            raise ValueError(
-                f"t_end_s={self.t_end_s} is before t_start_s={self.t_start_s}; must be ≥ it"
-            )
+            raise ValueError(_bad("t_end_s", self.t_end_s, f"must be ≥ t_start_s = {self.t_start_s}"))
         return self
 
 
@@ -131,26 +134,26 @@ class Params(BaseModel):
     @model_validator(mode="after")
     def _consistent(self) -> Params:
         if self.d >= self.r:
-            raise ValueError(f"d={self.d} must be < r={self.r}")
+            raise ValueError(_bad("d", self.d, f"must be < r = {self.r}"))
         if len(self.msd_vars_m2) != len(self.msd_means_m):
             raise ValueError(
-                f"msd_vars_m2 has {len(self.msd_vars_m2)} entries; must match msd_means_m "
-                f"({len(self.msd_means_m)})"
+                _bad("msd_vars_m2", self.msd_vars_m2, "needs one entry per msd_means_m entry")
             )
         if len(self.group_goals_m) != len(self.msd_means_m):
             raise ValueError(
-                f"group_goals_m has {len(self.group_goals_m)} entries; must match msd_means_m "
-                f"({len(self.msd_means_m)})"
+                _bad("group_goals_m", self.group_goals_m, "needs one entry per msd_means_m entry")
             )
         if any(v <= 0 for cov in self.msd_vars_m2 for v in cov):
-            raise ValueError(f"msd_vars_m2={self.msd_vars_m2} must all be > 0")
+            raise ValueError(_bad("msd_vars_m2", self.msd_vars_m2, "variances must be > 0"))
         for name in ("init_pos_box_m", "init_vel_box_mps"):
             lo, hi = getattr(self, name)
             if not lo <= hi:
-                raise ValueError(f"{name}=({lo}, {hi}) must have low ≤ high")
+                raise ValueError(_bad(name, (lo, hi), "must be (low, high) with low ≤ high"))
         steps = self.duration_s / self.ts
         if not math.isfinite(steps) or steps > 1e8:
-            raise ValueError(f"duration_s/ts={steps:g} steps is impossible; must be ≤ 1e8")
+            raise ValueError(
+                _bad("duration_s", self.duration_s, f"gives {steps:g} steps of ts; at most 1e8")
+            )
         return self
 
     @cached_property

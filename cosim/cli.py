@@ -1,0 +1,138 @@
+"""The `cosim` command line: run scenarios, list them, list their keys.
+
+Exit codes: 0 done, 1 internal error, 2 bad input (scenario, flag or value),
+130 interrupted. Bad input is one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from cosim.runner import MODES, run_scenario
+from scenarios import ScenarioError, builtin_names, describe_keys, load
+
+log = logging.getLogger("cosim")
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors in one line with exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"cosim: error: {message} (see cosim --help)\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    p = _Parser(prog="cosim", description=__doc__.splitlines()[0])
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    run = sub.add_parser("run", help="run a scenario and write its outputs")
+    run.add_argument("scenario", help="a scenario file (.toml) or a built-in name")
+    run.add_argument("--seed", type=int, default=None, help="run seed (default: scenario's or 0)")
+    run.add_argument("--out", type=Path, default=None, help="output directory (default: out/NAME)")
+    run.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key (value in TOML syntax); repeatable",
+    )
+    run.add_argument("--mode", choices=sorted(MODES), default="kernel", help="how to run it")
+    run.add_argument("--quiet", action="store_true", help="no progress, no summary")
+    sub.add_parser("scenarios", help="list the built-in scenarios")
+    sub.add_parser("keys", help="list every scenario key with its default and unit")
+    return p
+
+
+class Progress:
+    """A one-line progress bar on a terminal's stderr; silent elsewhere."""
+
+    def __init__(self, label: str, enabled: bool) -> None:
+        self.label = label
+        self.enabled = enabled and sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+
+    def __call__(self, fraction: float) -> None:
+        if not self.enabled:
+            return
+        bar = "#" * int(30 * fraction)
+        elapsed = time.perf_counter() - self.t0
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * fraction:5.1f}% {elapsed:6.1f}s")
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\r" + " " * 70 + "\r")
+
+
+def _cmd_scenarios() -> int:
+    for name in builtin_names():
+        sys.stdout.write(f"{name:22s} {load(name).description}\n")
+    return EXIT_OK
+
+
+def _cmd_keys() -> int:
+    sys.stdout.write("\n".join(describe_keys()) + "\n")
+    return EXIT_OK
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    scenario = load(args.scenario, args.overrides)
+    seed = args.seed if args.seed is not None else (scenario.seed or 0)
+    if seed < 0:
+        raise ScenarioError(f"--seed {seed}: must be ≥ 0")
+    out = args.out if args.out is not None else Path("out") / scenario.name
+    progress = Progress(f"{scenario.name} seed {seed}", not args.quiet)
+    try:
+        summary = run_scenario(scenario, seed, out, args.mode, progress=progress)
+    finally:
+        progress.done()
+    if not args.quiet:
+        _print_summary(summary, out)
+    return EXIT_OK
+
+
+def _print_summary(summary: dict, out: Path) -> None:
+    f = summary["final"]
+    sys.stdout.write(
+        f"{summary['scenario']} (seed {summary['seed']}, {summary['mode']}): "
+        f"t = {f['t_s']:g} s, coverage {f['coverage']:.3f}, "
+        f"information penetration {f['info_penetration']:.3f}, "
+        f"Fiedler {f['fiedler']:.4f}, alive MAPs {f['alive_maps']}, "
+        f"{f['components']} component(s)\n"
+        f"  {summary['steps']} steps in {summary['wall_time_s']:.2f} s "
+        f"({summary['steps_per_s']:.0f} steps/s, {summary['realtime_factor']:.1f}x real time); "
+        f"outputs in {out}/\n"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `cosim` and `python -m cosim`."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING,
+        format="cosim: %(levelname)s: %(message)s",
+    )
+    try:
+        if args.command == "scenarios":
+            return _cmd_scenarios()
+        if args.command == "keys":
+            return _cmd_keys()
+        return _cmd_run(args)
+    except ScenarioError as exc:
+        sys.stderr.write(f"cosim: error: {exc}\n")
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        sys.stderr.write("cosim: interrupted; outputs written so far are kept\n")
+        return EXIT_INTERRUPTED
+    except OSError as exc:
+        sys.stderr.write(f"cosim: error: {exc}\n")
+        return EXIT_ERROR
