@@ -46,7 +46,9 @@ def _messages(
 ) -> list[mav.MAVLink_message]:
     """The same n messages as pymavlink objects."""
     cols = {k: np.broadcast_to(np.asarray(v), (n,)).tolist() for k, v in fields.items()}
-    return [msg_class(**{k: cols.get(k, [0] * n)[i] for k in msg_class.fieldnames}) for i in range(n)]
+    return [
+        msg_class(**{k: cols.get(k, [0] * n)[i] for k in msg_class.fieldnames}) for i in range(n)
+    ]
 
 
 def _per_batch_us(fn: Callable[[], object], number: int) -> float:

@@ -217,7 +217,8 @@ class PairTracker:
     def pairs(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(i, j, neighbour mask ‖q_i − q_j‖ ≤ r) for the current positions."""
         if self._stale(q):
-            self._pairs = neighbor_pairs(q, self.r_m + self.skin_m, sort=False)
+            # sorted by (i, j): sums then run in the order the co-simulation's tables use
+            self._pairs = neighbor_pairs(q, self.r_m + self.skin_m, sort=True)
             self._q_ref = q.copy()
             self.rebuilds += 1
         i, j = self._pairs

@@ -19,6 +19,7 @@ Thread safety: codecs hold read-only tables; the CRC index scratch buffer is thr
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 import struct
@@ -190,6 +191,21 @@ def _xor_lookup(frames: np.ndarray, table: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- frame batches
 
 
+@lru_cache(maxsize=64)
+def _prefix_masks(width: int) -> np.ndarray:
+    """(width+1, width) bool: row k keeps the first k columns (row gather = per-frame mask)."""
+    masks = np.arange(width) < np.arange(width + 1)[:, None]
+    masks.setflags(write=False)
+    return masks
+
+
+@lru_cache(maxsize=64)
+def _column_ranks(payload_size: int, rows: int) -> np.ndarray:
+    """(rows, P) uint8 array of 1..P (a full array: broadcasting per row is slow in numpy)."""
+    ranks = np.broadcast_to(np.arange(1, payload_size + 1, dtype=np.uint8), (rows, payload_size))
+    return ranks.copy()
+
+
 def _segment_index(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """Flat indices of the concatenated segments buf[starts[i] : starts[i] + lengths[i]]."""
     total = int(lengths.sum())
@@ -207,7 +223,7 @@ def _offsets_from_lengths(lengths: np.ndarray) -> np.ndarray:
 @lru_cache(maxsize=512)
 def _uniform_offsets(n: int, width: int) -> np.ndarray:
     """Read-only offsets of n frames of `width` bytes each (shared between batches)."""
-    offsets = np.arange(0, (n + 1) * width, width, dtype=np.int64)
+    offsets = np.arange(n + 1, dtype=np.int64) * width
     offsets.setflags(write=False)
     return offsets
 
@@ -218,9 +234,23 @@ def _uniform_offsets_bytes(n: int, width: int) -> bytes:
     return _uniform_offsets(n, width).tobytes()
 
 
+def _uniform_width(batch: FrameBatch) -> int | None:
+    """Common frame length if every frame has it (checked at memcmp speed), else None."""
+    offsets = batch.offsets
+    n = len(offsets) - 1
+    if n == 0:
+        return None
+    start, end = int(offsets[0]), int(offsets[-1])
+    width, rem = divmod(end - start, n)
+    if rem:
+        return None
+    rel = offsets if start == 0 else offsets - start
+    return width if rel.tobytes() == _uniform_offsets_bytes(n, width) else None
+
+
 @dataclass(frozen=True, eq=False)
 class FrameBatch:
-    """Concatenated frames: buf (uint8 1-D) and offsets (int64, n+1) so frame i is buf[offsets[i]:offsets[i+1]].
+    """Concatenated frames: buf (uint8 1-D), offsets (int64, n+1); frame i is buf[o[i]:o[i+1]].
 
     Treat both arrays as read-only: batches may share them (offsets of equal-length frames are
     a cached read-only array). Offsets must be non-decreasing.
@@ -262,7 +292,7 @@ class FrameBatch:
         """All frames as a list of bytes (e.g. to hand to a socket or to pymavlink)."""
         data = self.buf.tobytes()
         bounds = self.offsets.tolist()
-        return [data[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        return [data[a:b] for a, b in itertools.pairwise(bounds)]
 
     @staticmethod
     def from_frames(frames: Sequence[bytes]) -> FrameBatch:
@@ -274,6 +304,14 @@ class FrameBatch:
     def select(self, idx: np.ndarray | Sequence[int]) -> FrameBatch:
         """Subset of frames by integer indices or boolean mask, in the order given."""
         idx = np.asarray(idx)
+        if idx.dtype.kind not in "biu":
+            idx = idx.astype(np.intp)  # e.g. an empty list
+        width = _uniform_width(self)
+        if width is not None:
+            n = len(self.offsets) - 1
+            start = int(self.offsets[0])
+            rows = self.buf[start : start + n * width].reshape(n, width)[idx]
+            return FrameBatch._make(rows.reshape(-1), _uniform_offsets(len(rows), width))
         starts = self.offsets[:-1][idx]
         lengths = (self.offsets[1:] - self.offsets[:-1])[idx]
         buf = self.buf[_segment_index(starts, lengths)]
@@ -306,7 +344,9 @@ class ParsedBatch:
     compid: np.ndarray
 
     @classmethod
-    def _make(cls, fields: dict[str, np.ndarray], valid: np.ndarray, *ids: np.ndarray) -> ParsedBatch:
+    def _make(
+        cls, fields: dict[str, np.ndarray], valid: np.ndarray, *ids: np.ndarray
+    ) -> ParsedBatch:
         """Construct without the frozen dataclass __init__ overhead (hot path)."""
         parsed = object.__new__(cls)
         setattr_ = object.__setattr__
@@ -484,8 +524,9 @@ class BatchCodec:
     def _payload_lengths(self, frames: np.ndarray) -> np.ndarray:
         """MAVLink 2 truncated payload length per frame: last non-zero byte + 1, at least 1."""
         nonzero = frames[:, HEADER_LEN : HEADER_LEN + self.payload_size] != 0
-        last = self.payload_size - np.argmax(nonzero[:, ::-1], axis=1)
-        return np.where(nonzero.any(axis=1), last, 1)
+        ranks = _column_ranks(self.payload_size, len(frames))  # 1..P per column
+        last = (nonzero.view(np.uint8) * ranks).max(axis=1)
+        return np.maximum(last, 1).astype(np.int64)
 
     # ------------------------------------------------------------------ pack
 
@@ -543,8 +584,8 @@ class BatchCodec:
         raw[pos] = crc  # integer assignment keeps the low 8 bits
         raw[pos + 1] = crc >> 8
         width = plen + HEADER_LEN + CRC_LEN
-        keep = np.arange(size) < width[:, None]
-        return FrameBatch._make(frames[keep], _offsets_from_lengths(width))
+        buf = frames[_prefix_masks(size)[width]]
+        return FrameBatch._make(buf, _offsets_from_lengths(width))
 
     # ------------------------------------------------------------------ parse
 
@@ -555,15 +596,11 @@ class BatchCodec:
         frame size or exceeds this message's payload, incompat_flags != 0 (signed frames are
         not supported), another msgid, a bad checksum. Truncated payloads are zero-padded.
         """
-        offsets = batch.offsets
-        n = len(offsets) - 1
-        start, end = int(offsets[0]), int(offsets[-1])
-        width, rem = divmod(end - start, n) if n else (0, 1)
-        plen = width - HEADER_LEN - CRC_LEN
-        if rem == 0 and 0 <= plen <= self.payload_size:
-            rel = offsets if start == 0 else offsets - start
-            if rel.tobytes() == _uniform_offsets_bytes(n, width):
-                return self._parse_uniform(batch.buf[start:end], n, plen)
+        width = _uniform_width(batch)
+        if width is not None and 0 <= width - HEADER_LEN - CRC_LEN <= self.payload_size:
+            n, start = len(batch), int(batch.offsets[0])
+            buf = batch.buf[start : start + n * width]
+            return self._parse_uniform(buf, n, width - HEADER_LEN - CRC_LEN)
         return self._parse_mixed(batch)
 
     def _parse_uniform(self, buf: np.ndarray, n: int, plen: int) -> ParsedBatch:
@@ -580,24 +617,25 @@ class BatchCodec:
         return self._result(np.frombuffer(padded, self._payload_dtype), valid, rec)
 
     def _parse_mixed(self, batch: FrameBatch) -> ParsedBatch:
-        """Parse frames of differing lengths: gather each into a zero-padded (n, 12+P) row."""
+        """Parse frames of differing lengths: copy each into a zero-padded (n, 12+P) row."""
         buf, offsets = batch.buf, batch.offsets
         n, size = len(offsets) - 1, self.frame_size
-        starts = offsets[:-1]
-        lengths = np.maximum(offsets[1:] - starts, 0)
-        if len(buf) == 0:
-            buf = np.zeros(1, dtype=np.uint8)  # every frame is empty: reads below see zeros
-        stated = buf.take(starts + 1, mode="clip").astype(np.int64)
-        length_ok = (lengths >= HEADER_LEN + CRC_LEN) & (stated <= self.payload_size)
-        length_ok &= lengths == stated + HEADER_LEN + CRC_LEN
-        plen = np.where(length_ok, stated, 0)
-        copy_len = np.where(length_ok, HEADER_LEN + plen, np.minimum(lengths, HEADER_LEN))
+        lengths = np.maximum(offsets[1:] - offsets[:-1], 0)
+        copied = np.minimum(lengths, size)
         frames = np.zeros((n, size), dtype=np.uint8)
-        frames[np.arange(size) < copy_len[:, None]] = buf[_segment_index(starts, copy_len)]
-        crc_at = starts + HEADER_LEN + plen
-        received = buf.take(crc_at, mode="clip") | (
-            buf.take(crc_at + 1, mode="clip").astype(np.uint16) << 8
-        )
+        keep = _prefix_masks(size)[copied]
+        if int(offsets[-1] - offsets[0]) == int(copied.sum()):  # no frame longer than a row
+            frames[keep] = buf[offsets[0] : offsets[-1]]
+        else:
+            frames[keep] = buf[_segment_index(offsets[:-1], copied)]
+        stated = frames[:, 1].astype(np.int64)
+        length_ok = (lengths == stated + HEADER_LEN + CRC_LEN) & (stated <= self.payload_size)
+        plen = np.where(length_ok, stated, 0)
+        flat = frames.reshape(-1)
+        crc_at = np.arange(0, n * size, size) + HEADER_LEN + plen
+        received = flat[crc_at] | (flat[crc_at + 1].astype(np.uint16) << 8)
+        flat[crc_at] = 0  # the CRC sums below need zeros after the payload
+        flat[crc_at + 1] = 0
         crc, syndrome = self._mixed_crc(frames, plen)
         header_ok = (syndrome >> 16) & ~(_LEN_FLAG >> 16) == 0  # len was checked above
         valid = length_ok & header_ok & (received == crc)

@@ -129,7 +129,42 @@ class Params(BaseModel):
     centroid_period_s: float = Field(0.1, gt=0.0, description="ground-station centre period [s]")
     neighbor_timeout_s: float = Field(0.5, gt=0.0, description="neighbour entry lifetime [s]")
     latency_s: float = Field(0.002, ge=0.0, description="fixed D2D latency [s]")
-    bitrate_bps: float = Field(1.0e6, gt=0.0, description="D2D bitrate for airtime [bit/s]")
+    bitrate_bps: float = Field(
+        1.0e6, gt=0.0, description="D2D bitrate for airtime; inf for no airtime [bit/s]"
+    )
+    control_period_s: float | None = Field(
+        None, gt=0.0, description="controller tick and setpoint period; default ts [s]"
+    )
+    bit_error_rate: float = Field(
+        0.0, ge=0.0, lt=1.0, description="independent bit flips on delivered D2D frames [1]"
+    )
+    ge_p_good_bad: float = Field(
+        0.05, ge=0.0, le=1.0, description="Gilbert-Elliott: P(good → bad) per packet [1]"
+    )
+    ge_p_bad_good: float = Field(
+        0.3, ge=0.0, le=1.0, description="Gilbert-Elliott: P(bad → good) per packet [1]"
+    )
+    ge_bad_pdr: float = Field(
+        0.0, ge=0.0, le=1.0, description="Gilbert-Elliott: delivery probability when bad [1]"
+    )
+    ground_link: Literal["ideal", "lossy"] = Field(
+        "ideal", description="ground station → MAPs link for the cluster centres"
+    )
+    ground_pdr: float = Field(
+        0.9, ge=0.0, le=1.0, description="delivery probability of the lossy ground link [1]"
+    )
+    autopilot_kp: float = Field(4.0, ge=0.0, description="autopilot position gain [1/s²]")
+    autopilot_kv: float = Field(4.0, ge=0.0, description="autopilot velocity gain [1/s]")
+    autopilot_tau_s: float = Field(
+        0.05, ge=0.0, description="autopilot first-order acceleration response time [s]"
+    )
+    max_speed_mps: float = Field(20.0, gt=0.0, description="autopilot horizontal speed limit [m/s]")
+    max_accel_mps2: float = Field(
+        15.0, gt=0.0, description="autopilot horizontal acceleration limit [m/s²]"
+    )
+    gust_std_mps2: float = Field(
+        0.0, ge=0.0, description="autopilot gust noise (white acceleration) std [m/s²]"
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> Params:
@@ -161,6 +196,11 @@ class Params(BaseModel):
         """(‖r‖_σ, ‖d‖_σ, ‖N_max‖_σ): the σ-norms the control law divides by."""
         e = self.eps
         return tuple(float((math.sqrt(1.0 + e * x * x) - 1.0) / e) for x in (self.r, self.d, self.n_max))
+
+    @property
+    def control_s(self) -> float:
+        """Controller tick period (defaults to the integration step)."""
+        return self.control_period_s if self.control_period_s is not None else self.ts
 
     @property
     def n_steps(self) -> int:

@@ -1,0 +1,172 @@
+"""The MAPs' onboard controllers: per-MAP knowledge, evaluated for all MAPs in one call.
+
+MAP i knows only its own state from its vehicle's telemetry, the neighbour states and
+user counts it received over the radio (entries older than `neighbor_timeout_s` are
+ignored), the last cluster centres it received and its own user count. The knowledge
+stays per MAP (L×L tables: row i is what MAP i knows); the control law runs once per
+tick over all rows (no loop over MAPs).
+
+Setpoint mapping from u_i: SET_POSITION_TARGET_LOCAL_NED carries the state the
+double integrator reaches at the end of the control period T — position
+q̂ + T p̂ + ½T²u, velocity p̂ + T u — with `time_boot_ms` = that instant, and u as
+acceleration feed-forward (type_mask 0xC00: yaw and yaw rate ignored; position,
+velocity and acceleration used). (q̂, p̂) is the MAP's own telemetry.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from cosim.flocking import pair_accel_c, sum_by_row
+from cosim.mavcodec import BatchCodec, FrameBatch, ParsedBatch
+from cosim.params import Params
+from vehicles.endpoint import AUTOPILOT_COMPID, sysid_of
+
+COMPANION_COMPID = mav.MAV_COMP_ID_ONBOARD_COMPUTER
+SETPOINT_TYPE_MASK = 0xC00  # bits 1024 | 2048: yaw and yaw rate ignored; the rest used
+DEBUG_ARRAY = BatchCodec(mav.MAVLink_debug_float_array_message)
+SETPOINT = BatchCodec(mav.MAVLink_set_position_target_local_ned_message)
+BEACON_NAME = b"BEACON"
+CENTERS_NAME = b"CENTERS"
+NEVER_US = np.iinfo(np.int64).min // 2
+
+
+def beacon_fields(ids: np.ndarray, q: np.ndarray, p: np.ndarray, n_users: np.ndarray, t_us: int):
+    """DEBUG_FLOAT_ARRAY fields of beacons: array_id = MAP id (uint16), data = x, y, vx, vy, N_u."""
+    data = np.zeros((len(ids), 58), dtype=np.float32)
+    data[:, 0], data[:, 1] = q.real, q.imag
+    data[:, 2], data[:, 3] = p.real, p.imag
+    data[:, 4] = n_users
+    return {"time_usec": t_us, "name": BEACON_NAME, "array_id": ids, "data": data}
+
+
+class ControllerBank:
+    """Knowledge tables and control law of every MAP's onboard controller."""
+
+    def __init__(self, params: Params, n: int) -> None:
+        self.params = params
+        self.n = n
+        self.timeout_us = round(params.neighbor_timeout_s * 1e6)
+        self.period_s = params.control_s
+        self.own_q = np.zeros(n, dtype=np.complex128)
+        self.own_p = np.zeros(n, dtype=np.complex128)
+        self.has_telemetry = np.zeros(n, dtype=bool)
+        self.own_users = np.zeros(n)
+        self.kq = np.zeros((n, n), dtype=np.complex128)  # row i: positions MAP i received
+        self.kp = np.zeros((n, n), dtype=np.complex128)
+        self.knu = np.zeros((n, n))
+        self.heard_us = np.full((n, n), NEVER_US, dtype=np.int64)
+        self.centers = np.zeros((n, params.k), dtype=np.complex128)
+        self.has_centers = np.zeros(n, dtype=bool)
+        self.setpoint_seq = np.zeros(n, dtype=np.int64)
+        self.beacon_seq = np.zeros(n, dtype=np.int64)
+        self.heartbeats = np.zeros(n, dtype=np.int64)
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_telemetry(self, parsed: ParsedBatch, link: np.ndarray) -> None:
+        """LOCAL_POSITION_NED from the vehicles on `link`: the MAPs' own state."""
+        ok = parsed.valid
+        f, ids = parsed.fields, link[ok]
+        self.own_q[ids] = f["x"][ok] + 1j * f["y"][ok].astype(np.float64)
+        self.own_p[ids] = f["vx"][ok] + 1j * f["vy"][ok].astype(np.float64)
+        self.has_telemetry[ids] = True
+
+    def on_heartbeat(self, parsed: ParsedBatch, link: np.ndarray) -> None:
+        """Counts vehicle heartbeats (liveness of the vehicle link)."""
+        np.add.at(self.heartbeats, link[parsed.valid], 1)
+
+    def on_beacons(
+        self,
+        parsed: ParsedBatch,
+        receivers: np.ndarray,
+        delivered: np.ndarray,
+        t_us: int,
+    ) -> None:
+        """Store delivered beacons: row = receiver, column = the MAP id the beacon carries."""
+        f = parsed.fields
+        is_beacon = parsed.valid & (f["name"] == BEACON_NAME) & (f["array_id"] < self.n)
+        k, r = np.nonzero(delivered & is_beacon[:, None])
+        if len(k) == 0:
+            return
+        sender = f["array_id"][k].astype(np.intp)
+        rid = receivers[r]
+        data = f["data"][k].astype(np.float64)
+        self.kq[rid, sender] = data[:, 0] + 1j * data[:, 1]
+        self.kp[rid, sender] = data[:, 2] + 1j * data[:, 3]
+        self.knu[rid, sender] = data[:, 4]
+        self.heard_us[rid, sender] = t_us
+
+    def on_centers(self, parsed: ParsedBatch, receivers: np.ndarray) -> None:
+        """Store the cluster centres of a CENTERS frame at the MAPs that received it."""
+        f = parsed.fields
+        if not (parsed.valid[0] and f["name"][0] == CENTERS_NAME):
+            return
+        k = int(f["array_id"][0])
+        data = f["data"][0, : 2 * k].astype(np.float64)
+        self.centers[receivers, :k] = data[0::2] + 1j * data[1::2]
+        self.has_centers[receivers] = True
+
+    # ------------------------------------------------------------------ outputs
+
+    def beacons(self, ids: np.ndarray, t_us: int) -> FrameBatch:
+        """Beacon frames of MAPs `ids` (their own telemetry state and user count)."""
+        seq = self.beacon_seq[ids] & 0xFF
+        self.beacon_seq[ids] += 1
+        fields = beacon_fields(ids, self.own_q[ids], self.own_p[ids], self.own_users[ids], t_us)
+        return DEBUG_ARRAY.pack(fields, sysid=sysid_of(ids), compid=COMPANION_COMPID, seq=seq)
+
+    def ready(self, ids: np.ndarray) -> np.ndarray:
+        """The MAPs among ids that can act: they have telemetry and centres."""
+        return ids[self.has_telemetry[ids] & self.has_centers[ids]]
+
+    def control(self, ids: np.ndarray, t_us: int) -> np.ndarray:
+        """u (complex) of MAPs ids from their own knowledge — one vectorised call."""
+        prm = self.params
+        fresh = (t_us - self.heard_us[ids]) <= self.timeout_us
+        fresh[np.arange(len(ids)), ids] = False  # own column never counts
+        row, j = np.nonzero(fresh)
+        i = ids[row]
+        dq = self.kq[i, j] - self.own_q[i]
+        dp = self.kp[i, j] - self.own_p[i]
+        neighbor = dq.real * dq.real + dq.imag * dq.imag <= prm.r * prm.r
+        pair = pair_accel_c(dq, dp, self.knu[i, j], neighbor, prm)
+        q, p = self.own_q[ids], self.own_p[ids]
+        diff = q[:, None] - self.centers[ids]
+        goal = self.centers[ids][np.arange(len(ids)), np.argmin(
+            diff.real * diff.real + diff.imag * diff.imag, axis=1
+        )]
+        nav = prm.c1 * (goal - q) - prm.c2 * p
+        return sum_by_row(row, pair, len(ids)) + nav
+
+    def setpoints(self, ids: np.ndarray, u: np.ndarray, t_us: int) -> FrameBatch:
+        """SET_POSITION_TARGET_LOCAL_NED frames carrying u (mapping in the module doc)."""
+        T = self.period_s
+        q, p = self.own_q[ids], self.own_p[ids]
+        pos, vel = q + T * p + 0.5 * T * T * u, p + T * u
+        seq = self.setpoint_seq[ids] & 0xFF
+        self.setpoint_seq[ids] += 1
+        fields = {
+            "time_boot_ms": (t_us + round(T * 1e6)) // 1000,
+            "target_system": sysid_of(ids),
+            "target_component": AUTOPILOT_COMPID,
+            "coordinate_frame": mav.MAV_FRAME_LOCAL_NED,
+            "type_mask": SETPOINT_TYPE_MASK,
+            "x": pos.real,
+            "y": pos.imag,
+            "z": -self.params.h,
+            "vx": vel.real,
+            "vy": vel.imag,
+            "afx": u.real,
+            "afy": u.imag,
+        }
+        return SETPOINT.pack(fields, sysid=sysid_of(ids), compid=COMPANION_COMPID, seq=seq)
+
+
+def centers_fields(centers: np.ndarray, t_us: int) -> dict:
+    """DEBUG_FLOAT_ARRAY fields of a CENTERS frame: array_id = K, data = x0, y0, x1, y1…"""
+    data = np.zeros((1, 58), dtype=np.float32)
+    flat = np.asarray(centers, dtype=np.float64).reshape(-1)
+    data[0, : len(flat)] = flat
+    return {"time_usec": t_us, "name": CENTERS_NAME, "array_id": len(centers), "data": data}

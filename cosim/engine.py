@@ -1,0 +1,304 @@
+"""The co-simulation: one simpy clock couples vehicles, radio, controllers and ground.
+
+The engine only wires processes; physics lives in `vehicles/`, links in `radio/`, the
+math in `cosim/flocking.py`. Simulated time is an integer count of microseconds, so
+periods never drift and runs are bit-for-bit repeatable. Events at the same instant
+run in a fixed phase order, set as the simpy event priority (heap key: time,
+priority, insertion id), never by dict or set order:
+
+    MSD_MOVE → VEHICLE_STEP → FAIL → MATCH → TELEMETRY → RADIO_TX → RADIO_RX
+             → GROUND_TX → GROUND_RX → CONTROL → SAMPLE
+
+i.e. vehicle step → telemetry → radio → controller, as the kernel orders its step.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Generator
+from enum import IntEnum
+
+import numpy as np
+import simpy
+
+from cosim.clustering import lloyd
+from cosim.controller import CENTERS_NAME, DEBUG_ARRAY, ControllerBank, centers_fields
+from cosim.kernel import ProgressHook, RunResult, SampleHook, Snapshot, served_count
+from cosim.mavcodec import FrameBatch, ParsedBatch
+from cosim.matching import CoverageTracker
+from cosim.metrics import sample
+from cosim.params import Params
+from cosim.rng import stream
+from cosim.world import choose_failures, failure_steps, initial_world, world_mobility
+from radio.medium import Medium
+from radio.models import make_loss_model
+from vehicles.dynamics import make_dynamics
+from vehicles.endpoint import HEARTBEAT, LOCAL_POSITION, FleetEndpoint
+
+log = logging.getLogger(__name__)
+
+US = 1_000_000
+GCS_SYSID, GCS_COMPID = 255, 190
+MAX_CENTERS = 29  # a DEBUG_FLOAT_ARRAY holds 58 floats: 29 (x, y) centres
+
+#: A tap sees every frame batch sent on any link: (t_us, link name, batch).
+FrameTap = Callable[[int, str, FrameBatch], None]
+
+
+class Phase(IntEnum):
+    """Order of same-instant events (lower runs first)."""
+
+    MSD_MOVE = 0
+    VEHICLE_STEP = 1
+    FAIL = 2  # after the step to t: a MAP fails where it is at t, as in the kernel
+    MATCH = 3
+    TELEMETRY = 4
+    RADIO_TX = 5
+    RADIO_RX = 6
+    GROUND_TX = 7
+    GROUND_RX = 8
+    CONTROL = 9
+    SAMPLE = 10
+
+
+def us(seconds: float) -> int:
+    """Seconds to whole simulated microseconds."""
+    return round(seconds * US)
+
+
+def wake(env: simpy.Environment, delay_us: int, phase: Phase) -> simpy.Event:
+    """An event that fires after delay_us in the given phase (a prioritised Timeout)."""
+    ev = simpy.Event(env)
+    ev._ok = True
+    ev._value = None
+    env.schedule(ev, int(phase), delay_us)
+    return ev
+
+
+class CoSimulation:
+    """Builds the simpy world of one scenario and seed and runs it."""
+
+    extra_columns = ("pdr", "beacons_delivered_per_s", "setpoints_refused", "frames_corrupted")
+
+    def __init__(self, params: Params, seed: int, taps: list[FrameTap] | None = None) -> None:
+        if params.k > MAX_CENTERS:
+            from scenarios import ScenarioError
+
+            raise ScenarioError(f"key 'k': value {params.k} is not allowed: at most 29 in cosim")
+        self.params, self.seed = params, seed
+        self.env = simpy.Environment()
+        self.world = initial_world(params, seed)
+        self.mobility = world_mobility(params, self.world, seed)
+        self.tracker = CoverageTracker(params)
+        self.n_users = np.zeros(params.L, dtype=np.int64)
+        gusts = [stream(seed, "vehicles", i) for i in range(params.L)]
+        self.dynamics = make_dynamics(params, params.L, gusts)
+        self.endpoint = FleetEndpoint(params.L, params.h)
+        self.controllers = ControllerBank(params, params.L)
+        self.medium = Medium(
+            params, make_loss_model(params), DEBUG_ARRAY, stream(seed, "radio"), self._schedule_rx
+        )
+        self.ground_rng = stream(seed, "ground")
+        self.failure_rng = stream(seed, "failures")
+        self.taps: list[FrameTap] = list(taps or [])
+        self.events: list[dict] = []
+        self.frames: dict[str, int] = {}
+        self._window = {"sent": 0, "delivered": 0, "refused": 0, "corrupted": 0}
+
+    # ------------------------------------------------------------------ plumbing
+
+    def _send(self, link: str, batch: FrameBatch) -> None:
+        """Hand a batch to every tap (tlog) and count it."""
+        self.frames[link] = self.frames.get(link, 0) + len(batch)
+        for tap in self.taps:
+            tap(self.env.now, link, batch)
+
+    def _schedule_rx(self, delay_us: int, callback: Callable[[], None]) -> None:
+        wake(self.env, delay_us, Phase.RADIO_RX).callbacks.append(lambda _ev: callback())
+
+    def _every(
+        self, period_s: float, phase: Phase, action: Callable[[], None], start_s: float = 0.0
+    ) -> Generator[simpy.Event, None, None]:
+        """Process: run `action` every period from start until the end of the run."""
+        period, end = us(period_s), us(self.params.duration_s)
+        t = us(start_s)
+        yield wake(self.env, t, phase)
+        while True:
+            action()
+            t += period
+            if t > end:
+                return
+            yield wake(self.env, period, phase)
+
+    def _once(self, at_s: float, phase: Phase, action: Callable[[], None]):
+        """Process: run `action` once at a given time."""
+        yield wake(self.env, us(at_s), phase)
+        action()
+
+    @property
+    def alive(self) -> np.ndarray:
+        return self.world.alive_idx
+
+    @property
+    def t_s(self) -> float:
+        return self.env.now / US
+
+    # ------------------------------------------------------------------ processes
+
+    def _fail(self, event) -> Callable[[], None]:
+        def act() -> None:
+            w = self.world
+            victims = choose_failures(event, w.q, w.alive, self.params.r, self.failure_rng)
+            w.alive[victims] = False
+            w.p[victims] = 0.0
+            w.fail_time_s[victims] = self.t_s
+            self.tracker.reset()
+            self.events.append({"t_s": self.t_s, "kind": "failure", "maps": victims.tolist()})
+            log.info("t=%.2f s: %d MAPs failed", self.t_s, len(victims))
+
+        return act
+
+    def _move_msds(self) -> None:
+        self.world.y = self.mobility.step(self.world.y)
+
+    def _step_vehicles(self) -> None:
+        w, ts = self.world, self.params.ts
+        self.dynamics.step(w.q, w.p, self.endpoint.setpoints, self.alive, self.t_s - ts, ts)
+
+    def _match(self) -> None:
+        idx = self.alive
+        counts = self.tracker.n_users(self.world.y, self.world.q[idx])
+        self.n_users[:] = 0
+        self.n_users[idx] = counts
+        self.controllers.own_users[:] = self.n_users
+
+    def _telemetry(self) -> None:
+        idx = self.alive
+        batch = self.endpoint.telemetry(self.world.q, self.world.p, idx, self.env.now // 1000)
+        self._send("vehicle", batch)
+        self.controllers.on_telemetry(LOCAL_POSITION.parse(batch), idx)
+
+    def _heartbeat(self) -> None:
+        idx = self.alive
+        batch = self.endpoint.heartbeat(idx)
+        self._send("vehicle", batch)
+        self.controllers.on_heartbeat(HEARTBEAT.parse(batch), idx)
+
+    def _beacons(self) -> None:
+        idx = self.alive
+        senders = idx[self.controllers.has_telemetry[idx]]
+        batch = self.controllers.beacons(senders, self.env.now)
+        self._send("radio", batch)
+        self.medium.broadcast(self.t_s, batch, senders, idx, self.world.q, self._on_beacons)
+
+    def _on_beacons(self, parsed: ParsedBatch, senders, receivers, delivered) -> None:
+        alive = self.world.alive[receivers]
+        self.controllers.on_beacons(parsed, receivers, delivered & alive[None, :], self.env.now)
+
+    def _ground(self) -> None:
+        w, prm = self.world, self.params
+        w.centers = lloyd(w.y, w.centers, prm.kmeans_iters)
+        batch = DEBUG_ARRAY.pack(
+            centers_fields(w.centers, self.env.now), sysid=GCS_SYSID, compid=GCS_COMPID
+        )
+        self._send("ground", batch)
+        idx = self.alive
+        if prm.ground_link == "lossy":
+            idx = idx[self.ground_rng.random(len(idx)) < prm.ground_pdr]
+
+        def deliver(_ev: simpy.Event) -> None:
+            parsed = DEBUG_ARRAY.parse(batch)
+            if parsed.fields["name"][0] == CENTERS_NAME:
+                self.controllers.on_centers(parsed, idx[self.world.alive[idx]])
+
+        wake(self.env, 0, Phase.GROUND_RX).callbacks.append(deliver)
+
+    def _control(self) -> None:
+        ids = self.controllers.ready(self.alive)
+        if len(ids) == 0:
+            return
+        u = self.controllers.control(ids, self.env.now)
+        batch = self.controllers.setpoints(ids, u, self.env.now)
+        self._send("vehicle", batch)
+        self.endpoint.receive_setpoints(batch, ids, self.t_s)
+
+    def _sample(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
+        def act() -> None:
+            prm, w = self.params, self.world
+            idx = self.alive
+            q, n_users = w.q[idx], self.n_users[idx]
+
+            def candidates():
+                return self.tracker.candidates(w.y, q)
+
+            served = served_count(n_users, candidates, prm)
+            s = sample(round(self.t_s, 9), q, served, n_users, prm)
+            out.append(s)
+            if hook is not None:
+                hook(Snapshot(s.t_s, w, idx, n_users, s, candidates, self._window_stats()))
+            if progress is not None:
+                progress(self.t_s / prm.duration_s)
+
+        return act
+
+    def _window_stats(self) -> dict[str, float]:
+        """Radio and MAVLink columns over the window since the previous sample."""
+        totals = self.medium.counters.totals()
+        refused = self.endpoint.counters["setpoints_refused"]
+        now = {"sent": totals["sent"], "delivered": totals["delivered"], "refused": refused,
+               "corrupted": totals["corrupted"]}
+        d = {k: now[k] - self._window[k] for k in now}
+        self._window = now
+        window_s = self.params.sample_period_s
+        return {
+            "pdr": d["delivered"] / d["sent"] if d["sent"] else float("nan"),
+            "beacons_delivered_per_s": d["delivered"] / window_s,
+            "setpoints_refused": d["refused"],
+            "frames_corrupted": d["corrupted"],
+        }
+
+    # ------------------------------------------------------------------ run
+
+    def _start(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
+        prm, env = self.params, self.env
+        for step, event in failure_steps(prm):
+            env.process(self._once(step * prm.ts, Phase.FAIL, self._fail(event)))
+        for e in prm.jamming:
+            self.events.append({"t_s": e.t_start_s, "kind": "jamming_start", "center_m": e.center_m,
+                                "radius_m": e.radius_m})
+            self.events.append({"t_s": e.t_end_s, "kind": "jamming_end", "center_m": e.center_m})
+        env.process(self._every(prm.ts, Phase.MSD_MOVE, self._move_msds, prm.ts))
+        env.process(self._every(prm.ts, Phase.VEHICLE_STEP, self._step_vehicles, prm.ts))
+        env.process(self._every(prm.ts, Phase.MATCH, self._match))
+        env.process(self._every(1.0 / prm.telemetry_hz, Phase.TELEMETRY, self._telemetry))
+        env.process(self._every(1.0, Phase.TELEMETRY, self._heartbeat))
+        env.process(self._every(prm.beacon_period_s, Phase.RADIO_TX, self._beacons))
+        env.process(self._every(prm.centroid_period_s, Phase.GROUND_TX, self._ground))
+        env.process(self._every(prm.control_s, Phase.CONTROL, self._control))
+        return env.process(self._every(prm.sample_period_s, Phase.SAMPLE,
+                                       self._sample(hook, progress, out)))
+
+    def run(self, on_sample: SampleHook | None = None, progress: ProgressHook | None = None
+            ) -> RunResult:
+        """Run the whole scenario as fast as the CPU allows."""
+        samples: list = []
+        sampler = self._start(on_sample, progress, samples)
+        t0 = time.perf_counter()
+        self.env.run(until=sampler)
+        if samples and samples[-1].t_s < self.params.duration_s - 1e-9:
+            self._sample(on_sample, progress, samples)()  # final state when periods misalign
+        wall = time.perf_counter() - t0
+        return RunResult(samples, self.world, wall, self.params.n_steps, self._stats(), self.events)
+
+    def _stats(self) -> dict:
+        c = self.endpoint.counters
+        radio = self.medium.counters.totals()
+        return {
+            "mavlink_frames": dict(sorted(self.frames.items())),
+            "vehicle": dict(sorted(c.items())),
+            "radio": radio,
+            "radio_pdr": radio["delivered"] / radio["sent"] if radio["sent"] else None,
+            "heartbeats_received": int(self.controllers.heartbeats.sum()),
+            "matching_rebuilds": self.tracker.rebuilds,
+        }

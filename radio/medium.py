@@ -1,0 +1,126 @@
+"""The D2D medium between MAPs: it alone decides who receives a broadcast, and when.
+
+Senders hand it a batch of frames (one per sending MAP). For every alive receiver it
+asks the loss model, adds a delay of latency + frame bits / bitrate, optionally
+flips bits (a corrupted copy is parsed for real and fails its CRC), counts every
+link, and hands each batch's bytes — parsed once, not once per receiver — to the
+delivery callback when the delay has passed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from cosim.mavcodec import BatchCodec, FrameBatch, ParsedBatch
+from cosim.params import Params
+from radio.models import LossModel
+
+#: (parsed frames, sender per frame, receiver ids, delivered[frame, receiver]).
+DeliveryHandler = Callable[[ParsedBatch, np.ndarray, np.ndarray, np.ndarray], None]
+#: schedule(delay_us, callback): run callback after delay in the radio-receive phase.
+Scheduler = Callable[[int, Callable[[], None]], None]
+
+
+@dataclass
+class LinkCounters:
+    """Per directed link (sender, receiver) counts, L×L."""
+
+    sent: np.ndarray
+    delivered: np.ndarray
+    dropped: np.ndarray
+    corrupted: np.ndarray
+
+    @staticmethod
+    def zeros(n: int) -> LinkCounters:
+        return LinkCounters(*(np.zeros((n, n), dtype=np.int64) for _ in range(4)))
+
+    def totals(self) -> dict[str, int]:
+        return {k: int(getattr(self, k).sum()) for k in ("sent", "delivered", "dropped", "corrupted")}
+
+
+class Medium:
+    """Broadcast channel with per-receiver Bernoulli delivery, delay and bit errors."""
+
+    def __init__(
+        self,
+        params: Params,
+        model: LossModel,
+        codec: BatchCodec,
+        rng: np.random.Generator,
+        schedule: Scheduler,
+    ) -> None:
+        self.model = model
+        self.codec = codec
+        self.rng = rng
+        self.schedule = schedule
+        self.latency_s = params.latency_s
+        self.bitrate_bps = params.bitrate_bps
+        self.ber = params.bit_error_rate
+        self.counters = LinkCounters.zeros(params.L)
+
+    def delay_us(self, frame_len: np.ndarray) -> np.ndarray:
+        """Latency plus airtime of each frame, in whole microseconds."""
+        bits = 8.0 * np.asarray(frame_len, dtype=float)
+        airtime = np.zeros_like(bits) if math.isinf(self.bitrate_bps) else bits / self.bitrate_bps
+        return np.rint((self.latency_s + airtime) * 1e6).astype(np.int64)
+
+    def broadcast(
+        self,
+        t_s: float,
+        batch: FrameBatch,
+        senders: np.ndarray,
+        receivers: np.ndarray,
+        pos: np.ndarray,
+        on_deliver: DeliveryHandler,
+    ) -> None:
+        """Frame k of `batch` is sent by MAP senders[k] to every MAP in `receivers`."""
+        if len(batch) == 0 or len(receivers) == 0:
+            return
+        diff = pos[senders][:, None, :] - pos[receivers][None, :, :]
+        dist = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
+        reach, delivered = self.model.deliver(dist, senders, receivers, pos, t_s, self.rng)
+        delivered &= reach
+        corrupted = self._corrupt(batch, delivered)
+        delivered &= ~corrupted
+        self._count(senders, receivers, reach, delivered, corrupted)
+        delays = self.delay_us(batch.lengths())
+        for delay in np.unique(delays):
+            rows = np.flatnonzero(delays == delay)
+            self._schedule_rows(int(delay), batch, rows, senders, receivers, delivered, on_deliver)
+
+    def _schedule_rows(self, delay, batch, rows, senders, receivers, delivered, on_deliver):
+        sub = batch if len(rows) == len(batch) else batch.select(rows)
+        got = delivered[rows]
+
+        def deliver() -> None:
+            parsed = self.codec.parse(sub)
+            ok = got & parsed.valid[:, None]
+            on_deliver(parsed, senders[rows], receivers, ok)
+
+        self.schedule(delay, deliver)
+
+    def _corrupt(self, batch: FrameBatch, delivered: np.ndarray) -> np.ndarray:
+        """Copies hit by at least one bit error: flipped, parsed, counted if the CRC fails."""
+        corrupted = np.zeros_like(delivered)
+        if self.ber <= 0:
+            return corrupted
+        bits = 8 * batch.lengths()
+        p_hit = -np.expm1(bits * math.log1p(-self.ber))
+        hit = (self.rng.random(delivered.shape) < p_hit[:, None]) & delivered
+        for k, r in zip(*np.nonzero(hit), strict=True):
+            frame = bytearray(batch.frame(int(k)))
+            bit = int(self.rng.integers(bits[k]))
+            frame[bit // 8] ^= 1 << (bit % 8)
+            corrupted[k, r] = not self.codec.parse(FrameBatch.from_frames([bytes(frame)])).valid[0]
+        return corrupted
+
+    def _count(self, senders, receivers, reach, delivered, corrupted) -> None:
+        c, ix = self.counters, np.ix_(senders, receivers)
+        c.sent[ix] += reach
+        c.delivered[ix] += delivered
+        c.corrupted[ix] += corrupted
+        c.dropped[ix] += reach & ~delivered & ~corrupted

@@ -1,0 +1,237 @@
+"""Metrics (SPEC §2, §10): Fiedler value vs networkx, information penetration by hand."""
+
+from __future__ import annotations
+
+import math
+
+import networkx as nx
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import given
+from hypothesis import strategies as st
+
+from cosim.flocking import link_strength
+from cosim.metrics import (
+    fiedler_value,
+    graph_metrics,
+    information_penetration,
+    n_components,
+    sample,
+)
+from cosim.params import Params
+
+
+def _adj(G: nx.Graph, n: int) -> np.ndarray:
+    return nx.to_numpy_array(G, nodelist=range(n), weight="weight")
+
+
+def _nx_lambda2(A: np.ndarray) -> float:
+    G = nx.from_numpy_array(A)
+    return nx.algebraic_connectivity(G, weight="weight", method="tracemin_lu", tol=1e-12)
+
+
+def _random_connected(rng: np.random.Generator, n: int, p_extra: float) -> nx.Graph:
+    """A random spanning tree plus random extra edges, weights in (0.05, 1]."""
+    G = nx.Graph()
+    G.add_nodes_from(range(n))
+    order = rng.permutation(n)
+    for k in range(1, n):
+        G.add_edge(int(order[k]), int(order[rng.integers(k)]), weight=rng.uniform(0.05, 1.0))
+    for i in range(n):
+        for j in range(i + 1, n):
+            if not G.has_edge(i, j) and rng.random() < p_extra:
+                G.add_edge(i, j, weight=rng.uniform(0.05, 1.0))
+    return G
+
+
+# --- information penetration ------------------------------------------------------------
+
+
+def test_information_penetration_path_of_three():
+    A = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=float)
+    # degrees 1, 2, 1 and τ = 1: mean(1/2, 2/3, 1/2) = 5/9
+    assert information_penetration(A, 1.0) == pytest.approx(5 / 9, rel=1e-14)
+    # τ = 2: mean(2/3, 4/5, 2/3)
+    assert information_penetration(A, 2.0) == pytest.approx((2 / 3 + 4 / 5 + 2 / 3) / 3)
+
+
+def test_information_penetration_counts_links_not_weights():
+    A = np.array([[0, 0.3, 0], [0.3, 0, 1e-9], [0, 1e-9, 0]])
+    assert information_penetration(A, 1.0) == pytest.approx(5 / 9, rel=1e-14)
+    assert information_penetration(sp.csr_matrix(A), 1.0) == pytest.approx(5 / 9, rel=1e-14)
+
+
+def test_information_penetration_small_graphs():
+    assert information_penetration(np.zeros((4, 4)), 1.0) == 0.0  # isolated MAPs
+    assert information_penetration(np.zeros((0, 0)), 1.0) == 0.0
+    K4 = np.ones((4, 4)) - np.eye(4)
+    assert information_penetration(K4, 0.5) == pytest.approx(1 - 1 / 2.5)  # d = 3
+    star = np.zeros((5, 5))
+    star[0, 1:] = star[1:, 0] = 0.7
+    # centre: d = 4 → 4/5; leaves: d = 1 → 1/2
+    assert information_penetration(star, 1.0) == pytest.approx((4 / 5 + 4 * 0.5) / 5)
+
+
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 30), tau=st.floats(0.1, 10.0))
+def test_information_penetration_vs_networkx_degrees(seed, n, tau):
+    rng = np.random.default_rng(seed)
+    G = nx.gnp_random_graph(n, 0.2, seed=int(rng.integers(2**31)))
+    for u, v in G.edges:
+        G[u][v]["weight"] = rng.uniform(0.01, 1.0)
+    A = _adj(G, n)
+    expect = float(np.mean([1 - 1 / (1 + tau * d) for _, d in G.degree()]))
+    assert information_penetration(A, tau) == pytest.approx(expect, rel=1e-12)
+
+
+# --- Fiedler value -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n", [2, 3, 5, 10, 30])
+def test_fiedler_closed_forms(n):
+    path = _adj(nx.path_graph(n), n)
+    assert fiedler_value(path) == pytest.approx(2 * (1 - math.cos(math.pi / n)), rel=1e-9)
+    complete = np.ones((n, n)) - np.eye(n)
+    assert fiedler_value(complete) == pytest.approx(n, rel=1e-12)
+    if n >= 3:  # a star on n ≥ 3 nodes has λ2 = 1 (on 2 nodes it is an edge: λ2 = 2)
+        star = _adj(nx.star_graph(n - 1), n)
+        assert fiedler_value(star) == pytest.approx(1.0, rel=1e-9)
+        cycle = _adj(nx.cycle_graph(n), n)
+        assert fiedler_value(cycle) == pytest.approx(2 * (1 - math.cos(2 * math.pi / n)), rel=1e-9)
+    assert fiedler_value(0.25 * path) == pytest.approx(
+        0.5 * (1 - math.cos(math.pi / n)), rel=1e-9
+    )  # weights scale λ2
+
+
+def test_fiedler_two_nodes_weighted():
+    A = np.array([[0.0, 0.3], [0.3, 0.0]])
+    assert fiedler_value(A) == pytest.approx(0.6, rel=1e-14)  # eigenvalues 0, 2w
+
+
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 30), p=st.floats(0.0, 0.5))
+def test_fiedler_vs_networkx_random_connected(seed, n, p):
+    rng = np.random.default_rng(seed)
+    A = _adj(_random_connected(rng, n, p), n)
+    lam2 = fiedler_value(A)
+    assert lam2 > 0
+    assert lam2 == pytest.approx(_nx_lambda2(A), rel=1e-6, abs=1e-9)
+    assert fiedler_value(sp.csr_matrix(A)) == pytest.approx(lam2, rel=1e-9)
+
+
+@given(seed=st.integers(0, 2**32 - 1), n1=st.integers(1, 10), n2=st.integers(1, 10))
+def test_fiedler_exactly_zero_when_disconnected(seed, n1, n2):
+    rng = np.random.default_rng(seed)
+    G = nx.disjoint_union(_random_connected(rng, n1, 0.5), _random_connected(rng, n2, 0.5))
+    A = _adj(G, n1 + n2)
+    assert fiedler_value(A) == 0.0
+    assert fiedler_value(sp.csr_matrix(A)) == 0.0
+    assert n_components(A) == 2
+
+
+def test_fiedler_trivial_sizes():
+    assert fiedler_value(np.zeros((0, 0))) == 0.0
+    assert fiedler_value(np.zeros((1, 1))) == 0.0
+    assert fiedler_value(np.zeros((3, 3))) == 0.0
+
+
+def test_fiedler_large_sparse_path():
+    # above the dense limit: a sparse solve; compare with the closed form and dense numpy
+    n = 450
+    rng = np.random.default_rng(1)
+    A = _adj(_random_connected(rng, n, 4.0 / n), n)
+    lap = np.diag(A.sum(axis=1)) - A
+    expect = np.linalg.eigvalsh(lap)[1]
+    assert fiedler_value(sp.csr_matrix(A)) == pytest.approx(expect, rel=1e-6)
+    assert fiedler_value(A) == pytest.approx(expect, rel=1e-6)
+    P = sp.csr_matrix(_adj(nx.path_graph(n), n))
+    assert fiedler_value(P) == pytest.approx(2 * (1 - math.cos(math.pi / n)), rel=1e-5)
+
+
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 40))
+def test_fiedler_of_map_graph_vs_networkx(seed, n):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-35, 35, size=(n, 2))
+    A = link_strength(q, Params())
+    G = nx.from_numpy_array(A)
+    comps, lam2, lam2_u = graph_metrics(A)
+    assert comps == nx.number_connected_components(G) == n_components(A)
+    if comps > 1:
+        assert lam2 == 0.0 and lam2_u == 0.0 and fiedler_value(A) == 0.0
+    else:
+        assert lam2 == pytest.approx(_nx_lambda2(A), rel=1e-6, abs=1e-9)
+        assert fiedler_value(A) == pytest.approx(lam2, rel=1e-9, abs=1e-12)
+        B = (A > 0).astype(float)
+        assert lam2_u == pytest.approx(_nx_lambda2(B), rel=1e-6, abs=1e-9)
+        assert lam2_u >= lam2 - 1e-12  # 0 ≤ a_ij ≤ 1: weighted λ2 ≤ unweighted λ2
+
+
+def test_graph_metrics_sparse_path():
+    n = 420
+    rng = np.random.default_rng(2)
+    G = nx.disjoint_union(_random_connected(rng, 400, 0.01), _random_connected(rng, 20, 0.2))
+    comps, lam2, lam2_u = graph_metrics(sp.csr_matrix(_adj(G, n)))
+    assert (comps, lam2, lam2_u) == (2, 0.0, 0.0)
+    G = _random_connected(rng, n, 0.01)
+    A = _adj(G, n)
+    comps, lam2, lam2_u = graph_metrics(sp.csr_matrix(A))
+    assert comps == 1
+    assert lam2 == pytest.approx(np.linalg.eigvalsh(np.diag(A.sum(1)) - A)[1], rel=1e-6)
+    B = (A > 0).astype(float)
+    assert lam2_u == pytest.approx(np.linalg.eigvalsh(np.diag(B.sum(1)) - B)[1], rel=1e-6)
+
+
+# --- one sample ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sample_against_bruteforce(ref, seed):
+    prm = Params(M=500)
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-45, 45, size=(30, 2))
+    n_users = rng.integers(0, 150, size=30)
+    s = sample(1.5, q, 321, n_users, prm)
+    deg = ref.degrees_from_positions(q, prm.r)
+    assert s.t_s == 1.5
+    assert s.coverage == pytest.approx(321 / 500)
+    assert s.served_msds == 321
+    assert s.alive_maps == 30
+    assert s.info_penetration == pytest.approx(float(np.mean(1 - 1 / (1 + deg))), rel=1e-12)
+    assert s.overloaded_maps == int(np.sum(n_users > 80))
+    dist = np.sqrt(((q[:, None] - q[None]) ** 2).sum(-1))
+    W = np.zeros((30, 30))
+    for i in range(30):
+        for j in range(30):
+            if i != j:
+                W[i, j] = ref.link(dist[i, j], prm)
+    G = nx.from_numpy_array(W)
+    assert s.components == nx.number_connected_components(G)
+    if s.components == 1:
+        assert s.fiedler == pytest.approx(_nx_lambda2(W), rel=1e-6)
+    else:
+        assert s.fiedler == 0.0 and s.fiedler_unweighted == 0.0
+
+
+def test_sample_connected_chain_by_hand():
+    # a chain of MAPs 10 m apart: a path graph, each link a_ij = α(σ(10)/σ(24))
+    prm = Params(M=10)
+    q = np.array([[10.0 * k, 0.0] for k in range(4)])
+    s = sample(0.0, q, 10, np.zeros(4, dtype=int), prm)
+    z = (math.sqrt(11.0) - 1) / (math.sqrt(58.6) - 1)
+    a = 0.5 * (1 + math.cos(math.pi * (z - 0.2) / 0.8))
+    # links at 20 m too: (σ(20)/σ(24) ≈ 0.81 < 1); 30 m is beyond r
+    z20 = (math.sqrt(41.0) - 1) / (math.sqrt(58.6) - 1)
+    a20 = 0.5 * (1 + math.cos(math.pi * (z20 - 0.2) / 0.8))
+    W = np.zeros((4, 4))
+    for i in range(3):
+        W[i, i + 1] = W[i + 1, i] = a
+    for i in range(2):
+        W[i, i + 2] = W[i + 2, i] = a20
+    assert s.coverage == 1.0 and s.components == 1
+    assert s.info_penetration == pytest.approx((2 * (1 - 1 / 3) + 2 * (1 - 1 / 4)) / 4)
+    assert s.fiedler == pytest.approx(_nx_lambda2(W), rel=1e-8)
+
+
+def test_sample_no_maps():
+    s = sample(0.0, np.empty((0, 2)), 0, np.zeros(0, dtype=int), Params())
+    assert s.alive_maps == 0 and s.coverage == 0.0 and s.fiedler == 0.0
+    assert s.info_penetration == 0.0

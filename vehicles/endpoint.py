@@ -1,0 +1,137 @@
+"""The MAVLink side of the simulated vehicles, for the whole fleet at once.
+
+Each vehicle i is system `sysids[i]`, component 1 (the autopilot) on its own
+point-to-point link. It accepts SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED
+honouring type_mask (a set bit means ignore: 1/2/4 position, 8/16/32 velocity,
+64/128/256 acceleration), refuses force setpoints (512) and other frames with a
+counted, logged refusal, and emits HEARTBEAT and LOCAL_POSITION_NED. Frames arrive
+and leave as `FrameBatch`es through an injected transport; the codec is the batched
+one, byte-identical to pymavlink. No controller logic lives here.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from cosim.mavcodec import BatchCodec, FrameBatch
+from vehicles.dynamics import Setpoints
+
+log = logging.getLogger(__name__)
+
+AUTOPILOT_COMPID = 1
+FORCE_BIT = 512
+MAX_LOGGED_REFUSALS = 5
+
+SETPOINT = BatchCodec(mav.MAVLink_set_position_target_local_ned_message)
+LOCAL_POSITION = BatchCodec(mav.MAVLink_local_position_ned_message)
+HEARTBEAT = BatchCodec(mav.MAVLink_heartbeat_message)
+
+#: HEARTBEAT of a flying, guided quadrotor with a generic autopilot.
+HEARTBEAT_FIELDS = {
+    "type": mav.MAV_TYPE_QUADROTOR,
+    "autopilot": mav.MAV_AUTOPILOT_GENERIC,
+    "base_mode": mav.MAV_MODE_FLAG_GUIDED_ENABLED | mav.MAV_MODE_FLAG_SAFETY_ARMED,
+    "custom_mode": 0,
+    "system_status": mav.MAV_STATE_ACTIVE,
+    "mavlink_version": 3,
+}
+
+
+def sysid_of(index: np.ndarray | int) -> np.ndarray | int:
+    """MAVLink system id of vehicle `index`: 1–254 (ids repeat beyond 254 vehicles;
+    each vehicle link is point-to-point, so only tlog readers must care)."""
+    return np.asarray(index) % 254 + 1
+
+
+class FleetEndpoint:
+    """Parses setpoint frames into `Setpoints`, packs telemetry; counts everything."""
+
+    def __init__(self, n: int, altitude_m: float) -> None:
+        self.n = n
+        self.altitude_m = altitude_m
+        self.sysids = sysid_of(np.arange(n)).astype(np.uint8)
+        self.setpoints = Setpoints(n)
+        self.tx_seq = np.zeros(n, dtype=np.int64)
+        self.counters: Counter[str] = Counter()
+
+    def receive_setpoints(self, batch: FrameBatch, link: np.ndarray, t_s: float) -> np.ndarray:
+        """Apply the valid setpoints that arrived on the links `link`; returns accepted mask."""
+        parsed = SETPOINT.parse(batch)
+        f = parsed.fields
+        self.counters["setpoint_frames"] += len(batch)
+        reasons = {
+            "bad frame or checksum": ~parsed.valid,
+            "wrong target system": (f["target_system"] != self.sysids[link])
+            & (f["target_system"] != 0),
+            "wrong target component": (f["target_component"] != AUTOPILOT_COMPID)
+            & (f["target_component"] != 0),
+            "frame other than MAV_FRAME_LOCAL_NED": f["coordinate_frame"]
+            != mav.MAV_FRAME_LOCAL_NED,
+            "force setpoint (type_mask 512)": (f["type_mask"] & FORCE_BIT) != 0,
+        }
+        refused = np.zeros(len(batch), dtype=bool)
+        for reason, bad in reasons.items():
+            new = bad & ~refused
+            if new.any():
+                self._refuse(reason, link[new], t_s)
+            refused |= bad
+        ok = ~refused
+        self._apply(f, link[ok], ok)
+        self.counters["setpoints_accepted"] += int(ok.sum())
+        return ok
+
+    def _refuse(self, reason: str, vehicles: np.ndarray, t_s: float) -> None:
+        """Count a refusal and log the first few of them."""
+        total = self.counters["setpoints_refused"]
+        self.counters["setpoints_refused"] += len(vehicles)
+        self.counters[f"refused: {reason}"] += len(vehicles)
+        if total < MAX_LOGGED_REFUSALS:
+            ids = ", ".join(str(int(v)) for v in vehicles[:5])
+            log.warning("t=%.3f s: vehicle(s) %s refused a setpoint: %s", t_s, ids, reason)
+        self.last_refusals = (t_s, reason, vehicles.tolist())
+
+    def _apply(self, f: dict[str, np.ndarray], vehicles: np.ndarray, ok: np.ndarray) -> None:
+        """Store accepted setpoints (frame x north, y east → model x, y)."""
+        mask = f["type_mask"][ok].astype(np.int64)
+        sp = self.setpoints
+        sp.pos[vehicles] = np.stack([f["x"][ok], f["y"][ok]], axis=1)
+        sp.vel[vehicles] = np.stack([f["vx"][ok], f["vy"][ok]], axis=1)
+        sp.acc[vehicles] = np.stack([f["afx"][ok], f["afy"][ok]], axis=1)
+        sp.use_pos[vehicles] = np.stack([(mask & 1) == 0, (mask & 2) == 0], axis=1)
+        sp.use_vel[vehicles] = np.stack([(mask & 8) == 0, (mask & 16) == 0], axis=1)
+        sp.use_acc[vehicles] = np.stack([(mask & 64) == 0, (mask & 128) == 0], axis=1)
+        sp.t_target_s[vehicles] = f["time_boot_ms"][ok] * 1e-3
+
+    def _next_seq(self, idx: np.ndarray) -> np.ndarray:
+        seq = self.tx_seq[idx] & 0xFF
+        self.tx_seq[idx] += 1
+        return seq
+
+    def telemetry(self, q: np.ndarray, p: np.ndarray, idx: np.ndarray, t_ms: int) -> FrameBatch:
+        """LOCAL_POSITION_NED of vehicles idx (z = −h, vz = 0)."""
+        self.counters["telemetry_frames"] += len(idx)
+        fields = {
+            "time_boot_ms": t_ms,
+            "x": q[idx, 0],
+            "y": q[idx, 1],
+            "z": -self.altitude_m,
+            "vx": p[idx, 0],
+            "vy": p[idx, 1],
+        }
+        return LOCAL_POSITION.pack(
+            fields, sysid=self.sysids[idx], compid=AUTOPILOT_COMPID, seq=self._next_seq(idx)
+        )
+
+    def heartbeat(self, idx: np.ndarray) -> FrameBatch:
+        """HEARTBEAT of vehicles idx."""
+        self.counters["heartbeat_frames"] += len(idx)
+        return HEARTBEAT.pack(
+            HEARTBEAT_FIELDS,
+            sysid=self.sysids[idx],
+            compid=AUTOPILOT_COMPID,
+            seq=self._next_seq(idx),
+        )
