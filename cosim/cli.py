@@ -45,7 +45,16 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override a scenario key (value in TOML syntax); repeatable",
     )
-    run.add_argument("--mode", choices=sorted(MODES), default="kernel", help="how to run it")
+    run.add_argument(
+        "--mode",
+        choices=sorted(MODES),
+        default="cosim",
+        help="cosim: MAVLink vehicles, radio and controllers on one simpy clock (default); "
+        "kernel: the paper's bare synchronous loop",
+    )
+    run.add_argument(
+        "--tlog", type=Path, default=None, help="record every MAVLink frame to this tlog (cosim)"
+    )
     run.add_argument("--quiet", action="store_true", help="no progress, no summary")
     sub.add_parser("scenarios", help="list the built-in scenarios")
     sub.add_parser("keys", help="list every scenario key with its default and unit")
@@ -92,7 +101,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path("out") / scenario.name
     progress = Progress(f"{scenario.name} seed {seed}", not args.quiet)
     try:
-        summary = run_scenario(scenario, seed, out, args.mode, progress=progress)
+        summary = run_scenario(
+            scenario, seed, out, args.mode, progress=progress, tlog=args.tlog
+        )
     finally:
         progress.done()
     if not args.quiet:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 
-
 def kmeans_pp(y: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
     """k-means++ seeding: each new centre drawn with probability ∝ squared distance."""
     centers = np.empty((k, 2))

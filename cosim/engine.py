@@ -25,8 +25,8 @@ import simpy
 from cosim.clustering import lloyd
 from cosim.controller import CENTERS_NAME, DEBUG_ARRAY, ControllerBank, centers_fields
 from cosim.kernel import ProgressHook, RunResult, SampleHook, Snapshot, served_count
-from cosim.mavcodec import FrameBatch, ParsedBatch
 from cosim.matching import CoverageTracker
+from cosim.mavcodec import FrameBatch, ParsedBatch
 from cosim.metrics import sample
 from cosim.params import Params
 from cosim.rng import stream
@@ -222,6 +222,9 @@ class CoSimulation:
         batch = self.controllers.setpoints(ids, u, self.env.now)
         self._send("vehicle", batch)
         self.endpoint.receive_setpoints(batch, ids, self.t_s)
+        if self.endpoint.refusals:
+            self.events.extend(self.endpoint.refusals)
+            self.endpoint.refusals.clear()
 
     def _sample(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
         def act() -> None:
@@ -236,11 +239,20 @@ class CoSimulation:
             s = sample(round(self.t_s, 9), q, served, n_users, prm)
             out.append(s)
             if hook is not None:
-                hook(Snapshot(s.t_s, w, idx, n_users, s, candidates, self._window_stats()))
+                hook(
+                    Snapshot(
+                        s.t_s, w, idx, n_users, s, candidates, self._window_stats(),
+                        tuple(self.events), self._link_counts,
+                    )
+                )
             if progress is not None:
                 progress(self.t_s / prm.duration_s)
 
         return act
+
+    def _link_counts(self) -> tuple[np.ndarray, np.ndarray]:
+        c = self.medium.counters
+        return c.sent, c.delivered
 
     def _window_stats(self) -> dict[str, float]:
         """Radio and MAVLink columns over the window since the previous sample."""

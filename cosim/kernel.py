@@ -33,6 +33,9 @@ class Snapshot:
     sample: Sample
     candidates: Callable[[], Candidates]
     extra: dict[str, float] | None = None  # mode-specific columns (e.g. radio counters)
+    events: tuple[dict, ...] = ()  # run events so far (failures, jamming, refusals), in order
+    #: co-simulation only: cumulative per-link (sent, delivered) counts, L×L over all MAPs
+    link_counts: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None
 
     def assignment(self, params: Params) -> np.ndarray:
         """MAP index (into all MAPs) serving each MSD, or −1."""
@@ -148,7 +151,7 @@ class Kernel:
         i, j, _ = self.pair_tracker.pairs(q)
         s = sample(t_s, q, served, n_users, prm, pairs=(i, j))
         if hook is not None:
-            hook(Snapshot(t_s, w, idx, n_users, s, candidates))
+            hook(Snapshot(t_s, w, idx, n_users, s, candidates, events=tuple(self.events)))
         return s
 
 

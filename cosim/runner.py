@@ -17,7 +17,8 @@ from typing import Any, Protocol
 from cosim.kernel import Kernel, ProgressHook, RunResult, SampleHook, Snapshot
 from cosim.output import MetricsCsv, recovery, write_summary
 from cosim.params import Params
-from scenarios import Scenario
+from cosim.tlog import TlogWriter
+from scenarios import Scenario, ScenarioError
 
 log = logging.getLogger(__name__)
 
@@ -28,17 +29,20 @@ class Mode(Protocol):
     def run(self, on_sample: SampleHook | None, progress: ProgressHook | None) -> RunResult: ...
 
 
-ModeFactory = Callable[[Params, int], Mode]
+#: (params, seed, frame taps) → a runnable mode; taps see every MAVLink frame batch.
+ModeFactory = Callable[[Params, int, list], Mode]
 
 
-def _kernel(params: Params, seed: int) -> Mode:
+def _kernel(params: Params, seed: int, taps: list) -> Mode:
+    if taps:
+        raise ScenarioError("--tlog needs --mode cosim: the kernel sends no MAVLink frames")
     return Kernel(params, seed)
 
 
-def _cosim(params: Params, seed: int) -> Mode:
+def _cosim(params: Params, seed: int, taps: list) -> Mode:
     from cosim.engine import CoSimulation  # imported late: simpy and MAVLink only here
 
-    return CoSimulation(params, seed)
+    return CoSimulation(params, seed, taps)
 
 
 MODES: dict[str, ModeFactory] = {"kernel": _kernel, "cosim": _cosim}
@@ -69,13 +73,18 @@ def run_scenario(
     scenario: Scenario,
     seed: int,
     out_dir: Path | None,
-    mode: str = "kernel",
+    mode: str = "cosim",
     observers: list[Observer] | None = None,
     progress: ProgressHook | None = None,
+    tlog: Path | None = None,
 ) -> dict[str, Any]:
     """Run and write outputs; returns the summary that summary.json holds."""
     params = scenario.params
-    sim = MODES[mode](params, seed)
+    writer = TlogWriter(tlog) if tlog is not None and mode == "cosim" else None
+    taps = [lambda t_us, _link, batch: writer.write(t_us, batch)] if writer else []
+    if tlog is not None and writer is None:
+        taps = [None]  # let the mode refuse it with its own message
+    sim = MODES[mode](params, seed, taps)
     obs: list[Observer] = list(observers or [])
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -92,7 +101,11 @@ def run_scenario(
     finally:
         for o in obs:
             o.close()
+        if writer is not None:
+            writer.close()
     summary = make_summary(scenario, seed, mode, result, time.perf_counter() - t0)
+    if writer is not None:
+        summary["tlog"] = {"path": str(tlog), "frames": writer.frames}
     if out_dir is not None:
         write_summary(out_dir / "summary.json", summary)
     return summary
@@ -119,6 +132,7 @@ def make_summary(
         "stats": result.stats,
         "events": result.events,
     }
+
     if params.failures and result.samples:
         t_fail = min(e.t_s for e in params.failures)
         summary["recovery"] = recovery(result.samples, t_fail, params.window_s)

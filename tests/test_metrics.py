@@ -135,16 +135,39 @@ def test_fiedler_trivial_sizes():
 
 
 def test_fiedler_large_sparse_path():
-    # above the dense limit: a sparse solve; compare with the closed form and dense numpy
+    # above the dense limit λ2 comes from a sparse solve: closed forms and networkx
     n = 450
-    rng = np.random.default_rng(1)
-    A = _adj(_random_connected(rng, n, 4.0 / n), n)
-    lap = np.diag(A.sum(axis=1)) - A
-    expect = np.linalg.eigvalsh(lap)[1]
-    assert fiedler_value(sp.csr_matrix(A)) == pytest.approx(expect, rel=1e-6)
-    assert fiedler_value(A) == pytest.approx(expect, rel=1e-6)
     P = sp.csr_matrix(_adj(nx.path_graph(n), n))
     assert fiedler_value(P) == pytest.approx(2 * (1 - math.cos(math.pi / n)), rel=1e-5)
+    assert fiedler_value(0.3 * P) == pytest.approx(0.6 * (1 - math.cos(math.pi / n)), rel=1e-5)
+    C = sp.csr_matrix(_adj(nx.cycle_graph(n), n))
+    assert fiedler_value(C) == pytest.approx(2 * (1 - math.cos(2 * math.pi / n)), rel=1e-5)
+    grid = nx.convert_node_labels_to_integers(nx.grid_2d_graph(20, 23))  # P_20 □ P_23
+    lam_grid = 2 * (1 - math.cos(math.pi / 23))  # min of the factors' λ2
+    assert fiedler_value(sp.csr_matrix(_adj(grid, 460))) == pytest.approx(lam_grid, rel=1e-6)
+    rng = np.random.default_rng(1)
+    G = _random_connected(rng, n, 4.0 / n)
+    A = _adj(G, n)
+    expect = nx.algebraic_connectivity(G, weight="weight", method="lanczos", tol=1e-12)
+    assert fiedler_value(sp.csr_matrix(A)) == pytest.approx(expect, rel=1e-6)
+    assert fiedler_value(A) == pytest.approx(expect, rel=1e-6)
+
+
+def test_graph_metrics_sparse_path():
+    n = 420
+    rng = np.random.default_rng(2)
+    G = nx.disjoint_union(_random_connected(rng, 400, 0.01), _random_connected(rng, 20, 0.2))
+    comps, lam2, lam2_u = graph_metrics(sp.csr_matrix(_adj(G, n)))
+    assert (comps, lam2, lam2_u) == (2, 0.0, 0.0)
+    G = _random_connected(rng, n, 0.01)
+    comps, lam2, lam2_u = graph_metrics(sp.csr_matrix(_adj(G, n)))
+    assert comps == 1
+    assert lam2 == pytest.approx(
+        nx.algebraic_connectivity(G, weight="weight", method="lanczos", tol=1e-12), rel=1e-6
+    )
+    assert lam2_u == pytest.approx(
+        nx.algebraic_connectivity(G, weight=None, method="lanczos", tol=1e-12), rel=1e-6
+    )
 
 
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 40))
@@ -164,23 +187,6 @@ def test_fiedler_of_map_graph_vs_networkx(seed, n):
         assert lam2_u == pytest.approx(_nx_lambda2(B), rel=1e-6, abs=1e-9)
         assert lam2_u >= lam2 - 1e-12  # 0 ≤ a_ij ≤ 1: weighted λ2 ≤ unweighted λ2
 
-
-def test_graph_metrics_sparse_path():
-    n = 420
-    rng = np.random.default_rng(2)
-    G = nx.disjoint_union(_random_connected(rng, 400, 0.01), _random_connected(rng, 20, 0.2))
-    comps, lam2, lam2_u = graph_metrics(sp.csr_matrix(_adj(G, n)))
-    assert (comps, lam2, lam2_u) == (2, 0.0, 0.0)
-    G = _random_connected(rng, n, 0.01)
-    A = _adj(G, n)
-    comps, lam2, lam2_u = graph_metrics(sp.csr_matrix(A))
-    assert comps == 1
-    assert lam2 == pytest.approx(np.linalg.eigvalsh(np.diag(A.sum(1)) - A)[1], rel=1e-6)
-    B = (A > 0).astype(float)
-    assert lam2_u == pytest.approx(np.linalg.eigvalsh(np.diag(B.sum(1)) - B)[1], rel=1e-6)
-
-
-# --- one sample ------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

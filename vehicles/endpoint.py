@@ -57,6 +57,7 @@ class FleetEndpoint:
         self.setpoints = Setpoints(n)
         self.tx_seq = np.zeros(n, dtype=np.int64)
         self.counters: Counter[str] = Counter()
+        self.refusals: list[dict] = []  # every refusal, drained into the run's events
 
     def receive_setpoints(self, batch: FrameBatch, link: np.ndarray, t_s: float) -> np.ndarray:
         """Apply the valid setpoints that arrived on the links `link`; returns accepted mask."""
@@ -92,7 +93,8 @@ class FleetEndpoint:
         if total < MAX_LOGGED_REFUSALS:
             ids = ", ".join(str(int(v)) for v in vehicles[:5])
             log.warning("t=%.3f s: vehicle(s) %s refused a setpoint: %s", t_s, ids, reason)
-        self.last_refusals = (t_s, reason, vehicles.tolist())
+        self.refusals.append({"t_s": t_s, "kind": "refused", "reason": reason,
+                              "vehicles": vehicles.tolist()})
 
     def _apply(self, f: dict[str, np.ndarray], vehicles: np.ndarray, ok: np.ndarray) -> None:
         """Store accepted setpoints (frame x north, y east → model x, y)."""
