@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mav
 from cosim.mavcodec import BatchCodec, FrameBatch
 
 N_FRAMES = 80
+TICKS = 2500  # 25 s at 100 Hz
 
 
 def _setpoint_fields(rng: np.random.Generator, n: int) -> dict[str, np.ndarray | int]:
@@ -56,8 +57,8 @@ def _per_batch_us(fn: Callable[[], object], number: int) -> float:
     return min(timeit.repeat(fn, number=number, repeat=5)) / number * 1e6
 
 
-def _bench(msg_class: type[mav.MAVLink_message], fields: dict[str, np.ndarray | int]) -> None:
-    """Print pack/parse µs per batch for BatchCodec and for pymavlink, checking they agree."""
+def _bench(msg_class: type[mav.MAVLink_message], fields: dict[str, np.ndarray | int]) -> float:
+    """Print pack/parse µs per batch for BatchCodec and pymavlink (checked equal); ours summed."""
     n = N_FRAMES
     codec = BatchCodec(msg_class)
     sysid, seq = np.arange(1, n + 1), np.arange(n) * 3
@@ -90,6 +91,7 @@ def _bench(msg_class: type[mav.MAVLink_message], fields: dict[str, np.ndarray | 
             f"{msg_class.msgname:30s} {op:5s}  BatchCodec {ours:7.1f} µs   "
             f"pymavlink {ref:8.1f} µs   x{ref / ours:5.1f}"
         )
+    return sum(ours for _, ours, _ in rows)
 
 
 def main() -> None:
@@ -97,8 +99,14 @@ def main() -> None:
     argparse.ArgumentParser(description=__doc__).parse_args()
     rng = np.random.default_rng(0)
     print(f"µs per batch of {N_FRAMES} frames (best of 5)")
-    _bench(mav.MAVLink_set_position_target_local_ned_message, _setpoint_fields(rng, N_FRAMES))
-    _bench(mav.MAVLink_local_position_ned_message, _telemetry_fields(rng, N_FRAMES))
+    per_tick = _bench(
+        mav.MAVLink_set_position_target_local_ned_message, _setpoint_fields(rng, N_FRAMES)
+    )
+    per_tick += _bench(mav.MAVLink_local_position_ned_message, _telemetry_fields(rng, N_FRAMES))
+    print(
+        f"4 batch operations per tick: {per_tick:.1f} µs -> {TICKS} ticks: "
+        f"{per_tick * TICKS * 1e-6:.2f} s (budget ~0.3 s)"
+    )
 
 
 if __name__ == "__main__":

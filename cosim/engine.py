@@ -105,6 +105,7 @@ class CoSimulation:
         self.events: list[dict] = []
         self.frames: dict[str, int] = {}
         self._window = {"sent": 0, "delivered": 0, "refused": 0, "corrupted": 0}
+        self._matched_at = -1
 
     # ------------------------------------------------------------------ plumbing
 
@@ -154,6 +155,7 @@ class CoSimulation:
             w.p[victims] = 0.0
             w.fail_time_s[victims] = self.t_s
             self.tracker.reset()
+            self._matched_at = -1
             self.events.append({"t_s": self.t_s, "kind": "failure", "maps": victims.tolist()})
             log.info("t=%.2f s: %d MAPs failed", self.t_s, len(victims))
 
@@ -167,6 +169,12 @@ class CoSimulation:
         self.dynamics.step(w.q, w.p, self.endpoint.setpoints, self.alive, self.t_s - ts, ts)
 
     def _match(self) -> None:
+        """Ground-truth user counts of the alive MAPs, once per instant and only when
+        needed (beacons and samples): nothing else reads them, and the tracker is exact
+        whatever the call pattern."""
+        if self._matched_at == self.env.now:
+            return
+        self._matched_at = self.env.now
         idx = self.alive
         counts = self.tracker.n_users(self.world.y, self.world.q[idx])
         self.n_users[:] = 0
@@ -186,6 +194,7 @@ class CoSimulation:
         self.controllers.on_heartbeat(HEARTBEAT.parse(batch), idx)
 
     def _beacons(self) -> None:
+        self._match()
         idx = self.alive
         senders = idx[self.controllers.has_telemetry[idx]]
         batch = self.controllers.beacons(senders, self.env.now)
@@ -228,6 +237,7 @@ class CoSimulation:
 
     def _sample(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
         def act() -> None:
+            self._match()
             prm, w = self.params, self.world
             idx = self.alive
             q, n_users = w.q[idx], self.n_users[idx]
@@ -282,7 +292,6 @@ class CoSimulation:
             self.events.append({"t_s": e.t_end_s, "kind": "jamming_end", "center_m": e.center_m})
         env.process(self._every(prm.ts, Phase.MSD_MOVE, self._move_msds, prm.ts))
         env.process(self._every(prm.ts, Phase.VEHICLE_STEP, self._step_vehicles, prm.ts))
-        env.process(self._every(prm.ts, Phase.MATCH, self._match))
         env.process(self._every(1.0 / prm.telemetry_hz, Phase.TELEMETRY, self._telemetry))
         env.process(self._every(1.0, Phase.TELEMETRY, self._heartbeat))
         env.process(self._every(prm.beacon_period_s, Phase.RADIO_TX, self._beacons))

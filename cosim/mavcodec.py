@@ -51,6 +51,7 @@ _STRUCT_TO_NUMPY = {
 _CHECKED_COLUMNS = (0, 1, 2, 7, 8, 9)  # magic, len, incompat flags, msgid[3]: flag bits 16..21
 _LEN_FLAG = np.uint32(1 << 17)
 _PLAIN_SCALARS = (int, float)
+_INTEGERS = (int, np.integer)
 
 
 # ----------------------------------------------------------------------------- CRC tables
@@ -80,12 +81,13 @@ def _zero_byte(s: np.ndarray) -> np.ndarray:
     return (s >> 8) ^ _BYTE_TABLE[s & 0xFF]
 
 
+_BYTE_OF_HIGH = np.argsort(_BYTE_TABLE >> 8).astype(np.uint16)  # table high bytes: a permutation
+
+
 def _unzero_byte(s: np.ndarray) -> np.ndarray:
     """Inverse of `_zero_byte`: the state before a zero byte was processed."""
-    s = s.astype(np.uint32)
-    for _ in range(8):
-        s = np.where(s & 0x8000, ((s ^ _POLY_REFLECTED) << 1) | 1, s << 1) & 0xFFFF
-    return s.astype(np.uint16)
+    low = _BYTE_OF_HIGH[s >> 8]  # Z(s) = (s >> 8) ^ T[s & 0xFF]: its high byte names s & 0xFF
+    return (((s ^ _BYTE_TABLE[low]) & 0xFF) << 8) | low
 
 
 @lru_cache(maxsize=32)
@@ -103,10 +105,16 @@ def _position_tables(payload_size: int) -> np.ndarray:
     return tab
 
 
-@lru_cache(maxsize=4096)
-def _length_constant(payload_len: int, crc_extra: int) -> int:
-    """Affine part of the CRC for a `payload_len` payload: CRC of zeros(9+len) + CRC_EXTRA."""
-    return crc16_mcrf4xx(bytes(HEADER_LEN - 1 + payload_len) + bytes([crc_extra]))
+@lru_cache(maxsize=64)
+def _length_constants(payload_size: int, crc_extra: int) -> tuple[int, ...]:
+    """Affine part of the CRC per payload length 0..P: CRC of zeros(9+len) + CRC_EXTRA."""
+    table = _BYTE_TABLE.tolist()
+    state = crc16_mcrf4xx(bytes(HEADER_LEN - 1))
+    constants = []
+    for _ in range(payload_size + 1):
+        constants.append((state >> 8) ^ table[(state ^ crc_extra) & 0xFF])
+        state = (state >> 8) ^ table[state & 0xFF]  # one more zero byte
+    return tuple(constants)
 
 
 @lru_cache(maxsize=32)
@@ -122,7 +130,7 @@ def _frame_table(payload_size: int, crc_extra: int, msg_id: int, payload_len: in
     end = HEADER_LEN + payload_len
     tab = np.zeros(full.shape, dtype=np.uint32)
     tab[1:end] = full[1 + pad : HEADER_LEN + payload_size]
-    tab[0] = _length_constant(payload_len, crc_extra)  # the magic column carries the constant
+    tab[0] = _length_constants(payload_size, crc_extra)[payload_len]  # magic column: constant
     byte = np.arange(256, dtype=np.uint32)
     tab[end] = byte
     tab[end + 1] = byte << 8
@@ -141,13 +149,14 @@ def _correction_table(payload_size: int, crc_extra: int) -> np.ndarray:
     Row `pad`: entries 0..255 for the low byte of the sum (with the length constants folded
     in), 256..511 for its high byte.
     """
-    basis = np.concatenate([np.arange(256), np.arange(256) << 8]).astype(np.uint16)
-    k_full = np.array([_length_constant(payload_size, crc_extra)], dtype=np.uint16)
+    constants = _length_constants(payload_size, crc_extra)
+    basis = np.concatenate([np.arange(256), np.arange(256) << 8, [constants[-1]]])
+    basis = basis.astype(np.uint16)  # last entry: the untruncated length constant
     rows = np.empty((payload_size + 1, 512), dtype=np.uint16)
     for pad in range(payload_size + 1):
-        rows[pad] = basis
-        rows[pad, :256] ^= k_full[0] ^ _length_constant(payload_size - pad, crc_extra)
-        basis, k_full = _unzero_byte(basis), _unzero_byte(k_full)
+        rows[pad] = basis[:512]
+        rows[pad, :256] ^= basis[512] ^ constants[payload_size - pad]
+        basis = _unzero_byte(basis)
     flat = rows.reshape(-1)
     flat.setflags(write=False)
     return flat
@@ -234,18 +243,26 @@ def _uniform_offsets_bytes(n: int, width: int) -> bytes:
     return _uniform_offsets(n, width).tobytes()
 
 
-def _uniform_width(batch: FrameBatch) -> int | None:
-    """Common frame length if every frame has it (checked at memcmp speed), else None."""
-    offsets = batch.offsets
+def _uniform_width(batch: FrameBatch) -> int:
+    """Common frame length if every frame has it (checked at memcmp speed), else -1; cached."""
+    width = batch.__dict__.get("_width")
+    if width is None:
+        width = _compute_uniform_width(batch.offsets)
+        object.__setattr__(batch, "_width", width)
+    return width
+
+
+def _compute_uniform_width(offsets: np.ndarray) -> int:
+    """Common length of the segments delimited by `offsets`, or -1 if they differ (or none)."""
     n = len(offsets) - 1
     if n == 0:
-        return None
+        return -1
     start, end = int(offsets[0]), int(offsets[-1])
     width, rem = divmod(end - start, n)
     if rem:
-        return None
+        return -1
     rel = offsets if start == 0 else offsets - start
-    return width if rel.tobytes() == _uniform_offsets_bytes(n, width) else None
+    return width if rel.tobytes() == _uniform_offsets_bytes(n, width) else -1
 
 
 @dataclass(frozen=True, eq=False)
@@ -269,11 +286,13 @@ class FrameBatch:
         object.__setattr__(self, "offsets", offsets)
 
     @classmethod
-    def _make(cls, buf: np.ndarray, offsets: np.ndarray) -> FrameBatch:
-        """Construct from arrays already known to be well formed (skips coercion and checks)."""
+    def _make(cls, buf: np.ndarray, offsets: np.ndarray, width: int | None = None) -> FrameBatch:
+        """Construct from well-formed arrays (no coercion or checks); `width`: known uniform."""
         batch = object.__new__(cls)
         object.__setattr__(batch, "buf", buf)
         object.__setattr__(batch, "offsets", offsets)
+        if width is not None:
+            object.__setattr__(batch, "_width", width)
         return batch
 
     def __len__(self) -> int:
@@ -307,11 +326,11 @@ class FrameBatch:
         if idx.dtype.kind not in "biu":
             idx = idx.astype(np.intp)  # e.g. an empty list
         width = _uniform_width(self)
-        if width is not None:
+        if width >= 0:
             n = len(self.offsets) - 1
             start = int(self.offsets[0])
             rows = self.buf[start : start + n * width].reshape(n, width)[idx]
-            return FrameBatch._make(rows.reshape(-1), _uniform_offsets(len(rows), width))
+            return FrameBatch._make(rows.reshape(-1), _uniform_offsets(len(rows), width), width)
         starts = self.offsets[:-1][idx]
         lengths = (self.offsets[1:] - self.offsets[:-1])[idx]
         buf = self.buf[_segment_index(starts, lengths)]
@@ -325,7 +344,10 @@ class FrameBatch:
         bufs = [b.buf[b.offsets[0] : b.offsets[-1]] for b in batches]
         shifts = np.cumsum([0] + [len(b) for b in bufs])
         offs = [b.offsets[:-1] - b.offsets[0] + s for b, s in zip(batches, shifts, strict=False)]
-        return FrameBatch._make(np.concatenate(bufs), np.concatenate([*offs, shifts[-1:]]))
+        hints = {b.__dict__.get("_width", -1) for b in batches if len(b)}
+        width = hints.pop() if len(hints) == 1 else None  # all known and equal: stays uniform
+        buf, offsets = np.concatenate(bufs), np.concatenate([*offs, shifts[-1:]])
+        return FrameBatch._make(buf, offsets, width if width is not None and width >= 0 else None)
 
 
 @dataclass(frozen=True, eq=False)
@@ -408,7 +430,6 @@ def _payload_layout(msg_class: type[mav.MAVLink_message]) -> Layout:
 # Overlapping header views (names start with "_" so they never clash with MAVLink fields).
 _HEADER_FIELDS: Layout = [
     ("_h01", "<u2", 0),  # magic, len
-    ("_h29", "<u8", 2),  # incompat, compat, seq, sysid, compid, msgid[3]
     ("_h69", "<u4", 6),  # compid, msgid[3]
     ("_seq", "u1", 4),
     ("_sysid", "u1", 5),
@@ -456,8 +477,8 @@ class BatchCodec:
         self._in_frame: Layout = [(n, f, o + HEADER_LEN) for n, f, o in layout]
         self._view_dtypes: dict[tuple[int, int], np.dtype] = {}
         self._full_dtype = self._view_dtype(self.payload_size, self.frame_size)
-        self._corr = _correction_table(self.payload_size, self.crc_extra)
         self._tables: dict[int, np.ndarray] = {}
+        self._pack_tables: dict[int, np.ndarray] = {}
         self._template_buf = np.zeros(0, dtype=np.uint8)
 
     # ------------------------------------------------------------------ helpers
@@ -481,6 +502,13 @@ class BatchCodec:
             table = self._tables[payload_len] = _frame_table(*args)
         return table
 
+    def _pack_table(self, payload_len: int) -> np.ndarray:
+        """`_table` cut to its CRC bits (uint16: half the memory traffic when packing)."""
+        table = self._pack_tables.get(payload_len)
+        if table is None:
+            table = self._pack_tables[payload_len] = self._table(payload_len).astype(np.uint16)
+        return table
+
     def _template(self, n: int) -> np.ndarray:
         """Fresh writable n-frame buffer: zeros with magic, len=P and msgid filled in."""
         size = n * self.frame_size
@@ -499,9 +527,10 @@ class BatchCodec:
     ) -> tuple[np.ndarray, np.ndarray]:
         """(CRC, raw XOR-reduce) of (n, 12+P) frames zero after their per-frame payload."""
         syndrome = _xor_lookup(frames, self._table(self.payload_size))
+        corr = _correction_table(self.payload_size, self.crc_extra)
         row = (self.payload_size - payload_len) * 512
-        lo = self._corr.take(row + (syndrome & 0xFF))
-        return lo ^ self._corr.take(row + 256 + ((syndrome >> 8) & 0xFF)), syndrome
+        lo = corr.take(row + (syndrome & 0xFF))
+        return lo ^ corr.take(row + 256 + ((syndrome >> 8) & 0xFF)), syndrome
 
     def _batch_size(self, fields: Mapping[str, object], ids: Sequence[object]) -> int:
         """Number of frames implied by the per-frame inputs (1 if everything is scalar)."""
@@ -555,11 +584,11 @@ class BatchCodec:
                 continue  # +0 needs no write into the zeroed buffer (-0.0 does)
             rec[name] = value
         for key, value in (("_seq", seq), ("_sysid", sysid), ("_compid", compid)):
-            rec[key] = value if isinstance(value, np.ndarray) else int(value) & 0xFF
+            rec[key] = int(value) & 0xFF if isinstance(value, _INTEGERS) else value
         frames = raw.reshape(n, size)
         if b"\0" not in raw[size - CRC_LEN - 1 :: size].tobytes():  # nothing to truncate
-            rec["_crc"] = _xor_lookup(frames, self._table(self.payload_size))
-            return FrameBatch._make(raw, _uniform_offsets(n, size))
+            rec["_crc"] = _xor_lookup(frames, self._pack_table(self.payload_size))
+            return FrameBatch._make(raw, _uniform_offsets(n, size), size)
         lengths = self._payload_lengths(frames)
         first = int(lengths[0])
         if (lengths == first).all():
@@ -571,9 +600,10 @@ class BatchCodec:
         n, size = frames.shape
         rec = np.frombuffer(raw, self._view_dtype(plen, size))
         rec["_h01"] = MAGIC_V2 | (plen << 8)
-        rec["_crc"] = _xor_lookup(frames, self._table(plen))  # keeps the low 16 bits
+        rec["_crc"] = _xor_lookup(frames, self._pack_table(plen))
         width = HEADER_LEN + plen + CRC_LEN
-        return FrameBatch._make(frames[:, :width].reshape(-1), _uniform_offsets(n, width))
+        buf = frames[:, :width].reshape(-1)
+        return FrameBatch._make(buf, _uniform_offsets(n, width), width)
 
     def _finish_mixed(self, raw: np.ndarray, frames: np.ndarray, plen: np.ndarray) -> FrameBatch:
         """Length, CRC and compaction for frames that truncate to differing lengths."""
@@ -597,7 +627,7 @@ class BatchCodec:
         not supported), another msgid, a bad checksum. Truncated payloads are zero-padded.
         """
         width = _uniform_width(batch)
-        if width is not None and 0 <= width - HEADER_LEN - CRC_LEN <= self.payload_size:
+        if 0 <= width - HEADER_LEN - CRC_LEN <= self.payload_size:
             n, start = len(batch), int(batch.offsets[0])
             buf = batch.buf[start : start + n * width]
             return self._parse_uniform(buf, n, width - HEADER_LEN - CRC_LEN)
@@ -614,7 +644,9 @@ class BatchCodec:
             return self._result(rec, valid, rec)
         padded = np.zeros((n, self.payload_size), dtype=np.uint8)
         padded[:, :plen] = frames[:, HEADER_LEN : HEADER_LEN + plen]
-        return self._result(np.frombuffer(padded, self._payload_dtype), valid, rec)
+        payload = np.frombuffer(padded, self._payload_dtype)
+        payload.flags.writeable = False
+        return self._result(payload, valid, rec)
 
     def _parse_mixed(self, batch: FrameBatch) -> ParsedBatch:
         """Parse frames of differing lengths: copy each into a zero-padded (n, 12+P) row."""

@@ -134,7 +134,9 @@ def greedy_capacitated(y, q, prm) -> np.ndarray:
     """Capacitated matching: in-range pairs taken globally nearest first (greedy)."""
     d2 = coverage_sq_dist(y, q, prm)
     pairs = sorted(
-        (d2[i, j], j, i) for i in range(d2.shape[0]) for j in range(d2.shape[1])
+        (d2[i, j], j, i)
+        for i in range(d2.shape[0])
+        for j in range(d2.shape[1])
         if d2[i, j] < prm.r**2
     )
     out = np.full(d2.shape[0], -1)

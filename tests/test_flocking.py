@@ -98,6 +98,7 @@ def test_bump_is_nonincreasing():
 
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason="library bug: bump(z, z1=1.0) divides by z0 − z1 = 0 and gives NaN at z = 1 "
     "(Params allows gamma = 1.0; SPEC: α(z) = 0 for z ≥ z0)",
 )
@@ -228,8 +229,10 @@ def test_pair_force_uneven_sigmoid():
     c = 4.0 / math.sqrt(84.0)
     for zi, out in zip(z, pair_force(z, prm), strict=True):
         zc = zi - D_SIGMA + c
-        a_ij = 1.0 if zi / R_SIGMA < 0.2 else 0.5 * (
-            1 + math.cos(math.pi * (zi / R_SIGMA - 0.2) / 0.8)
+        a_ij = (
+            1.0
+            if zi / R_SIGMA < 0.2
+            else 0.5 * (1 + math.cos(math.pi * (zi / R_SIGMA - 0.2) / 0.8))
         )
         expect = a_ij * 0.5 * (10 * zc / math.sqrt(1 + zc * zc) - 4)
         assert out == pytest.approx(expect, abs=1e-12)
@@ -479,7 +482,7 @@ def test_pair_tracker_rebuilds_when_size_changes():
     tr = PairTracker(24.0)
     q = np.array([[0.0, 0.0], [10.0, 0.0], [40.0, 0.0]])
     tr.pairs(q)
-    i, j, mask = tr.pairs(q[[0, 2]])  # MAP 1 removed: indices shift
+    *_, mask = tr.pairs(q[[0, 2]])  # MAP 1 removed: indices shift
     assert tr.rebuilds == 2
     assert not mask.any()
 

@@ -180,8 +180,9 @@ def test_capacitated_matches_greedy_oracle(ref, seed, m, n, n_max):
 
 def test_default_scale_instance(ref):
     rng = np.random.default_rng(99)
-    y = np.concatenate([rng.normal((50, 20), (14, 10), (700, 2)),
-                        rng.normal((0, -50), (22, 14), (700, 2))])
+    y = np.concatenate(
+        [rng.normal((50, 20), (14, 10), (700, 2)), rng.normal((0, -50), (22, 14), (700, 2))]
+    )
     q = rng.uniform(-100, 100, (80, 2))
     _check_nearest(ref, y, q, PLANAR)
     cap = match(y, q, CAPACITATED)
@@ -230,7 +231,7 @@ def test_coverage_tracker_equals_match_over_moves(ref, prm, seed):
             _compare_tracker(tr, y, q, prm)
         else:
             np.testing.assert_array_equal(tr.n_users(y, q), ref.match_nearest(y, q, prm)[1])
-    assert tr.rebuilds >= 2
+    assert 2 <= tr.rebuilds < 100  # both the rebuild and the incremental path ran
 
 
 def test_coverage_tracker_integer_grid_ties_and_boundaries(ref):
@@ -260,6 +261,7 @@ def test_coverage_tracker_after_maps_removed_and_reset():
 
 @pytest.mark.xfail(
     strict=True,
+    raises=ValueError,
     reason="library bug: NearestTracker.update on zero sites twice in a row takes max() "
     "of an empty array (nearest.py, update) — every MAP failed",
 )

@@ -560,3 +560,15 @@ def test_batched_crc_matches_fastcrc_for_every_length(
         header = bytes([0xFD, len(payload), 0, 0, seq, sysid, compid]) + msgid
         crc = crc16.mcrf4xx(header[1:] + payload + bytes([DEBUG_ARRAY.crc_extra]))
         assert frame == header + payload + crc.to_bytes(2, "little")
+
+
+def test_uniform_width_hint_survives_select_and_concat() -> None:
+    """Batches built from equal-length frames stay on the fast path and stay correct."""
+    codec = CODECS[SETPOINT]
+    a = codec.pack({"x": np.arange(3.0), "coordinate_frame": 1}, sysid=np.array([1, 2, 3]))
+    b = codec.pack({"x": 1.0}, sysid=np.array([4, 5]))  # truncated: another frame length
+    mixed = FrameBatch.concat([a, b, a.select(np.array([], dtype=np.int64))])
+    assert mixed.frames() == a.frames() + b.frames()
+    assert codec.parse(mixed).sysid.tolist() == [1, 2, 3, 4, 5]
+    same = FrameBatch.concat([a, a.select(np.array([2]))])
+    assert codec.parse(same).valid.all() and codec.parse(same).sysid.tolist() == [1, 2, 3, 3]

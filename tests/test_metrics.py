@@ -188,7 +188,6 @@ def test_fiedler_of_map_graph_vs_networkx(seed, n):
         assert lam2_u >= lam2 - 1e-12  # 0 ≤ a_ij ≤ 1: weighted λ2 ≤ unweighted λ2
 
 
-
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_sample_against_bruteforce(ref, seed):
     prm = Params(M=500)

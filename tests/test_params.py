@@ -15,9 +15,23 @@ from cosim.params import FailureEvent, JammingEvent, Params
 def test_defaults_are_table_one():
     p = Params()
     table_one = {
-        "M": 2000, "L": 80, "r": 24.0, "d": 20.0, "eps": 0.1, "n_max": 80, "h": 20.0,
-        "k": 3, "a": 5.0, "b": 5.0, "c1": 0.2, "c2": 0.1, "s": 0.2, "tau": 1.0,
-        "ts": 0.01, "gamma": 0.2, "duration_s": 25.0,
+        "M": 2000,
+        "L": 80,
+        "r": 24.0,
+        "d": 20.0,
+        "eps": 0.1,
+        "n_max": 80,
+        "h": 20.0,
+        "k": 3,
+        "a": 5.0,
+        "b": 5.0,
+        "c1": 0.2,
+        "c2": 0.1,
+        "s": 0.2,
+        "tau": 1.0,
+        "ts": 0.01,
+        "gamma": 0.2,
+        "duration_s": 25.0,
     }
     for key, value in table_one.items():
         assert getattr(p, key) == value, key

@@ -24,6 +24,9 @@ log = logging.getLogger(__name__)
 
 AUTOPILOT_COMPID = 1
 FORCE_BIT = 512
+_POS_BITS = np.array([1, 2], dtype=np.uint16)  # type_mask bits of x, y (set = ignore)
+_VEL_BITS = np.array([8, 16], dtype=np.uint16)
+_ACC_BITS = np.array([64, 128], dtype=np.uint16)
 MAX_LOGGED_REFUSALS = 5
 
 SETPOINT = BatchCodec(mav.MAVLink_set_position_target_local_ned_message)
@@ -98,15 +101,17 @@ class FleetEndpoint:
 
     def _apply(self, f: dict[str, np.ndarray], vehicles: np.ndarray, ok: np.ndarray) -> None:
         """Store accepted setpoints (frame x north, y east → model x, y)."""
-        mask = f["type_mask"][ok].astype(np.int64)
+        if not ok.all():
+            f = {k: v[ok] for k, v in f.items()}
         sp = self.setpoints
-        sp.pos[vehicles] = np.stack([f["x"][ok], f["y"][ok]], axis=1)
-        sp.vel[vehicles] = np.stack([f["vx"][ok], f["vy"][ok]], axis=1)
-        sp.acc[vehicles] = np.stack([f["afx"][ok], f["afy"][ok]], axis=1)
-        sp.use_pos[vehicles] = np.stack([(mask & 1) == 0, (mask & 2) == 0], axis=1)
-        sp.use_vel[vehicles] = np.stack([(mask & 8) == 0, (mask & 16) == 0], axis=1)
-        sp.use_acc[vehicles] = np.stack([(mask & 64) == 0, (mask & 128) == 0], axis=1)
-        sp.t_target_s[vehicles] = f["time_boot_ms"][ok] * 1e-3
+        for dst, (kx, ky) in ((sp.pos, ("x", "y")), (sp.vel, ("vx", "vy")), (sp.acc, ("afx", "afy"))):
+            dst[vehicles, 0] = f[kx]
+            dst[vehicles, 1] = f[ky]
+        mask = f["type_mask"][:, None]
+        sp.use_pos[vehicles] = (mask & _POS_BITS) == 0
+        sp.use_vel[vehicles] = (mask & _VEL_BITS) == 0
+        sp.use_acc[vehicles] = (mask & _ACC_BITS) == 0
+        sp.t_target_s[vehicles] = f["time_boot_ms"] * 1e-3
 
     def _next_seq(self, idx: np.ndarray) -> np.ndarray:
         seq = self.tx_seq[idx] & 0xFF
