@@ -161,6 +161,14 @@ class CoSimulation:
 
         return act
 
+    def _note(self, info: dict) -> Callable[[], None]:
+        """An action that records an event (e.g. jamming starts) at the current time."""
+
+        def act() -> None:
+            self.events.append({"t_s": self.t_s, **info})
+
+        return act
+
     def _move_msds(self) -> None:
         self.world.y = self.mobility.step(self.world.y)
 
@@ -287,9 +295,9 @@ class CoSimulation:
         for step, event in failure_steps(prm):
             env.process(self._once(step * prm.ts, Phase.FAIL, self._fail(event)))
         for e in prm.jamming:
-            self.events.append({"t_s": e.t_start_s, "kind": "jamming_start", "center_m": e.center_m,
-                                "radius_m": e.radius_m})
-            self.events.append({"t_s": e.t_end_s, "kind": "jamming_end", "center_m": e.center_m})
+            for at_s, kind in ((e.t_start_s, "jamming_start"), (e.t_end_s, "jamming_end")):
+                info = {"kind": kind, "center_m": e.center_m, "radius_m": e.radius_m}
+                env.process(self._once(at_s, Phase.FAIL, self._note(info)))
         env.process(self._every(prm.ts, Phase.MSD_MOVE, self._move_msds, prm.ts))
         env.process(self._every(prm.ts, Phase.VEHICLE_STEP, self._step_vehicles, prm.ts))
         env.process(self._every(1.0 / prm.telemetry_hz, Phase.TELEMETRY, self._telemetry))

@@ -8,12 +8,16 @@ from __future__ import annotations
 
 import logging
 import math
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Protocol
 
+from cosim.figures import SNAPSHOTS, SnapshotObserver, render
 from cosim.kernel import Kernel, ProgressHook, RunResult, SampleHook, Snapshot
 from cosim.output import MetricsCsv, recovery, write_summary
 from cosim.params import Params
@@ -69,6 +73,61 @@ class CsvObserver:
         self.csv.close()
 
 
+class _Collector:
+    """Keeps the samples and events seen so far, for a partial summary on interruption."""
+
+    def __init__(self) -> None:
+        self.samples: list = []
+        self.events: tuple[dict, ...] = ()
+        self.world = None
+
+    def on_sample(self, snap: Snapshot) -> None:
+        self.samples.append(snap.sample)
+        self.events = snap.events
+        self.world = snap.world
+
+    def close(self) -> None:
+        pass
+
+
+@contextmanager
+def _signals_deferred(redeliver: bool = True) -> Iterator[None]:
+    """Hold SIGINT/SIGTERM while outputs are closed; re-deliver one afterwards if asked."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in saved:
+        signal.signal(s, lambda signum, _frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
+        if caught and redeliver:
+            handler = saved[caught[0]]
+            if callable(handler):
+                handler(caught[0], None)
+            elif handler == signal.SIG_DFL and caught[0] == signal.SIGINT:
+                raise KeyboardInterrupt
+
+
+def _close_all(obs: list[Observer], writer: TlogWriter | None) -> None:
+    """Close every observer and the tlog even if one of them fails."""
+    errors: list[BaseException] = []
+    for o in obs:
+        try:
+            o.close()
+        except Exception as exc:  # keep closing the others
+            log.error("closing %s failed: %s", type(o).__name__, exc)
+            errors.append(exc)
+    if writer is not None:
+        writer.close()
+    if errors:
+        raise errors[0]
+
+
 def run_scenario(
     scenario: Scenario,
     seed: int,
@@ -77,37 +136,81 @@ def run_scenario(
     observers: list[Observer] | None = None,
     progress: ProgressHook | None = None,
     tlog: Path | None = None,
+    figures: bool = True,
 ) -> dict[str, Any]:
-    """Run and write outputs; returns the summary that summary.json holds."""
+    """Run and write outputs; returns the summary that summary.json holds.
+
+    With `out_dir`: metrics.csv (streamed), summary.json, and unless `figures` is False
+    snapshots.npz, metrics.png and snapshots.png. If the run is interrupted (Ctrl-C,
+    SIGTERM as KeyboardInterrupt) or fails, every output is still closed and a partial
+    summary.json with "interrupted": true is written before the exception propagates.
+    """
     params = scenario.params
-    writer = TlogWriter(tlog) if tlog is not None and mode == "cosim" else None
-    taps = [lambda t_us, _link, batch: writer.write(t_us, batch)] if writer else []
-    if tlog is not None and writer is None:
-        taps = [None]  # let the mode refuse it with its own message
-    sim = MODES[mode](params, seed, taps)
-    obs: list[Observer] = list(observers or [])
-    if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        extra = tuple(getattr(sim, "extra_columns", ()))
-        obs.insert(0, CsvObserver(out_dir / "metrics.csv", extra))
-
-    def on_sample(snap: Snapshot) -> None:
-        for o in obs:
-            o.on_sample(snap)
-
+    collector = _Collector()
+    obs: list[Observer] = [collector, *(observers or [])]
+    writer: TlogWriter | None = None
+    started = False
     t0 = time.perf_counter()
     try:
+        writer = TlogWriter(tlog) if tlog is not None and mode == "cosim" else None
+        taps = [lambda t_us, _link, batch: writer.write(t_us, batch)] if writer else []
+        if tlog is not None and writer is None:
+            taps = [None]  # let the mode refuse it with its own message
+        sim = MODES[mode](params, seed, taps)
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            extra = tuple(getattr(sim, "extra_columns", ()))
+            obs.insert(0, CsvObserver(out_dir / "metrics.csv", extra))
+            if figures:
+                obs.append(SnapshotObserver(out_dir / SNAPSHOTS, params))
+
+        def on_sample(snap: Snapshot) -> None:
+            for o in obs:
+                o.on_sample(snap)
+
+        t0 = time.perf_counter()
+        started = True
         result = sim.run(on_sample, progress)
-    finally:
-        for o in obs:
-            o.close()
-        if writer is not None:
-            writer.close()
-    summary = make_summary(scenario, seed, mode, result, time.perf_counter() - t0)
+    except BaseException as exc:
+        with _signals_deferred(redeliver=False):
+            _close_all(obs, writer)
+            if out_dir is not None and started:
+                summary = partial_summary(scenario, seed, mode, collector, t0, exc)
+                _add_tlog(summary, writer, tlog)
+                write_summary(out_dir / "summary.json", summary)
+        raise
+    with _signals_deferred():
+        _close_all(obs, writer)
+        summary = make_summary(scenario, seed, mode, result, time.perf_counter() - t0)
+        _add_tlog(summary, writer, tlog)
+        if out_dir is not None:
+            write_summary(out_dir / "summary.json", summary)
+    if out_dir is not None and figures:
+        t_fig = time.perf_counter()
+        render(out_dir)
+        log.debug("figures in %.2f s", time.perf_counter() - t_fig)
+    return summary
+
+
+def _add_tlog(summary: dict[str, Any], writer: TlogWriter | None, tlog: Path | None) -> None:
     if writer is not None:
         summary["tlog"] = {"path": str(tlog), "frames": writer.frames}
-    if out_dir is not None:
-        write_summary(out_dir / "summary.json", summary)
+
+
+def partial_summary(
+    scenario: Scenario, seed: int, mode: str, collector: _Collector, t0: float,
+    exc: BaseException,
+) -> dict[str, Any]:
+    """summary.json of a run that stopped early: what was sampled, and why it stopped."""
+    wall = time.perf_counter() - t0
+    samples = collector.samples
+    result = RunResult(samples, collector.world, wall, 0, {}, list(collector.events))
+    summary = make_summary(scenario, seed, mode, result, wall)
+    summary["interrupted"] = True
+    summary["interruption"] = getattr(exc, "reason", None) or type(exc).__name__
+    summary["sampled_until_s"] = samples[-1].t_s if samples else None
+    for key in ("steps", "steps_per_s", "realtime_factor"):
+        summary.pop(key, None)
     return summary
 
 

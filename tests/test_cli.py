@@ -65,13 +65,13 @@ BAD = [
     (["--set", "failures=[{t_s = 10.0, fraction = 1.0}]"], "fraction"),
     (["--set", "failures=[{t_s = 10.0, fraction = -0.1}]"], "fraction"),
     (["--set", "bogus_key=1"], "bogus_key"),
-    (["--set", "L=abc"], "'L'"),
+    (["--set", 'L="abc"'], "'L'"),
     (["--set", "pair_force=x"], "pair_force"),
 ]
 
 # the same checks in-process through cosim.cli.main (cheap: no interpreter start-up)
 BAD_IN_PROCESS = [
-    (["--set", 'L="abc"'], "'L'"),
+    (["--set", "L=abc"], "'L'"),
     (["--set", "noequals"], "noequals"),
     (["--set", "seed=3"], "seed"),
     (["--set", "duration_s=1e9"], "duration_s"),

@@ -270,3 +270,31 @@ def test_coverage_tracker_with_no_maps():
     tr = CoverageTracker(PLANAR)
     for _ in range(3):
         assert tr.n_users(y, np.empty((0, 2))).tolist() == []
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="library bug: NearestTracker._evaluate tests sqrt(d²) < r while match() tests "
+    "d² < r²; they disagree when d² is one ulp below r² (here r = 10)",
+)
+def test_coverage_tracker_agrees_with_match_one_ulp_inside():
+    prm = Params(r=10.0, d=5.0)
+    q = _arr([[0, 0]])
+    y = np.array([[6.0, np.nextafter(8.0, 0.0)]])  # 36 + (8 − ulp)² = 100 − ulp < r²
+    assert y[0, 0] ** 2 + y[0, 1] ** 2 < prm.r**2
+    assert match(y, q, prm)[1].tolist() == [1]  # match: inside (strict <, in squares)
+    tr = CoverageTracker(prm)
+    assert tr.n_users(y, q).tolist() == [1]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="library bug: slant coverage compares planar d² with sqrt(r² − h²)², which "
+    "rounds above r² − h²: an MSD at slant distance exactly r counts as covered",
+)
+def test_slant_range_is_strict_at_exact_boundary():
+    prm = Params(r=3.0, d=1.0, h=1.0, coverage_distance="slant")
+    y = _arr([[2, 2]])  # slant distance √(4 + 4 + 1) = 3 = r exactly
+    assert match(y, _arr([[0, 0]]), prm)[2] == 0

@@ -67,16 +67,7 @@ class FleetEndpoint:
         parsed = SETPOINT.parse(batch)
         f = parsed.fields
         self.counters["setpoint_frames"] += len(batch)
-        reasons = {
-            "bad frame or checksum": ~parsed.valid,
-            "wrong target system": (f["target_system"] != self.sysids[link])
-            & (f["target_system"] != 0),
-            "wrong target component": (f["target_component"] != AUTOPILOT_COMPID)
-            & (f["target_component"] != 0),
-            "frame other than MAV_FRAME_LOCAL_NED": f["coordinate_frame"]
-            != mav.MAV_FRAME_LOCAL_NED,
-            "force setpoint (type_mask 512)": (f["type_mask"] & FORCE_BIT) != 0,
-        }
+        reasons = self._refusal_reasons(parsed, link)
         refused = np.zeros(len(batch), dtype=bool)
         for reason, bad in reasons.items():
             new = bad & ~refused
@@ -85,8 +76,23 @@ class FleetEndpoint:
             refused |= bad
         ok = ~refused
         self._apply(f, link[ok], ok)
-        self.counters["setpoints_accepted"] += int(ok.sum())
+        self.counters["setpoints_accepted"] += int(np.count_nonzero(ok))
         return ok
+
+    def _refusal_reasons(self, parsed, link: np.ndarray) -> dict[str, np.ndarray]:
+        """Why each frame is refused, by reason (checked in this order); {} if none is."""
+        f = parsed.fields
+        target_sys, target_comp = f["target_system"], f["target_component"]
+        checks = {
+            "bad frame or checksum": ~parsed.valid,
+            "wrong target system": (target_sys != self.sysids[link]) & (target_sys != 0),
+            "wrong target component": (target_comp != AUTOPILOT_COMPID) & (target_comp != 0),
+            "frame other than MAV_FRAME_LOCAL_NED": f["coordinate_frame"]
+            != mav.MAV_FRAME_LOCAL_NED,
+            "force setpoint (type_mask 512)": (f["type_mask"] & FORCE_BIT) != 0,
+        }
+        any_bad = np.logical_or.reduce(list(checks.values()))
+        return checks if any_bad.any() else {}
 
     def _refuse(self, reason: str, vehicles: np.ndarray, t_s: float) -> None:
         """Count a refusal and log the first few of them."""

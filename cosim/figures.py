@@ -1,0 +1,295 @@
+"""Run figures (PNG): the metric time series and top views of the swarm at a few times.
+
+`SnapshotObserver` keeps the world at ~6 chosen sample times (start, just before and
+just after each failure, during recovery, the end) and writes them to
+DIR/snapshots.npz at close, so `cosim plot DIR` can redraw `snapshots.png` later.
+`metrics.png` comes from DIR/metrics.csv, failure times from DIR/summary.json.
+Drawn with matplotlib's object API on the Agg canvas (no pyplot: faster to import).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from cosim.flocking import neighbor_pairs, pair_strength
+from cosim.kernel import Snapshot
+from cosim.matching import coverage_radius
+from cosim.output import read_metrics
+from cosim.params import Params
+
+log = logging.getLogger(__name__)
+
+SNAPSHOTS = "snapshots.npz"
+MAX_PANELS = 6
+
+MSD_SERVED, MSD_UNSERVED = "#5aaaff", "#e8503c"
+MAP_ALIVE, MAP_OVER, MAP_FAILED = "#1a9850", "#f0b400", "#7f7f7f"
+CENTER = "#c020c0"
+
+
+class FigureError(ValueError):
+    """A directory that holds nothing to plot; the message is one line for the user."""
+
+
+def snapshot_times(params: Params) -> list[float]:
+    """Sample times to draw: start, before/after each failure, recovery, end (≤ 6)."""
+    end, dt = params.duration_s, params.sample_period_s
+    fails = sorted({e.t_s for e in params.failures if e.t_s <= end})
+    if not fails:
+        return [round(float(t), 9) for t in np.linspace(0.0, end, MAX_PANELS)]
+    times = [0.0]
+    for f in fails:
+        times += [max(0.0, f - dt), f]
+    times.append((fails[-1] + end) / 2)
+    times.append(end)
+    if len(times) < MAX_PANELS:
+        times.insert(1, fails[0] / 2)
+    times = sorted({round(t, 9) for t in times})
+    if len(times) > MAX_PANELS:  # many failures: keep start, end and the failures' after-views
+        keep = [times[0], *fails[: MAX_PANELS - 2], times[-1]]
+        times = sorted({round(t, 9) for t in keep})
+    return times
+
+
+def link_pairs(q: np.ndarray, alive: np.ndarray, params: Params):
+    """Undirected pairs (i < j) of alive MAPs with a_ij > 0 and their strengths."""
+    idx = np.flatnonzero(alive)
+    if len(idx) < 2:
+        empty = np.empty(0, dtype=np.intp)
+        return empty, empty, np.empty(0)
+    i, j = neighbor_pairs(q[idx], params.r, sort=False)
+    keep = i < j
+    i, j = idx[i[keep]], idx[j[keep]]
+    a = pair_strength(np.hypot(*(q[j] - q[i]).T), params)
+    pos = a > 0
+    order = np.lexsort((j[pos], i[pos]))
+    return i[pos][order], j[pos][order], a[pos][order]
+
+
+def served_mask(snap: Snapshot, params: Params) -> np.ndarray:
+    """Which MSDs are served: nearest rule by one KD-tree query, else the full assignment."""
+    y = snap.world.y
+    if params.matching != "nearest":
+        return snap.assignment(params) >= 0
+    q = snap.world.q[snap.alive_idx]
+    if len(q) == 0:
+        return np.zeros(len(y), dtype=bool)
+    radius = coverage_radius(params)
+    d, j = cKDTree(q).query(y, distance_upper_bound=radius)
+    served = d < radius
+    over = np.flatnonzero(snap.n_users > params.n_max)
+    if len(over) == 0:
+        return served
+    # an overloaded MAP serves only its N_max nearest aspirants
+    msd = np.flatnonzero(served & np.isin(j, over))
+    order = np.lexsort((msd, d[msd], j[msd]))
+    jm = j[msd][order]
+    starts = np.flatnonzero(np.r_[True, jm[1:] != jm[:-1]])
+    rank = np.arange(len(jm)) - np.repeat(starts, np.diff(np.r_[starts, len(jm)]))
+    served[msd[order][rank >= params.n_max]] = False
+    return served
+
+
+class SnapshotObserver:
+    """Runner observer: keeps the world at the `snapshot_times` and saves them at close."""
+
+    def __init__(self, path: Path, params: Params) -> None:
+        self.path = path
+        self.params = params
+        self.targets = snapshot_times(params)
+        self.kept: list[dict[str, np.ndarray]] = []
+
+    def on_sample(self, snap: Snapshot) -> None:
+        """Keep this sample if it is the first at or after the next target time."""
+        if not self.targets or snap.t_s < self.targets[0] - 1e-9:
+            return
+        while self.targets and snap.t_s >= self.targets[0] - 1e-9:
+            self.targets.pop(0)
+        prm, w = self.params, snap.world
+        over = np.zeros(prm.L, dtype=bool)
+        over[snap.alive_idx] = snap.n_users > prm.n_max
+        i, j, a = link_pairs(w.q, w.alive, prm)
+        self.kept.append({
+            "t_s": np.float64(snap.t_s), "y": w.y.astype(np.float32),
+            "served": served_mask(snap, prm), "q": w.q.astype(np.float32),
+            "alive": w.alive.copy(), "over": over, "centers": np.array(w.centers, dtype=float),
+            "link_i": i, "link_j": j, "strength": a, "coverage": np.float64(snap.sample.coverage),
+        })
+
+    def close(self) -> None:
+        """Write DIR/snapshots.npz (also after an interrupted run)."""
+        if not self.kept:
+            return
+        n = [len(k["link_i"]) for k in self.kept]
+        data = {
+            name: np.stack([k[name] for k in self.kept])
+            for name in ("t_s", "y", "served", "q", "alive", "over", "centers", "coverage")
+        }
+        for name in ("link_i", "link_j", "strength"):
+            data[name] = np.concatenate([k[name] for k in self.kept])
+        data["link_offsets"] = np.r_[0, np.cumsum(n)]
+        data["r"] = np.float64(self.params.r)
+        np.savez_compressed(self.path, **data)
+
+
+# ---------------------------------------------------------------- drawing
+
+
+def _figure(width_in: float, height_in: float):
+    """A matplotlib Figure on an Agg canvas."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width_in, height_in), dpi=110)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _events(out_dir: Path) -> tuple[list[tuple[float, str]], list[tuple[float, float]], str]:
+    """(failures as (t, label), jamming intervals, title) from summary.json if present."""
+    path = out_dir / "summary.json"
+    if not path.is_file():
+        return [], [], out_dir.name
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return [], [], out_dir.name
+    prm = summary.get("parameters", {})
+    fails = [
+        (float(f["t_s"]), f"{100 * f.get('fraction', 0):.0f} % {f.get('kind', '')} failure")
+        for f in prm.get("failures", [])
+    ]
+    jams = [(float(j["t_start_s"]), float(j["t_end_s"])) for j in prm.get("jamming", [])]
+    title = f"{summary.get('scenario', out_dir.name)} · seed {summary.get('seed', '?')} · " \
+            f"{summary.get('mode', '')}"
+    if summary.get("interrupted"):
+        title += " · interrupted"
+    return fails, jams, title
+
+
+def _mark(ax, fails: list[tuple[float, str]], jams: list[tuple[float, float]]) -> None:
+    """Failure times as dashed red lines, jamming as a shaded span."""
+    for t, _ in fails:
+        ax.axvline(t, color="#d62728", ls="--", lw=1.2)
+    for t0, t1 in jams:
+        ax.axvspan(t0, t1, color="#d62728", alpha=0.08, lw=0)
+
+
+def metrics_figure(out_dir: Path) -> Path:
+    """DIR/metrics.png: coverage, penetration (and delivery), Fiedler value, alive MAPs."""
+    csv = out_dir / "metrics.csv"
+    if not csv.is_file():
+        raise FigureError(f"{out_dir}: no metrics.csv to plot")
+    m = read_metrics(csv)
+    if len(m.get("t_s", [])) == 0:
+        raise FigureError(f"{csv}: no samples")
+    fails, jams, title = _events(out_dir)
+    t = m["t_s"]
+    fig = _figure(8.0, 7.5)
+    axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1.2, 1.2]})
+    ax = axes[0]
+    ax.plot(t, m["coverage"], color="#1f77b4", lw=1.6, label="coverage")
+    ax.plot(t, m["info_penetration"], color="#ff7f0e", lw=1.6, label="information penetration")
+    if "pdr" in m and np.isfinite(m["pdr"]).any():
+        ax.plot(t, m["pdr"], color="#2ca02c", lw=1.0, alpha=0.8, label="radio delivery ratio")
+    ax.set_ylim(0, 1.02)
+    ax.set_ylabel("fraction")
+    ax.legend(loc="lower right", fontsize=8)
+    axes[1].plot(t, m["fiedler"], color="#9467bd", lw=1.4)
+    axes[1].set_ylabel("Fiedler value λ2")
+    axes[2].step(t, m["alive_maps"], where="post", color="#555555", lw=1.4, label="alive MAPs")
+    axes[2].set_ylabel("alive MAPs")
+    axes[2].set_ylim(0, max(1.0, float(np.nanmax(m["alive_maps"]))) * 1.08)
+    if "components" in m:
+        ax2 = axes[2].twinx()
+        ax2.step(t, m["components"], where="post", color="#d62728", lw=1.0, alpha=0.7)
+        ax2.set_ylabel("components", color="#d62728")
+        ax2.set_ylim(0, max(2.0, float(np.nanmax(m["components"]))) * 1.1)
+    axes[-1].set_xlabel("simulated time [s]")
+    for a in axes:
+        a.grid(alpha=0.3)
+        _mark(a, fails, jams)
+    for tf, label in fails:
+        axes[0].annotate(label, (tf, 0.04), xytext=(4, 0), textcoords="offset points",
+                         color="#d62728", fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = out_dir / "metrics.png"
+    fig.savefig(path)
+    return path
+
+
+def snapshots_figure(out_dir: Path) -> Path:
+    """DIR/snapshots.png: top views of MSDs, MAPs and links at the saved times."""
+    npz = out_dir / SNAPSHOTS
+    if not npz.is_file():
+        raise FigureError(f"{out_dir}: no {SNAPSHOTS} to plot (run with --out first)")
+    from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
+
+    d = np.load(npz)
+    n = len(d["t_s"])
+    cols = min(3, n)
+    rows = math.ceil(n / cols)
+    fig = _figure(4.2 * cols, 4.0 * rows + 0.6)
+    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+    lo = np.minimum(d["y"].min(axis=(0, 1)), d["q"].min(axis=(0, 1))) - 5
+    hi = np.maximum(d["y"].max(axis=(0, 1)), d["q"].max(axis=(0, 1))) + 5
+    off = d["link_offsets"]
+    for k in range(n):
+        ax = axes[k]
+        y, q, alive, over = d["y"][k], d["q"][k], d["alive"][k], d["over"][k]
+        served = d["served"][k]
+        ax.scatter(*y[served].T, s=1.5, c=MSD_SERVED, lw=0, rasterized=True)
+        ax.scatter(*y[~served].T, s=1.5, c=MSD_UNSERVED, lw=0, rasterized=True)
+        sl = slice(off[k], off[k + 1])
+        i, j, a = d["link_i"][sl], d["link_j"][sl], d["strength"][sl]
+        segs = np.stack([q[i], q[j]], axis=1)
+        ax.add_collection(LineCollection(segs, colors="#303030", linewidths=0.3 + 0.9 * a,
+                                         alpha=0.7))
+        ok = alive & ~over
+        ax.scatter(*q[ok].T, s=16, c=MAP_ALIVE, edgecolors="k", linewidths=0.3, zorder=3)
+        ax.scatter(*q[alive & over].T, s=16, c=MAP_OVER, edgecolors="k", linewidths=0.3,
+                   zorder=3)
+        ax.scatter(*q[~alive].T, s=22, c=MAP_FAILED, marker="x", linewidths=1.2, zorder=3)
+        ax.scatter(*d["centers"][k].T, s=70, c=CENTER, marker="+", linewidths=1.8, zorder=4)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+        ax.set_title(f"t = {float(d['t_s'][k]):g} s · coverage {float(d['coverage'][k]):.2f} · "
+                     f"{int(alive.sum())} MAPs", fontsize=9)
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    handles = [
+        Line2D([], [], ls="", marker="o", ms=4, color=MSD_SERVED, label="served MSD"),
+        Line2D([], [], ls="", marker="o", ms=4, color=MSD_UNSERVED, label="unserved MSD"),
+        Line2D([], [], ls="", marker="o", ms=6, color=MAP_ALIVE, mec="k", label="MAP"),
+        Line2D([], [], ls="", marker="o", ms=6, color=MAP_OVER, mec="k",
+               label="MAP over capacity"),
+        Line2D([], [], ls="", marker="x", ms=6, color=MAP_FAILED, label="failed MAP"),
+        Line2D([], [], ls="", marker="+", ms=9, color=CENTER, mew=1.8, label="cluster centre"),
+        Line2D([], [], color="#303030", lw=1, label="link (width ∝ a_ij)"),
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8,
+               frameon=False)
+    _, _, title = _events(out_dir)
+    fig.suptitle(f"{title} · top views [m]", fontsize=10)
+    fig.tight_layout(rect=(0, 0.04, 1, 0.97))
+    path = out_dir / "snapshots.png"
+    fig.savefig(path)
+    return path
+
+
+def render(out_dir: Path) -> list[Path]:
+    """Both figures of a run directory (snapshots.png only if snapshots.npz exists)."""
+    paths = [metrics_figure(out_dir)]
+    if (out_dir / SNAPSHOTS).is_file():
+        paths.append(snapshots_figure(out_dir))
+    return paths
