@@ -119,18 +119,27 @@ class CoSimulation:
         wake(self.env, delay_us, Phase.RADIO_RX).callbacks.append(lambda _ev: callback())
 
     def _every(
-        self, period_s: float, phase: Phase, action: Callable[[], None], start_s: float = 0.0
+        self,
+        period_s: float,
+        phase: Phase,
+        action: Callable[[], None],
+        start_s: float = 0.0,
+        at_end: bool = False,
     ) -> Generator[simpy.Event, None, None]:
-        """Process: run `action` every period from start until the end of the run."""
+        """Process: run `action` every period from start until the end of the run, and
+        once more exactly at the end if `at_end` and the period does not land on it."""
         period, end = us(period_s), us(self.params.duration_s)
         t = us(start_s)
         yield wake(self.env, t, phase)
         while True:
             action()
-            t += period
+            if t == end:
+                return
+            step = period if t + period <= end or not at_end else end - t
+            t += step
             if t > end:
                 return
-            yield wake(self.env, period, phase)
+            yield wake(self.env, step, phase)
 
     def _once(self, at_s: float, phase: Phase, action: Callable[[], None]):
         """Process: run `action` once at a given time."""
@@ -305,8 +314,8 @@ class CoSimulation:
         env.process(self._every(prm.beacon_period_s, Phase.RADIO_TX, self._beacons))
         env.process(self._every(prm.centroid_period_s, Phase.GROUND_TX, self._ground))
         env.process(self._every(prm.control_s, Phase.CONTROL, self._control))
-        return env.process(self._every(prm.sample_period_s, Phase.SAMPLE,
-                                       self._sample(hook, progress, out)))
+        sampler = self._sample(hook, progress, out)
+        return env.process(self._every(prm.sample_period_s, Phase.SAMPLE, sampler, at_end=True))
 
     def run(self, on_sample: SampleHook | None = None, progress: ProgressHook | None = None
             ) -> RunResult:
@@ -314,9 +323,7 @@ class CoSimulation:
         samples: list = []
         sampler = self._start(on_sample, progress, samples)
         t0 = time.perf_counter()
-        self.env.run(until=sampler)
-        if samples and samples[-1].t_s < self.params.duration_s - 1e-9:
-            self._sample(on_sample, progress, samples)()  # final state when periods misalign
+        self.env.run(until=sampler)  # its last sample is at duration_s exactly
         wall = time.perf_counter() - t0
         return RunResult(samples, self.world, wall, self.params.n_steps, self._stats(), self.events)
 

@@ -72,8 +72,31 @@ def link_pairs(q: np.ndarray, alive: np.ndarray, params: Params):
     return i[pos][order], j[pos][order], a[pos][order]
 
 
+BRUTE_MAX_SITES = 128  # up to this many alive MAPs a float32 M×L scan beats a KD-tree
+BRUTE_ROWS = 4096  # MSDs per chunk of that scan (bounded temporaries)
+
+
+def nearest_site(y: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(index of the nearest row of q, exact float64 squared distance to it) for each y."""
+    if len(q) > BRUTE_MAX_SITES:
+        d, j = cKDTree(q).query(y)
+        return j, d * d
+    y32, q32 = y.astype(np.float32), q.astype(np.float32)
+    j = np.empty(len(y), dtype=np.intp)
+    for start in range(0, len(y), BRUTE_ROWS):
+        part = y32[start : start + BRUTE_ROWS]
+        dx = part[:, :1] - q32[:, 0]
+        dy = part[:, 1:] - q32[:, 1]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        j[start : start + BRUTE_ROWS] = dx.argmin(axis=1)
+    diff = y - q[j]
+    return j, diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1]
+
+
 def served_mask(snap: Snapshot, params: Params) -> np.ndarray:
-    """Which MSDs are served: nearest rule by one KD-tree query, else the full assignment."""
+    """Which MSDs are served: the nearest rule by one nearest-MAP scan, else the assignment."""
     y = snap.world.y
     if params.matching != "nearest":
         return snap.assignment(params) >= 0
@@ -81,14 +104,16 @@ def served_mask(snap: Snapshot, params: Params) -> np.ndarray:
     if len(q) == 0:
         return np.zeros(len(y), dtype=bool)
     radius = coverage_radius(params)
-    d, j = cKDTree(q).query(y, distance_upper_bound=radius)
-    served = d < radius
+    j, d2 = nearest_site(y, q)
+    served = d2 < radius * radius
     over = np.flatnonzero(snap.n_users > params.n_max)
     if len(over) == 0:
         return served
     # an overloaded MAP serves only its N_max nearest aspirants
-    msd = np.flatnonzero(served & np.isin(j, over))
-    order = np.lexsort((msd, d[msd], j[msd]))
+    is_over = np.zeros(len(q), dtype=bool)
+    is_over[over] = True
+    msd = np.flatnonzero(served & is_over[j])
+    order = np.lexsort((msd, d2[msd], j[msd]))
     jm = j[msd][order]
     starts = np.flatnonzero(np.r_[True, jm[1:] != jm[:-1]])
     rank = np.arange(len(jm)) - np.repeat(starts, np.diff(np.r_[starts, len(jm)]))

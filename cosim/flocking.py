@@ -30,7 +30,10 @@ def bump(z: np.ndarray | float, z1: float, z0: float = 1.0) -> np.ndarray:
 
     Defined for z ≥ 0; a clipped cosine, so it costs no boolean indexing in the hot path.
     """
-    t = np.minimum(np.maximum((np.asarray(z, dtype=float) - z1) / (z0 - z1), 0.0), 1.0)
+    z = np.asarray(z, dtype=float)
+    if z0 <= z1:  # no cosine ramp left (γ = 1): a step, 1 below z0 and 0 from it on
+        return np.where(z < z0, 1.0, 0.0)
+    t = np.minimum(np.maximum((z - z1) / (z0 - z1), 0.0), 1.0)
     out = np.cos(np.pi * t)
     out += 1.0
     out *= 0.5

@@ -27,20 +27,26 @@ class Candidates:
     n_maps: int
 
 
+def coverage_radius_sq(params: Params) -> float:
+    """Squared planar radius within which an MSD attaches: r², or r² − h² for slant range
+    (kept squared: the rule is d² < this, with no rounding from a square root)."""
+    if params.coverage_distance == "planar":
+        return params.r * params.r
+    return max(params.r * params.r - params.h * params.h, 0.0)
+
+
 def coverage_radius(params: Params) -> float:
     """Planar radius within which an MSD can attach: r, or √(r² − h²) for slant range."""
-    if params.coverage_distance == "planar":
-        return params.r
-    return float(np.sqrt(max(params.r**2 - params.h**2, 0.0)))
+    return float(np.sqrt(coverage_radius_sq(params)))
 
 
 def candidates_in_range(
-    y: np.ndarray, q: np.ndarray, msd: np.ndarray, mp: np.ndarray, radius_m: float
+    y: np.ndarray, q: np.ndarray, msd: np.ndarray, mp: np.ndarray, radius_sq: float
 ) -> Candidates:
-    """Keep the pairs strictly inside radius_m (the coverage rule is `<`)."""
+    """Keep the pairs strictly inside the coverage radius: d² < radius_sq."""
     diff = y[msd] - q[mp]
     d2 = diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1]
-    keep = d2 < radius_m * radius_m
+    keep = d2 < radius_sq
     return Candidates(msd[keep], mp[keep], d2[keep], len(y), len(q))
 
 
@@ -140,16 +146,15 @@ def match(y: np.ndarray, q: np.ndarray, params: Params) -> tuple[np.ndarray, np.
     """
     y = np.asarray(y, dtype=float).reshape(-1, 2)
     q = np.asarray(q, dtype=float).reshape(-1, 2)
-    radius = coverage_radius(params)
-    msd, mp = pairs_within(y, q, radius)
-    return assign(candidates_in_range(y, q, msd, mp, radius), params)
+    msd, mp = pairs_within(y, q, coverage_radius(params) * (1 + 1e-12) + 1e-12)
+    return assign(candidates_in_range(y, q, msd, mp, coverage_radius_sq(params)), params)
 
 
 class CoverageTracker(NearestTracker):
     """Incremental exact matching for the kernel: aspirations, user counts, candidates."""
 
     def __init__(self, params: Params, skin_m: float = 12.0) -> None:
-        super().__init__(coverage_radius(params), skin_m)
+        super().__init__(coverage_radius(params), skin_m, coverage_radius_sq(params))
 
     def n_users(self, y: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Aspirant count per MAP: the load term's N_u^j."""
@@ -160,4 +165,4 @@ class CoverageTracker(NearestTracker):
         """In-range candidates for the current positions (for coverage and assignment)."""
         self.update(y, q)
         pt, site = self.pairs
-        return candidates_in_range(y, q, pt, site, self.radius_m)
+        return candidates_in_range(y, q, pt, site, self.radius_sq)

@@ -41,8 +41,10 @@ def sq_norm(v: np.ndarray) -> np.ndarray:
 class NearestTracker:
     """Nearest site within `radius_m` of every point, exact at every update."""
 
-    def __init__(self, radius_m: float, skin_m: float = 4.0) -> None:
+    def __init__(self, radius_m: float, skin_m: float = 4.0, radius_sq: float | None = None) -> None:
         self.radius_m = radius_m
+        #: the rule itself: inside when d² < radius_sq (exact, no square root involved)
+        self.radius_sq = radius_m * radius_m if radius_sq is None else radius_sq
         self.skin_m = skin_m if np.isfinite(radius_m) else np.inf
         self.rebuilds = 0
         self.evaluations = 0
@@ -64,7 +66,7 @@ class NearestTracker:
     def update(self, y: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Index of the nearest site strictly within the radius for each point, or −1."""
         if self._y_ref is not None and len(q) == len(self._q_prev):
-            self._site_travel_m += float(np.sqrt(sq_norm(q - self._q_prev).max()))
+            self._site_travel_m += float(np.sqrt(sq_norm(q - self._q_prev).max(initial=0.0)))
         self._q_prev = q.copy()
         if self._stale(y, q):
             self._rebuild(y, q)
@@ -82,9 +84,7 @@ class NearestTracker:
             return True
         if not np.isfinite(self.skin_m):
             return False
-        if len(y) == 0:
-            return False
-        moved = float(np.sqrt(sq_norm(y - self._y_ref).max()))
+        moved = float(np.sqrt(sq_norm(y - self._y_ref).max(initial=0.0)))
         return moved + self._site_travel_m > self.skin_m
 
     def _rebuild(self, y: np.ndarray, q: np.ndarray) -> None:
@@ -120,7 +120,7 @@ class NearestTracker:
         d2[idx, first] = np.inf
         d1 = np.sqrt(d1sq)
         gap_second = 0.5 * (np.sqrt(d2.min(axis=1)) - d1)
-        inside = d1 < self.radius_m
+        inside = d1sq < self.radius_sq
         self.nearest[rows] = np.where(inside, cand[idx, first], -1)
         # inside: keep nearest and stay inside; outside: stay outside (both ≥ 0 here)
         gap = np.where(inside, np.minimum(gap_second, self.radius_m - d1), d1 - self.radius_m)

@@ -32,8 +32,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.components import LineStrip3DBatch
+from rerun.encodings import Vec3DBatch
 
 from cosim.figures import link_pairs, served_mask
 from cosim.kernel import Snapshot
@@ -355,7 +358,8 @@ class TopologyRecorder:
         values = {k: np.concatenate([f.map_values[k] for f in frames])
                   for k in frames[0].map_values}
         if values:
-            send("/world/maps", index, rr.AnyValues.columns(**values).partition(lengths))
+            arrays = {k: pa.array(v) for k, v in values.items()}
+            send("/world/maps", index, rr.AnyValues.columns(**arrays).partition(lengths))
         self._send_links(frames, index)
         xy = np.concatenate([f.centers_xy for f in frames])
         lengths = [len(f.centers_xy) for f in frames]
@@ -394,7 +398,8 @@ class TopologyRecorder:
         return np.concatenate(parts), [len(p) for p in parts]
 
     def _send_links(self, frames: list[Frame], index: list) -> None:
-        strips, lengths = self._strips(frames)
+        segments, lengths = self._strips(frames)
+        strips = strips_arrow(segments)
         colors = ramp(np.concatenate([f.strength for f in frames]), STRENGTH_RAMP)
         self.rec.send_columns(
             "/world/links", index,
@@ -421,7 +426,7 @@ class TopologyRecorder:
             parts.append(ring)
         self.rec.send_columns(
             "/world/coverage", index,
-            rr.LineStrips3D.columns(strips=np.concatenate(parts)).partition(
+            rr.LineStrips3D.columns(strips=strips_arrow(np.concatenate(parts))).partition(
                 [len(p) for p in parts]
             ),
         )
@@ -435,6 +440,16 @@ class TopologyRecorder:
             [rr.TimeColumn(TIMELINE, duration=[e[0] for e in events])],
             rr.TextLog.columns(text=[e[2] for e in events], level=[e[1] for e in events]),
         )
+
+
+def strips_arrow(segments: np.ndarray) -> pa.Array:
+    """k×n×3 strips as a LineStrip3D arrow array, built in one go (rerun loops per strip)."""
+    k, n = segments.shape[:2]
+    inner = Vec3DBatch(np.ascontiguousarray(segments, dtype=np.float32).reshape(-1, 3))
+    offsets = pa.array(np.arange(0, n * k + 1, n, dtype=np.int32))
+    return pa.ListArray.from_arrays(
+        offsets, inner.as_arrow_array(), type=LineStrip3DBatch._ARROW_DATATYPE
+    )
 
 
 def _lift(xy: np.ndarray, z: float) -> np.ndarray:

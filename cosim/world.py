@@ -38,11 +38,12 @@ class World:
 def initial_world(params: Params, seed: int) -> World:
     """MSDs from the mixture, MAPs uniform on the boxes, centres by k-means++ to convergence."""
     y, group = generate_msds(params, stream(seed, "msds"))
-    init = stream(seed, "map_init")
+    # one row of 4 uniforms per MAP (x, y, vx, vy): adding a MAP never shifts another's
+    u = stream(seed, "map_init").random((params.L, 4))
     lo, hi = params.init_pos_box_m
-    q = init.uniform(lo, hi, size=(params.L, 2))
     vlo, vhi = params.init_vel_box_mps
-    p = init.uniform(vlo, vhi, size=(params.L, 2))
+    q = lo + (hi - lo) * u[:, :2]
+    p = vlo + (vhi - vlo) * u[:, 2:]
     centers = kmeans(y, params.k, stream(seed, "clustering"))
     return World(
         y=y,

@@ -16,7 +16,6 @@ from hypothesis import HealthCheck, settings
 settings.register_profile(
     "cosim",
     deadline=None,  # a slow, shared 2-core machine: timing is not what we test
-    max_examples=40,
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile("cosim")

@@ -124,8 +124,6 @@ def wrap(obj, name: str, before) -> None:
     setattr(obj, name, call)
 
 
-@pytest.mark.xfail(strict=True, reason="engine bug: CoSimulation.run stops at the last "
-                   "multiple of sample_period_s, not at duration_s")
 @pytest.mark.parametrize("duration", [0.05, 0.25])
 def test_run_reaches_duration_when_not_a_multiple_of_the_sample_period(duration):
     prm = small("paper-ideal", f"duration_s={duration}")
@@ -396,7 +394,7 @@ def failure_run():
 
 
 def test_failed_maps_go_silent(failure_run):
-    prm, sim, res, victims, by_time, _ = failure_run
+    prm, sim, _res, victims, by_time, _ = failure_run
     assert len(victims) == round(0.2 * prm.L)
     victim_sysids = set((victims + 1).tolist())
     t_fail = 1 * US
@@ -530,11 +528,26 @@ def test_adding_a_map_does_not_change_the_msds_draws():
     assert not np.array_equal(a[0], a[-1])  # they do move
 
 
-@pytest.mark.xfail(strict=True, reason="cosim/world.py draws MAP velocities after all "
-                   "positions from one stream: adding a MAP shifts every MAP's initial p")
 def test_adding_a_map_keeps_the_other_maps_initial_state():
     from cosim.world import initial_world
 
     w80, w81 = initial_world(Params(L=80), 0), initial_world(Params(L=81), 0)
     np.testing.assert_array_equal(w80.q, w81.q[:80])
     np.testing.assert_array_equal(w80.p, w81.p[:80])
+
+
+# --- radio counters in the run's columns ----------------------------------------------------
+
+
+def test_radio_columns_add_up_to_the_link_counters():
+    prm = small("paper", "duration_s=1.0", "bit_error_rate=1e-4")
+    extras = []
+    sim = CoSimulation(prm, 6)
+    res = sim.run(on_sample=lambda s: extras.append(dict(s.extra)))
+    radio = res.stats["radio"]
+    assert radio["corrupted"] > 0
+    assert sum(e["frames_corrupted"] for e in extras) == radio["corrupted"]
+    delivered = sum(e["beacons_delivered_per_s"] * prm.sample_period_s for e in extras)
+    assert delivered == pytest.approx(radio["delivered"], rel=1e-9)
+    assert radio["sent"] == radio["delivered"] + radio["dropped"] + radio["corrupted"]
+    assert res.stats["radio_pdr"] == pytest.approx(radio["delivered"] / radio["sent"])

@@ -96,12 +96,6 @@ def test_bump_is_nonincreasing():
     assert np.all(np.diff(bump(z, 0.2)) <= 1e-15)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="library bug: bump(z, z1=1.0) divides by z0 − z1 = 0 and gives NaN at z = 1 "
-    "(Params allows gamma = 1.0; SPEC: α(z) = 0 for z ≥ z0)",
-)
 def test_bump_degenerate_plateau_gamma_one():
     with np.errstate(all="ignore"):
         out = bump(np.array([0.5, 1.0, 1.5]), 1.0)

@@ -310,12 +310,6 @@ def test_targeted_failure_small_hand_case():
     assert result.events[0]["maps"] == [0]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=ValueError,
-    reason="library bug: when every MAP has failed the kernel crashes in "
-    "NearestTracker.update (max of an empty array); fraction 0.995 of 80 rounds to 80",
-)
 def test_run_survives_losing_every_map():
     prm = Params(L=80, duration_s=0.3, failures=(FailureEvent(t_s=0.1, fraction=0.995),))
     result = Kernel(prm, 0).run()

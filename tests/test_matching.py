@@ -259,12 +259,6 @@ def test_coverage_tracker_after_maps_removed_and_reset():
     _compare_tracker(tr, y, q, PLANAR)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=ValueError,
-    reason="library bug: NearestTracker.update on zero sites twice in a row takes max() "
-    "of an empty array (nearest.py, update) — every MAP failed",
-)
 def test_coverage_tracker_with_no_maps():
     y = np.zeros((3, 2))
     tr = CoverageTracker(PLANAR)
@@ -272,12 +266,6 @@ def test_coverage_tracker_with_no_maps():
         assert tr.n_users(y, np.empty((0, 2))).tolist() == []
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="library bug: NearestTracker._evaluate tests sqrt(d²) < r while match() tests "
-    "d² < r²; they disagree when d² is one ulp below r² (here r = 10)",
-)
 def test_coverage_tracker_agrees_with_match_one_ulp_inside():
     prm = Params(r=10.0, d=5.0)
     q = _arr([[0, 0]])
@@ -288,12 +276,6 @@ def test_coverage_tracker_agrees_with_match_one_ulp_inside():
     assert tr.n_users(y, q).tolist() == [1]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="library bug: slant coverage compares planar d² with sqrt(r² − h²)², which "
-    "rounds above r² − h²: an MSD at slant distance exactly r counts as covered",
-)
 def test_slant_range_is_strict_at_exact_boundary():
     prm = Params(r=3.0, d=1.0, h=1.0, coverage_distance="slant")
     y = _arr([[2, 2]])  # slant distance √(4 + 4 + 1) = 3 = r exactly
