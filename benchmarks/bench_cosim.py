@@ -40,17 +40,23 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--profile", type=int, default=15, help="profile rows to show (0: none)")
     args = ap.parse_args()
-    print(f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}"
+    )
     paper, ideal = load("paper").params, load("paper-ideal").params
     kernel = best_wall(lambda: Kernel(paper, 0), args.repeat)
     co_ideal = best_wall(lambda: CoSimulation(ideal, 0), args.repeat)
     co_paper = best_wall(lambda: CoSimulation(paper, 0), args.repeat)
     dur = paper.duration_s
     print(f"kernel, paper          {kernel:7.3f} s  {dur / kernel:6.1f}x real time")
-    print(f"cosim, paper-ideal     {co_ideal:7.3f} s  {dur / co_ideal:6.1f}x real time  "
-          f"{co_ideal / kernel:5.2f}x kernel")
-    print(f"cosim, paper           {co_paper:7.3f} s  {dur / co_paper:6.1f}x real time  "
-          f"{co_paper / kernel:5.2f}x kernel   (targets: >= 20x real time, <= 2x kernel)")
+    print(
+        f"cosim, paper-ideal     {co_ideal:7.3f} s  {dur / co_ideal:6.1f}x real time  "
+        f"{co_ideal / kernel:5.2f}x kernel"
+    )
+    print(
+        f"cosim, paper           {co_paper:7.3f} s  {dur / co_paper:6.1f}x real time  "
+        f"{co_paper / kernel:5.2f}x kernel   (targets: >= 20x real time, <= 2x kernel)"
+    )
     if args.profile:
         prof = cProfile.Profile()
         sim = CoSimulation(paper, 0)

@@ -49,7 +49,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=500, help="steps per scaling run")
     ap.add_argument("--sizes", type=int, nargs="+", default=[80, 320, 1280])
     args = ap.parse_args()
-    print(f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}"
+    )
     paper = Params()
     best = min(time_run(paper) for _ in range(args.repeat))
     print(
@@ -61,8 +63,10 @@ def main() -> None:
         prm = scaled_params(n, args.steps * Params().ts)
         wall = min(time_run(prm) for _ in range(max(1, args.repeat if n <= 320 else 1)))
         per_step = wall / prm.n_steps * 1e6
-        print(f"{n:>6} {prm.M:>7} {prm.n_steps:>6} {wall:>8.3f} {per_step:>9.0f} "
-              f"{per_step / (prm.M + n):>14.4f}")
+        print(
+            f"{n:>6} {prm.M:>7} {prm.n_steps:>6} {wall:>8.3f} {per_step:>9.0f} "
+            f"{per_step / (prm.M + n):>14.4f}"
+        )
 
 
 if __name__ == "__main__":

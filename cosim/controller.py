@@ -134,9 +134,9 @@ class ControllerBank:
         pair = pair_accel_c(dq, dp, self.knu[i, j], neighbor, prm)
         q, p = self.own_q[ids], self.own_p[ids]
         diff = q[:, None] - self.centers[ids]
-        goal = self.centers[ids][np.arange(len(ids)), np.argmin(
-            diff.real * diff.real + diff.imag * diff.imag, axis=1
-        )]
+        goal = self.centers[ids][
+            np.arange(len(ids)), np.argmin(diff.real * diff.real + diff.imag * diff.imag, axis=1)
+        ]
         nav = prm.c1 * (goal - q) - prm.c2 * p
         return sum_by_row(row, pair, len(ids)) + nav
 

@@ -268,8 +268,15 @@ class CoSimulation:
             if hook is not None:
                 hook(
                     Snapshot(
-                        s.t_s, w, idx, n_users, s, candidates, self._window_stats(),
-                        tuple(self.events), self._link_counts,
+                        s.t_s,
+                        w,
+                        idx,
+                        n_users,
+                        s,
+                        candidates,
+                        self._window_stats(),
+                        tuple(self.events),
+                        self._link_counts,
                     )
                 )
             if progress is not None:
@@ -285,8 +292,12 @@ class CoSimulation:
         """Radio and MAVLink columns over the window since the previous sample."""
         totals = self.medium.counters.totals()
         refused = self.endpoint.counters["setpoints_refused"]
-        now = {"sent": totals["sent"], "delivered": totals["delivered"], "refused": refused,
-               "corrupted": totals["corrupted"]}
+        now = {
+            "sent": totals["sent"],
+            "delivered": totals["delivered"],
+            "refused": refused,
+            "corrupted": totals["corrupted"],
+        }
         d = {k: now[k] - self._window[k] for k in now}
         self._window = now
         window_s = self.params.sample_period_s
@@ -317,8 +328,9 @@ class CoSimulation:
         sampler = self._sample(hook, progress, out)
         return env.process(self._every(prm.sample_period_s, Phase.SAMPLE, sampler, at_end=True))
 
-    def run(self, on_sample: SampleHook | None = None, progress: ProgressHook | None = None
-            ) -> RunResult:
+    def run(
+        self, on_sample: SampleHook | None = None, progress: ProgressHook | None = None
+    ) -> RunResult:
         """Run the whole scenario as fast as the CPU allows."""
         samples: list = []
         sampler = self._start(on_sample, progress, samples)

@@ -41,7 +41,9 @@ def sq_norm(v: np.ndarray) -> np.ndarray:
 class NearestTracker:
     """Nearest site within `radius_m` of every point, exact at every update."""
 
-    def __init__(self, radius_m: float, skin_m: float = 4.0, radius_sq: float | None = None) -> None:
+    def __init__(
+        self, radius_m: float, skin_m: float = 4.0, radius_sq: float | None = None
+    ) -> None:
         self.radius_m = radius_m
         #: the rule itself: inside when d² < radius_sq (exact, no square root involved)
         self.radius_sq = radius_m * radius_m if radius_sq is None else radius_sq

@@ -44,7 +44,9 @@ class JammingEvent(BaseModel):
     @model_validator(mode="after")
     def _ordered(self) -> JammingEvent:
         if self.t_end_s < self.t_start_s:
-            raise ValueError(_bad("t_end_s", self.t_end_s, f"must be ≥ t_start_s = {self.t_start_s}"))
+            raise ValueError(
+                _bad("t_end_s", self.t_end_s, f"must be ≥ t_start_s = {self.t_start_s}")
+            )
         return self
 
 
@@ -195,7 +197,9 @@ class Params(BaseModel):
     def sigma_consts(self) -> tuple[float, float, float]:
         """(‖r‖_σ, ‖d‖_σ, ‖N_max‖_σ): the σ-norms the control law divides by."""
         e = self.eps
-        return tuple(float((math.sqrt(1.0 + e * x * x) - 1.0) / e) for x in (self.r, self.d, self.n_max))
+        return tuple(
+            float((math.sqrt(1.0 + e * x * x) - 1.0) / e) for x in (self.r, self.d, self.n_max)
+        )
 
     @property
     def control_s(self) -> float:

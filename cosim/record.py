@@ -73,16 +73,12 @@ LINK_RADIUS, RING_RADIUS = -0.75, -0.5
 RING_SEGMENTS = 32
 
 LEGEND = """\
-**Topology** (drag to orbit, scroll to zoom, double-click to reset the camera)
-
-* MSDs on the ground: **blue** served, **red** unserved
-* MAPs at altitude h, labelled by id: **green** alive, **yellow** over capacity
-  (more than N_max users), **grey** failed (kept where they failed)
-* **magenta** on the ground: cluster centres
-* lines between MAPs: pairs with link strength a_ij > 0, dim = weak, bright cyan = 1
-* *Radio delivery* tab (co-simulation): the same links coloured by the measured
-  beacon delivery ratio over the last second, red 0 → amber ½ → green 1; grey = no
-  beacon sent
+**MSDs** (ground): blue served · red unserved. **MAPs** (altitude h, id labels): green alive ·
+yellow over capacity (> N_max users) · grey failed, left where it failed. **Magenta** c0…:
+cluster centres. **Links**: MAP pairs with a_ij > 0, dim = weak … bright cyan = 1.
+**Radio delivery** tab: the links coloured by measured beacon delivery over the last second,
+red 0 · amber ½ · green 1 · grey nothing sent. Drag to orbit, scroll to zoom, double-click
+to reset the camera; hover a MAP for its user count.
 """
 
 
@@ -111,7 +107,8 @@ SERIES = {
 PLOTS = (
     ("Coverage · information · delivery", ("coverage", "info_penetration", "radio_pdr")),
     ("Fiedler value λ2", ("fiedler",)),
-    ("MAPs", ("alive_maps", "components")),
+    ("Alive MAPs", ("alive_maps",)),
+    ("Connected components", ("components",)),
     ("Beacons", ("beacons_per_s",)),
 )
 
@@ -172,7 +169,7 @@ def camera(params: Params) -> rrb.EyeControls3D:
     centre = (lo + hi) / 2
     extent = float(max(hi - lo))
     target = (float(centre[0]), float(centre[1]), params.h / 3)
-    eye = (float(centre[0]), float(centre[1]) - 0.95 * extent, params.h + 0.85 * extent)
+    eye = (float(centre[0]), float(centre[1]) - 0.72 * extent, params.h + 0.62 * extent)
     return rrb.EyeControls3D(position=eye, look_target=target, eye_up=(0.0, 0.0, 1.0))
 
 
@@ -198,7 +195,7 @@ def blueprint(params: Params, series: tuple[str, ...], delivery: bool) -> rrb.Bl
         )
         spatial = rrb.Tabs(topo, radio, active_tab=0)
     left = rrb.Vertical(
-        spatial, rrb.TextDocumentView(origin="/legend", name="Legend"), row_shares=[5, 1]
+        spatial, rrb.TextDocumentView(origin="/legend", name="Legend"), row_shares=[4, 1]
     )
     plots = []
     for name, keys in PLOTS:
@@ -306,7 +303,7 @@ class TopologyRecorder:
         for key in self.series:
             s = SERIES[key]
             rec.log(f"/metrics/{key}", rr.SeriesLines(names=s.name, colors=s.color), static=True)
-        text = f"# {title}\n\n{LEGEND}" if title else LEGEND
+        text = f"**{title}**\n\n{LEGEND}" if title else LEGEND
         rec.log("/legend", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
 
     # ---------------------------------------------------------------- buffering
@@ -363,7 +360,7 @@ class TopologyRecorder:
         self._send_links(frames, index)
         xy = np.concatenate([f.centers_xy for f in frames])
         lengths = [len(f.centers_xy) for f in frames]
-        labels = [f"centre {k}" for f in frames for k in range(len(f.centers_xy))]
+        labels = [f"c{k}" for f in frames for k in range(len(f.centers_xy))]
         send("/world/centers", index,
              rr.Points3D.columns(positions=_lift(xy, 0.0), labels=labels).partition(lengths))
         if self.rings:

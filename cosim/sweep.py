@@ -45,18 +45,29 @@ def run_one(spec: str, overrides: tuple[str, ...], mode: str, seed: int) -> dict
     return out
 
 
-def sweep(spec: str, seeds: list[int], overrides: tuple[str, ...] = (), mode: str = "kernel",
-          workers: int = 2) -> dict[str, Any]:
+def sweep(
+    spec: str,
+    seeds: list[int],
+    overrides: tuple[str, ...] = (),
+    mode: str = "kernel",
+    workers: int = 2,
+) -> dict[str, Any]:
     """Run every seed; return the rows and their summary (medians, connected count)."""
     load(spec, overrides)  # fail fast, in this process, on a bad scenario
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        rows = list(pool.map(run_one, *zip(*[(spec, overrides, mode, s) for s in seeds],
-                                            strict=True)))
+        rows = list(
+            pool.map(run_one, *zip(*[(spec, overrides, mode, s) for s in seeds], strict=True))
+        )
     summary = {k: statistics.median(r[k] for r in rows) for k in FINAL_KEYS if k != "components"}
     summary["connected_seeds"] = sum(r["components"] == 1 for r in rows)
     summary["seeds"] = len(rows)
-    return {"scenario": spec, "mode": mode, "overrides": list(overrides), "rows": rows,
-            "median": summary}
+    return {
+        "scenario": spec,
+        "mode": mode,
+        "overrides": list(overrides),
+        "rows": rows,
+        "median": summary,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -69,8 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print the result as JSON")
     args = ap.parse_args(argv)
     try:
-        res = sweep(args.scenario, parse_seeds(args.seeds), tuple(args.overrides), args.mode,
-                    args.workers)
+        res = sweep(
+            args.scenario, parse_seeds(args.seeds), tuple(args.overrides), args.mode, args.workers
+        )
     except (ScenarioError, ValueError) as exc:
         sys.stderr.write(f"cosim sweep: error: {exc}\n")
         return 2
@@ -78,8 +90,10 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.write(json.dumps(res, indent=1) + "\n")
         return 0
     for r in res["rows"]:
-        sys.stdout.write("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-                                   for k, v in r.items()) + "\n")
+        sys.stdout.write(
+            "  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in r.items())
+            + "\n"
+        )
     m = res["median"]
     sys.stdout.write(
         f"median over {m['seeds']} seeds: coverage {m['coverage']:.4f}, info penetration "

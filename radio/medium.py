@@ -39,7 +39,9 @@ class LinkCounters:
         return LinkCounters(*(np.zeros((n, n), dtype=np.int64) for _ in range(4)))
 
     def totals(self) -> dict[str, int]:
-        return {k: int(getattr(self, k).sum()) for k in ("sent", "delivered", "dropped", "corrupted")}
+        return {
+            k: int(getattr(self, k).sum()) for k in ("sent", "delivered", "dropped", "corrupted")
+        }
 
 
 class Medium:

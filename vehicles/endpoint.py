@@ -102,15 +102,20 @@ class FleetEndpoint:
         if total < MAX_LOGGED_REFUSALS:
             ids = ", ".join(str(int(v)) for v in vehicles[:5])
             log.warning("t=%.3f s: vehicle(s) %s refused a setpoint: %s", t_s, ids, reason)
-        self.refusals.append({"t_s": t_s, "kind": "refused", "reason": reason,
-                              "vehicles": vehicles.tolist()})
+        self.refusals.append(
+            {"t_s": t_s, "kind": "refused", "reason": reason, "vehicles": vehicles.tolist()}
+        )
 
     def _apply(self, f: dict[str, np.ndarray], vehicles: np.ndarray, ok: np.ndarray) -> None:
         """Store accepted setpoints (frame x north, y east → model x, y)."""
         if not ok.all():
             f = {k: v[ok] for k, v in f.items()}
         sp = self.setpoints
-        for dst, (kx, ky) in ((sp.pos, ("x", "y")), (sp.vel, ("vx", "vy")), (sp.acc, ("afx", "afy"))):
+        for dst, (kx, ky) in (
+            (sp.pos, ("x", "y")),
+            (sp.vel, ("vx", "vy")),
+            (sp.acc, ("afx", "afy")),
+        ):
             dst[vehicles, 0] = f[kx]
             dst[vehicles, 1] = f[ky]
         mask = f["type_mask"][:, None]
