@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mav
 from cosim.flocking import pair_accel_c, sum_by_row
 from cosim.mavcodec import BatchCodec, FrameBatch, ParsedBatch
 from cosim.params import Params
-from vehicles.endpoint import AUTOPILOT_COMPID, sysid_of
+from vehicles.endpoint import AUTOPILOT_COMPID, HEARTBEAT, sysid_of
 
 COMPANION_COMPID = mav.MAV_COMP_ID_ONBOARD_COMPUTER
 SETPOINT_TYPE_MASK = 0xC00  # bits 1024 | 2048: yaw and yaw rate ignored; the rest used
@@ -30,6 +30,14 @@ SETPOINT = BatchCodec(mav.MAVLink_set_position_target_local_ned_message)
 BEACON_NAME = b"BEACON"
 CENTERS_NAME = b"CENTERS"
 NEVER_US = np.iinfo(np.int64).min // 2
+COMPANION_HEARTBEAT = {
+    "type": mav.MAV_TYPE_ONBOARD_CONTROLLER,
+    "autopilot": mav.MAV_AUTOPILOT_INVALID,
+    "base_mode": 0,
+    "custom_mode": 0,
+    "system_status": mav.MAV_STATE_ACTIVE,
+    "mavlink_version": 3,
+}
 
 
 def beacon_fields(ids: np.ndarray, q: np.ndarray, p: np.ndarray, n_users: np.ndarray, t_us: int):
@@ -116,6 +124,14 @@ class ControllerBank:
         self.beacon_seq[ids] += 1
         fields = beacon_fields(ids, self.own_q[ids], self.own_p[ids], self.own_users[ids], t_us)
         return DEBUG_ARRAY.pack(fields, sysid=sysid_of(ids), compid=COMPANION_COMPID, seq=seq)
+
+    def heartbeat(self, ids: np.ndarray) -> FrameBatch:
+        """HEARTBEAT of the companion computers of MAPs ids (component 191)."""
+        seq = self.setpoint_seq[ids] & 0xFF
+        self.setpoint_seq[ids] += 1
+        return HEARTBEAT.pack(
+            COMPANION_HEARTBEAT, sysid=sysid_of(ids), compid=COMPANION_COMPID, seq=seq
+        )
 
     def ready(self, ids: np.ndarray) -> np.ndarray:
         """The MAPs among ids that can act: they have telemetry and centres."""

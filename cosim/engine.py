@@ -205,10 +205,12 @@ class CoSimulation:
         self.controllers.on_telemetry(LOCAL_POSITION.parse(batch), idx)
 
     def _heartbeat(self) -> None:
+        """1 Hz HEARTBEATs both ways on every vehicle link (autopilot and companion)."""
         idx = self.alive
         batch = self.endpoint.heartbeat(idx)
         self._send("vehicle", batch)
         self.controllers.on_heartbeat(HEARTBEAT.parse(batch), idx)
+        self._send("vehicle", self.controllers.heartbeat(idx))
 
     def _beacons(self) -> None:
         self._match()

@@ -103,13 +103,13 @@ SERIES = {
         Series("beacons_per_s", "beacons sent per second", (23, 190, 207)),
     )
 }
-#: which series share a plot (plot name, series keys)
+#: which series share a plot: (plot name, series keys, height share)
 PLOTS = (
-    ("Coverage · information · delivery", ("coverage", "info_penetration", "radio_pdr")),
-    ("Fiedler value λ2", ("fiedler",)),
-    ("Alive MAPs", ("alive_maps",)),
-    ("Connected components", ("components",)),
-    ("Beacons", ("beacons_per_s",)),
+    ("Coverage · information · delivery", ("coverage", "info_penetration", "radio_pdr"), 2.0),
+    ("Fiedler value λ2", ("fiedler",), 1.5),
+    ("Alive MAPs", ("alive_maps",), 1.0),
+    ("Connected components of the MAP graph", ("components",), 1.0),
+    ("Beacons", ("beacons_per_s",), 1.0),
 )
 
 
@@ -151,7 +151,10 @@ class Frame:
 # ---------------------------------------------------------------- the writer
 
 
-def scene_bounds(params: Params) -> tuple[np.ndarray, np.ndarray]:
+Bounds = tuple[np.ndarray, np.ndarray]
+
+
+def scene_bounds(params: Params) -> Bounds:
     """(low, high) x-y corners that hold the MSD mixture (±3σ), MAP start box and goals."""
     means = np.asarray(params.msd_means_m, dtype=float)
     sd = np.sqrt(np.asarray(params.msd_vars_m2, dtype=float))
@@ -163,9 +166,9 @@ def scene_bounds(params: Params) -> tuple[np.ndarray, np.ndarray]:
     return allp.min(axis=0), allp.max(axis=0)
 
 
-def camera(params: Params) -> rrb.EyeControls3D:
+def camera(params: Params, bounds: Bounds | None = None) -> rrb.EyeControls3D:
     """An oblique view from the south that frames the whole scene."""
-    lo, hi = scene_bounds(params)
+    lo, hi = bounds if bounds is not None else scene_bounds(params)
     centre = (lo + hi) / 2
     extent = float(max(hi - lo))
     target = (float(centre[0]), float(centre[1]), params.h / 3)
@@ -173,10 +176,12 @@ def camera(params: Params) -> rrb.EyeControls3D:
     return rrb.EyeControls3D(position=eye, look_target=target, eye_up=(0.0, 0.0, 1.0))
 
 
-def blueprint(params: Params, series: tuple[str, ...], delivery: bool) -> rrb.Blueprint:
+def blueprint(
+    params: Params, series: tuple[str, ...], delivery: bool, bounds: Bounds | None = None
+) -> rrb.Blueprint:
     """3-D topology (and radio delivery) beside the metric plots and the event log."""
     grid = rrb.LineGrid3D(visible=True, spacing=10.0, color=(90, 90, 90, 120))
-    eye = camera(params)
+    eye = camera(params, bounds)
     topo = rrb.Spatial3DView(
         name="Topology",
         origin="/world",
@@ -189,7 +194,7 @@ def blueprint(params: Params, series: tuple[str, ...], delivery: bool) -> rrb.Bl
         radio = rrb.Spatial3DView(
             name="Radio delivery",
             origin="/world",
-            contents=["+ /world/**", "- /world/links"],
+            contents=["+ /world/**", "- /world/links", "+ /world/links/delivery"],
             line_grid=grid,
             eye_controls=eye,
         )
@@ -197,12 +202,15 @@ def blueprint(params: Params, series: tuple[str, ...], delivery: bool) -> rrb.Bl
     left = rrb.Vertical(
         spatial, rrb.TextDocumentView(origin="/legend", name="Legend"), row_shares=[4, 1]
     )
-    plots = []
-    for name, keys in PLOTS:
+    plots, shares = [], []
+    for name, keys, share in PLOTS:
         present = [k for k in keys if k in series]
         if not present:
             continue
-        axis = rrb.ScalarAxis(range=(0.0, 1.05)) if name.startswith("Coverage") else None
+        axis = rrb.ScalarAxis(range=(0.0, 1.05)) if keys[0] == "coverage" else None
+        if len(keys) > 1:
+            name = " · ".join(SERIES[k].name for k in present)
+        shares.append(share)
         plots.append(
             rrb.TimeSeriesView(
                 name=name,
@@ -214,7 +222,7 @@ def blueprint(params: Params, series: tuple[str, ...], delivery: bool) -> rrb.Bl
         )
     right = rrb.Vertical(
         *plots, rrb.TextLogView(origin="/events", name="Events"),
-        row_shares=[*([2] * len(plots)), 2],
+        row_shares=[*shares, 2.0],
     )
     return rrb.Blueprint(
         rrb.Horizontal(left, right, column_shares=[3, 2]),
@@ -248,6 +256,8 @@ class TopologyRecorder:
         rings: bool = False,
         flush_every: int = 50,
         title: str = "",
+        bounds: Bounds | None = None,
+        legend: str = LEGEND,
     ) -> None:
         if path is None and not spawn:
             raise ValueError("a recording needs a file, a viewer or both")
@@ -258,11 +268,11 @@ class TopologyRecorder:
         self.frames: list[Frame] = []
         self.samples = 0
         self.rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
-        bp = blueprint(params, series, delivery)
+        bp = blueprint(params, series, delivery, bounds)
         self._open_sinks(path, spawn, bp)
         self._labels: list[str] = []
         self._closed = False
-        self._log_static(title)
+        self._log_static(title, legend)
 
     def _open_sinks(self, path: Path | None, spawn: bool, bp: rrb.Blueprint) -> None:
         sinks: list[Any] = []
@@ -274,7 +284,7 @@ class TopologyRecorder:
             sinks.append(rr.FileSink(str(path)))
         self.rec.set_sinks(*sinks, default_blueprint=bp)
 
-    def _log_static(self, title: str) -> None:
+    def _log_static(self, title: str, legend: str) -> None:
         rec = self.rec
         rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log("/world/msds", rr.AnnotationContext(MSD_CLASSES), static=True)
@@ -303,7 +313,7 @@ class TopologyRecorder:
         for key in self.series:
             s = SERIES[key]
             rec.log(f"/metrics/{key}", rr.SeriesLines(names=s.name, colors=s.color), static=True)
-        text = f"**{title}**\n\n{LEGEND}" if title else LEGEND
+        text = f"**{title}**\n\n{legend}" if title else legend
         rec.log("/legend", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
 
     # ---------------------------------------------------------------- buffering

@@ -79,9 +79,15 @@ class Medium:
         pos: np.ndarray,
         on_deliver: DeliveryHandler,
     ) -> None:
-        """Frame k of `batch` is sent by MAP senders[k] to every MAP in `receivers`."""
+        """Frame k of `batch` is sent by MAP senders[k] to every MAP in `receivers`.
+
+        A round has at most one frame per sender (the counters and link states are
+        updated through index grids, which do not accumulate repeated senders).
+        """
         if len(batch) == 0 or len(receivers) == 0:
             return
+        if len(np.unique(senders)) != len(senders):
+            raise ValueError("a broadcast round carries at most one frame per sender")
         diff = pos[senders][:, None, :] - pos[receivers][None, :, :]
         dist = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
         reach, delivered = self.model.deliver(dist, senders, receivers, pos, t_s, self.rng)

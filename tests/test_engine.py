@@ -347,6 +347,7 @@ def test_knowledge_is_per_map():
 def test_heartbeats_at_1_hz_of_simulated_time():
     prm = small("paper", "duration_s=3.5")
     beats: dict[int, list[int]] = defaultdict(list)
+    companion: dict[int, list[int]] = defaultdict(list)
     telemetry = Counter()
 
     def tap(t_us, link, batch):
@@ -355,15 +356,21 @@ def test_heartbeats_at_1_hz_of_simulated_time():
         sysid, msgid = header(batch)
         if (msgid == HEARTBEAT_ID).any():
             for m in parse_all(batch.select(np.flatnonzero(msgid == HEARTBEAT_ID))):
-                assert m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
-                assert m.type == mav.MAV_TYPE_QUADROTOR
-                beats[m.get_srcSystem()].append(t_us)
+                assert m.get_type() == "HEARTBEAT"
+                if m.get_srcComponent() == 1:
+                    assert m.type == mav.MAV_TYPE_QUADROTOR
+                    beats[m.get_srcSystem()].append(t_us)
+                else:  # the MAP's companion computer answers on the same link
+                    assert m.get_srcComponent() == mav.MAV_COMP_ID_ONBOARD_COMPUTER
+                    assert m.type == mav.MAV_TYPE_ONBOARD_CONTROLLER
+                    companion[m.get_srcSystem()].append(t_us)
         telemetry.update(sysid[msgid == LOCAL_POSITION_ID].tolist())
 
     res = CoSimulation(prm, 0, taps=[tap]).run()
     assert sorted(beats) == list(range(1, prm.L + 1))
-    for times in beats.values():
+    for times in [*beats.values(), *companion.values()]:
         assert times == [0, 1 * US, 2 * US, 3 * US]
+    assert sorted(companion) == sorted(beats)
     assert telemetry == dict.fromkeys(range(1, prm.L + 1), 351)  # 100 Hz, t = 0 … 3.5 s
     assert res.stats["heartbeats_received"] == 4 * prm.L
 

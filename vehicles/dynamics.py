@@ -119,8 +119,12 @@ class AutopilotDynamics:
 def _limit_norm(v: np.ndarray, limit: float) -> np.ndarray:
     """Scale rows of v whose norm exceeds limit back onto it."""
     norm = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
-    scale = np.minimum(1.0, limit / np.maximum(norm, 1e-300))
-    return v * scale[:, None]
+    over = norm > limit
+    if not over.any():
+        return v
+    out = v.copy()
+    out[over] *= (limit / norm[over])[:, None]
+    return out
 
 
 def make_dynamics(params: Params, n: int, gust_rngs: list[np.random.Generator]) -> Dynamics:
