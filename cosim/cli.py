@@ -143,13 +143,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path("out") / scenario.name
     observers = []
     if args.rrd is not None or args.spawn:
-        from cosim.record import RerunObserver  # rerun is imported only when asked for
+        from cosim.record import RecordingError, RerunObserver  # rerun only when asked for
 
         title = f"{scenario.name} · seed {seed} · {args.mode}"
-        observers.append(RerunObserver(
-            args.rrd, scenario.params, spawn=args.spawn, cosim=args.mode == "cosim",
-            rings=args.rings, title=title,
-        ))
+        try:
+            observers.append(RerunObserver(
+                args.rrd, scenario.params, spawn=args.spawn, cosim=args.mode == "cosim",
+                rings=args.rings, title=title,
+            ))
+        except RecordingError as exc:
+            raise ScenarioError(str(exc)) from None
     progress = Progress(f"{scenario.name} seed {seed}", not args.quiet)
     try:
         summary = run_scenario(
@@ -158,6 +161,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         )
     finally:
         progress.done()
+        for o in observers:  # already closed by run_scenario unless it never started
+            o.close()
     if not args.quiet:
         _print_summary(summary, out)
         if args.rrd is not None:
@@ -166,6 +171,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
+    from cosim.record import RecordingError
     from cosim.replay import ReplayError, replay
 
     if args.rrd is None and not args.spawn:
@@ -174,7 +180,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         raise ScenarioError(f"--sample-period {args.sample_period}: must be > 0")
     try:
         stats = replay(args.tlog, args.rrd, args.spawn, args.sample_period, args.overrides)
-    except ReplayError as exc:
+    except (ReplayError, RecordingError) as exc:
         raise ScenarioError(str(exc)) from None
     sys.stdout.write(
         f"{args.tlog}: {stats['maps']} MAPs, {stats['samples']} samples over "

@@ -138,21 +138,26 @@ class ControllerBank:
         return ids[self.has_telemetry[ids] & self.has_centers[ids]]
 
     def control(self, ids: np.ndarray, t_us: int) -> np.ndarray:
-        """u (complex) of MAPs ids from their own knowledge — one vectorised call."""
-        prm = self.params
-        fresh = (t_us - self.heard_us[ids]) <= self.timeout_us
-        fresh[np.arange(len(ids)), ids] = False  # own column never counts
-        row, j = np.nonzero(fresh)
+        """u (complex) of MAPs ids from their own knowledge — one vectorised call.
+
+        Every fresh entry but a MAP's own column is a neighbour candidate.
+        """
+        prm, n = self.params, self.n
+        heard = self.heard_us if len(ids) == n else self.heard_us[ids]
+        row, j = np.divmod(np.flatnonzero(heard >= t_us - self.timeout_us), n)
         i = ids[row]
-        dq = self.kq[i, j] - self.own_q[i]
-        dp = self.kp[i, j] - self.own_p[i]
+        own = i == j
+        if own.any():  # never written by the radio; ignore it even if someone did
+            row, i, j = row[~own], i[~own], j[~own]
+        lin = i * n + j
+        dq = self.kq.ravel().take(lin) - self.own_q.take(i)
+        dp = self.kp.ravel().take(lin) - self.own_p.take(i)
         neighbor = dq.real * dq.real + dq.imag * dq.imag <= prm.r * prm.r
-        pair = pair_accel_c(dq, dp, self.knu[i, j], neighbor, prm)
-        q, p = self.own_q[ids], self.own_p[ids]
-        diff = q[:, None] - self.centers[ids]
-        goal = self.centers[ids][
-            np.arange(len(ids)), np.argmin(diff.real * diff.real + diff.imag * diff.imag, axis=1)
-        ]
+        pair = pair_accel_c(dq, dp, self.knu.ravel().take(lin), neighbor, prm)
+        q, p, centers = self.own_q[ids], self.own_p[ids], self.centers[ids]
+        diff = q[:, None] - centers
+        nearest = np.argmin(diff.real * diff.real + diff.imag * diff.imag, axis=1)
+        goal = np.take_along_axis(centers, nearest[:, None], axis=1)[:, 0]
         nav = prm.c1 * (goal - q) - prm.c2 * p
         return sum_by_row(row, pair, len(ids)) + nav
 

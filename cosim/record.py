@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import sys
 import uuid
 from collections import deque
 from dataclasses import dataclass, field
@@ -68,6 +69,7 @@ STRENGTH_RAMP = ((0.0, (50, 70, 90)), (1.0, (120, 255, 255)))
 DELIVERY_RAMP = ((0.0, (230, 40, 40)), (0.5, (250, 190, 30)), (1.0, (40, 210, 90)))
 NO_DELIVERY_COLOR = (110, 110, 110, 255)  # no beacon sent over the link in the window
 
+LIVE_FLUSH_S = 3.0  # a viewer that does not take the data within this is given up
 MSD_RADIUS, MAP_RADIUS, CENTER_RADIUS = -1.5, -5.0, -7.0  # negative: UI points
 LINK_RADIUS, RING_RADIUS = -0.75, -0.5
 RING_SEGMENTS = 32
@@ -80,6 +82,10 @@ cluster centres. **Links**: MAP pairs with a_ij > 0, dim = weak … bright cyan 
 red 0 · amber ½ · green 1 · grey nothing sent. Drag to orbit, scroll to zoom, double-click
 to reset the camera; hover a MAP for its user count.
 """
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be started (e.g. --spawn without a display); one line."""
 
 
 @dataclass(frozen=True)
@@ -276,8 +282,17 @@ class TopologyRecorder:
 
     def _open_sinks(self, path: Path | None, spawn: bool, bp: rrb.Blueprint) -> None:
         sinks: list[Any] = []
+        self._live = spawn
         if spawn:
-            rr.spawn(connect=False, executable_path=_rerun_binary(), hide_welcome_screen=True)
+            if sys.platform.startswith("linux") and not (
+                os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+            ):
+                raise RecordingError(
+                    "--spawn: no display (DISPLAY / WAYLAND_DISPLAY unset) for the rerun "
+                    "viewer; write a file with --rrd FILE and open it with `rerun FILE`"
+                )
+            rr.spawn(connect=False, executable_path=_rerun_binary(), hide_welcome_screen=True,
+                     recording=self.rec)
             sinks.append(rr.GrpcSink())
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -330,7 +345,15 @@ class TopologyRecorder:
         frames, self.frames = self.frames, []
         if frames:
             self._send(frames)
-        self.rec.flush()
+        if not self._live:
+            self.rec.flush()
+            return
+        try:
+            self.rec.flush(timeout_sec=LIVE_FLUSH_S)
+        except RuntimeError as exc:  # the viewer went away: keep writing the file
+            log.warning("rerun viewer unreachable (%s); live view stopped, the .rrd file "
+                        "(if any) is still written", exc)
+            self._live = False
 
     def close(self) -> None:
         """Send what is left, flush, and close the sinks (writes the file footer); idempotent."""
@@ -613,3 +636,36 @@ class RerunObserver:
     def close(self) -> None:
         """Write what is buffered and close the recording."""
         self.recorder.close()
+
+
+# ---------------------------------------------------------------- reading back
+
+
+def read_rrd(path: Path) -> dict[str, dict[str, tuple[np.ndarray, list]]]:
+    """entity → component → (sim_time seconds, one value list per row), sorted by time.
+
+    For tests and tools; static components get time NaN. Needs the file footer.
+    """
+    store = rr.chunk.RrdReader(str(path)).store()
+    parts: dict[str, dict[str, list]] = {}
+    for chunk in store.stream():
+        rb = chunk.to_record_batch()
+        names = rb.schema.names
+        if TIMELINE in names:
+            t = rb.column(TIMELINE).cast(pa.int64()).to_numpy(zero_copy_only=False) / 1e9
+        else:
+            t = np.full(rb.num_rows, np.nan)
+        comps = parts.setdefault(chunk.entity_path, {})
+        for name in names:
+            if name == TIMELINE or name.startswith("rerun.controls"):
+                continue
+            comps.setdefault(name, []).append((t, rb.column(name).to_pylist()))
+    out: dict[str, dict[str, tuple[np.ndarray, list]]] = {}
+    for entity, comps in parts.items():
+        out[entity] = {}
+        for name, chunks in comps.items():
+            t = np.concatenate([c[0] for c in chunks])
+            values = [v for c in chunks for v in c[1]]
+            order = np.argsort(t, kind="stable")
+            out[entity][name] = (t[order], [values[k] for k in order])
+    return out

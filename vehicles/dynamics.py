@@ -94,9 +94,14 @@ class AutopilotDynamics:
         """Limited acceleration command of the vehicles in idx."""
         tau = (t_s - sp.t_target_s[idx])[:, None]
         use_acc, use_vel, use_pos = sp.use_acc[idx], sp.use_vel[idx], sp.use_pos[idx]
-        ff = np.where(use_acc, sp.acc[idx], 0.0)
-        v_ref = sp.vel[idx] + ff * tau
-        x_ref = sp.pos[idx] + np.where(use_vel, sp.vel[idx] * tau, 0.0) + 0.5 * ff * tau * tau
+        acc, vel, pos = sp.acc[idx], sp.vel[idx], sp.pos[idx]
+        if use_acc.all() and use_vel.all() and use_pos.all():  # the controller's setpoints
+            x_ref = pos + (vel + 0.5 * acc * tau) * tau
+            cmd = acc + self.kp * (x_ref - q[idx]) + self.kv * (vel + acc * tau - p[idx])
+            return _limit_norm(cmd, self.max_accel)
+        ff = np.where(use_acc, acc, 0.0)
+        v_ref = vel + ff * tau
+        x_ref = pos + np.where(use_vel, vel * tau, 0.0) + 0.5 * ff * tau * tau
         cmd = ff + np.where(use_pos, self.kp * (x_ref - q[idx]), 0.0)
         damp_to = np.where(use_vel, v_ref, 0.0)
         cmd += np.where(use_vel | use_pos, self.kv * (damp_to - p[idx]), 0.0)

@@ -1,0 +1,230 @@
+"""The rerun recording of a run: read back with RrdReader and checked against the run."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import rerun_cli
+
+import scenarios
+from cosim.figures import served_mask
+from cosim.matching import match
+from cosim.output import read_metrics
+from cosim.params import Params
+from cosim.record import (
+    MAP_ALIVE,
+    MAP_FAILED,
+    MAP_OVER_CAPACITY,
+    MSD_SERVED,
+    DeliveryWindow,
+    RerunObserver,
+    event_text,
+    ramp,
+    read_rrd,
+)
+from cosim.runner import run_scenario
+
+T_FAIL = 1.5
+OVERRIDES = ["duration_s=3", f'failures=[{{t_s={T_FAIL}, fraction=0.2, kind="random"}}]']
+RERUN = str(Path(rerun_cli.__file__).parent / "rerun")
+
+
+class Capture:
+    """Copies what the run looked like at every sample."""
+
+    def __init__(self) -> None:
+        self.snaps: list[dict] = []
+
+    def on_sample(self, snap) -> None:
+        self.snaps.append({
+            "t": snap.t_s, "q": snap.world.q.copy(), "alive": snap.world.alive.copy(),
+            "n_users": snap.n_users.copy(), "alive_idx": snap.alive_idx.copy(),
+        })
+
+    def close(self) -> None:
+        pass
+
+
+def _record(tmp: Path, mode: str):
+    scenario = scenarios.load("paper", OVERRIDES)
+    cap = Capture()
+    rrd = tmp / "run.rrd"
+    obs = RerunObserver(rrd, scenario.params, cosim=mode == "cosim", title="test")
+    summary = run_scenario(scenario, 0, tmp, mode, observers=[obs, cap], figures=False)
+    return SimpleNamespace(
+        params=scenario.params, rrd=rrd, data=read_rrd(rrd), csv=read_metrics(tmp / "metrics.csv"),
+        snaps=cap.snaps, summary=summary,
+    )
+
+
+@pytest.fixture(scope="module")
+def cosim_run(tmp_path_factory):
+    return _record(tmp_path_factory.mktemp("rec_cosim"), "cosim")
+
+
+@pytest.fixture(scope="module")
+def kernel_run(tmp_path_factory):
+    return _record(tmp_path_factory.mktemp("rec_kernel"), "kernel")
+
+
+def _temporal(run, entity: str, component: str) -> tuple[np.ndarray, list]:
+    return run.data[entity][component]
+
+
+def test_entity_paths_and_blueprint(cosim_run):
+    expected = {
+        "/world/msds", "/world/maps", "/world/links", "/world/links/delivery", "/world/centers",
+        "/metrics/coverage", "/metrics/info_penetration", "/metrics/fiedler",
+        "/metrics/alive_maps", "/metrics/radio_pdr", "/metrics/components", "/events",
+    }
+    assert expected <= set(cosim_run.data)
+    import rerun as rr
+
+    reader = rr.chunk.RrdReader(str(cosim_run.rrd))
+    assert len(reader.recordings()) == 1
+    assert len(reader.blueprints()) == 1
+    assert [c.name for c in reader.store().schema().index_columns()] == ["sim_time"]
+
+
+def test_one_row_per_sample_on_sim_time(cosim_run):
+    n = len(cosim_run.csv["t_s"])
+    assert n == 31  # 3 s at 0.1 s, both ends
+    for entity, comp in [("/world/maps", "Points3D:positions"), ("/world/msds", "Points3D:positions"),
+                         ("/world/links", "LineStrips3D:strips"), ("/metrics/coverage",
+                         "Scalars:scalars"), ("/world/centers", "Points3D:positions")]:
+        t, _ = _temporal(cosim_run, entity, comp)
+        np.testing.assert_allclose(t, cosim_run.csv["t_s"], atol=1e-9)
+
+
+def test_metric_series_equal_metrics_csv(cosim_run):
+    csv = cosim_run.csv
+    for key, column in [("coverage", "coverage"), ("info_penetration", "info_penetration"),
+                        ("fiedler", "fiedler"), ("alive_maps", "alive_maps"),
+                        ("components", "components"), ("radio_pdr", "pdr")]:
+        _, values = _temporal(cosim_run, f"/metrics/{key}", "Scalars:scalars")
+        got = np.array([v[0] for v in values])
+        np.testing.assert_array_equal(got, csv[column], err_msg=key)
+    assert len(set(csv["coverage"].tolist())) > 3  # the series does change
+
+
+def test_failed_maps_carry_failed_class_at_their_last_place(cosim_run):
+    failure = next(e for e in cosim_run.summary["events"] if e["kind"] == "failure")
+    victims = np.array(failure["maps"])
+    assert failure["t_s"] == pytest.approx(T_FAIL) and len(victims) == 16
+    t, classes = _temporal(cosim_run, "/world/maps", "Points3D:class_ids")
+    _, positions = _temporal(cosim_run, "/world/maps", "Points3D:positions")
+    at_fail = np.flatnonzero(t >= T_FAIL - 1e-9)[0]
+    for k, cls in enumerate(classes):
+        cls = np.array(cls)
+        assert len(cls) == 80
+        if t[k] < T_FAIL - 1e-9:
+            assert not np.any(cls == MAP_FAILED)
+        else:
+            assert set(np.flatnonzero(cls == MAP_FAILED)) == set(victims)
+            np.testing.assert_allclose(np.array(positions[k])[victims],
+                                       np.array(positions[at_fail])[victims])
+    assert np.all(np.array(positions[-1])[:, 2] == cosim_run.params.h)
+
+
+def test_alive_map_classes_follow_capacity(cosim_run):
+    _, classes = _temporal(cosim_run, "/world/maps", "Points3D:class_ids")
+    n_max = cosim_run.params.n_max
+    seen_over = False
+    for snap, cls in zip(cosim_run.snaps, classes, strict=True):
+        cls = np.array(cls)[snap["alive_idx"]]
+        want = np.where(snap["n_users"] > n_max, MAP_OVER_CAPACITY, MAP_ALIVE)
+        np.testing.assert_array_equal(cls, want)
+        seen_over |= bool(np.any(want == MAP_OVER_CAPACITY))
+    assert seen_over
+
+
+def test_msd_classes_count_the_served(cosim_run):
+    _, classes = _temporal(cosim_run, "/world/msds", "Points3D:class_ids")
+    _, positions = _temporal(cosim_run, "/world/msds", "Points3D:positions")
+    served = [int(np.sum(np.array(c) == MSD_SERVED)) for c in classes]
+    np.testing.assert_array_equal(served, cosim_run.csv["served_msds"])
+    assert all(len(p) == 2000 and np.all(np.array(p)[:, 2] == 0) for p in positions[::10])
+
+
+def test_links_are_the_pairs_in_range(cosim_run):
+    t, strips = _temporal(cosim_run, "/world/links", "LineStrips3D:strips")
+    _, delivery = _temporal(cosim_run, "/world/links/delivery", "LineStrips3D:strips")
+    r = cosim_run.params.r
+    for k in range(0, len(t), 6):
+        snap = cosim_run.snaps[k]
+        q = snap["q"][snap["alive"]]
+        d = np.hypot(*(q[:, None, :] - q[None, :, :]).transpose(2, 0, 1))
+        n_pairs = int(np.sum(np.triu(d < r, 1)))
+        assert len(strips[k]) == n_pairs > 0
+        assert delivery[k] == strips[k]
+        seg = np.array(strips[k])
+        np.testing.assert_allclose(np.hypot(*(seg[:, 0, :2] - seg[:, 1, :2]).T).max(), r,
+                                   atol=r * 0.1)
+
+
+def test_events_log_failure_and_graph_changes(cosim_run):
+    t, text = _temporal(cosim_run, "/events", "TextLog:text")
+    lines = [v[0] for v in text]
+    fail = [k for k, s in enumerate(lines) if s.startswith("failure: 16 MAP(s)")]
+    assert len(fail) == 1 and t[fail[0]] == pytest.approx(T_FAIL)
+    comps = cosim_run.csv["components"]
+    changes = int(np.count_nonzero(np.diff(comps)))
+    graph = [s for s in lines if s.startswith(("partition:", "merge:"))]
+    assert len(graph) == changes
+
+
+def test_rrd_verify_passes(cosim_run):
+    res = subprocess.run([RERUN, "rrd", "verify", str(cosim_run.rrd)], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+
+
+def test_kernel_mode_has_no_radio(kernel_run):
+    assert "/world/links/delivery" not in kernel_run.data
+    assert "/metrics/radio_pdr" not in kernel_run.data
+    _, values = _temporal(kernel_run, "/metrics/coverage", "Scalars:scalars")
+    np.testing.assert_array_equal([v[0] for v in values], kernel_run.csv["coverage"])
+
+
+# ---------------------------------------------------------------- small pieces
+
+
+def test_served_mask_equals_the_assignment():
+    prm = Params(M=600, L=12, n_max=30)
+    rng = np.random.default_rng(3)
+    y = rng.normal(0, 20, (600, 2))
+    q = rng.normal(0, 20, (12, 2))
+    assignment, n_users, served = match(y, q, prm)
+    assert np.any(n_users > prm.n_max)  # the capacity rule is exercised
+    snap = SimpleNamespace(world=SimpleNamespace(y=y, q=q), alive_idx=np.arange(12),
+                           n_users=n_users)
+    mask = served_mask(snap, prm)
+    np.testing.assert_array_equal(mask, assignment >= 0)
+    assert mask.sum() == served
+
+
+def test_delivery_window_counts_both_directions_over_the_window():
+    w = DeliveryWindow(3, samples=2)
+    sent, got = np.zeros((3, 3), int), np.zeros((3, 3), int)
+    i, j = np.array([0, 1]), np.array([1, 2])
+    assert np.all(np.isnan(w.ratio(sent, got, i, j)))
+    sent[0, 1], sent[1, 0], got[0, 1] = 2, 2, 3
+    np.testing.assert_allclose(w.ratio(sent, got, i, j), [0.75, np.nan])
+    w.ratio(sent, got, i, j)
+    sent[1, 2], got[1, 2] = 4, 1  # the 0–1 counts are now older than the window
+    np.testing.assert_allclose(w.ratio(sent, got, i, j), [np.nan, 0.25])
+
+
+def test_ramp_and_event_text():
+    c = ramp(np.array([0.0, 0.5, 1.0]), ((0.0, (0, 0, 0)), (1.0, (200, 100, 0))))
+    np.testing.assert_array_equal(c, [[0, 0, 0, 255], [100, 50, 0, 255], [200, 100, 0, 255]])
+    level, text = event_text({"t_s": 1.0, "kind": "refused", "reason": "bad frame",
+                              "vehicles": [1, 2]})
+    assert level == "ERROR" and text == "2 setpoint(s) refused: bad frame"
+    level, text = event_text({"t_s": 10.0, "kind": "jamming_start", "center_m": (5.0, -3.0),
+                              "radius_m": 30.0})
+    assert level == "WARN" and "(5, -3)" in text and "30 m" in text
