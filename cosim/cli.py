@@ -76,7 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--rings", action="store_true", help="rerun: draw each MAP's coverage ring of radius r"
     )
     run.add_argument(
-        "--no-figures", dest="figures", action="store_false",
+        "--no-figures",
+        dest="figures",
+        action="store_false",
         help="skip metrics.png / snapshots.png in the output directory",
     )
     run.add_argument("--quiet", action="store_true", help="no progress, no summary")
@@ -87,11 +89,18 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--rrd", type=Path, default=None, help="write the recording to this file")
     rep.add_argument("--spawn", action="store_true", help="show it in a rerun viewer")
     rep.add_argument(
-        "--sample-period", type=float, default=0.1, metavar="S",
+        "--sample-period",
+        type=float,
+        default=0.1,
+        metavar="S",
         help="sim_time grid of the recording [s] (default 0.1)",
     )
     rep.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
         help="parameter for links (r, d, eps, gamma, n_max, h…); repeatable",
     )
     plot = sub.add_parser("plot", help="(re)draw metrics.png and snapshots.png of a run directory")
@@ -147,17 +156,29 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         title = f"{scenario.name} · seed {seed} · {args.mode}"
         try:
-            observers.append(RerunObserver(
-                args.rrd, scenario.params, spawn=args.spawn, cosim=args.mode == "cosim",
-                rings=args.rings, title=title,
-            ))
+            observers.append(
+                RerunObserver(
+                    args.rrd,
+                    scenario.params,
+                    spawn=args.spawn,
+                    cosim=args.mode == "cosim",
+                    rings=args.rings,
+                    title=title,
+                )
+            )
         except RecordingError as exc:
             raise ScenarioError(str(exc)) from None
     progress = Progress(f"{scenario.name} seed {seed}", not args.quiet)
     try:
         summary = run_scenario(
-            scenario, seed, out, args.mode, observers=observers, progress=progress,
-            tlog=args.tlog, figures=args.figures,
+            scenario,
+            seed,
+            out,
+            args.mode,
+            observers=observers,
+            progress=progress,
+            tlog=args.tlog,
+            figures=args.figures,
         )
     finally:
         progress.done()
@@ -184,8 +205,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         raise ScenarioError(str(exc)) from None
     sys.stdout.write(
         f"{args.tlog}: {stats['maps']} MAPs, {stats['samples']} samples over "
-        f"{stats['duration_s']:.1f} s"
-        + (f"; recording in {args.rrd}" if args.rrd else "") + "\n"
+        f"{stats['duration_s']:.1f} s" + (f"; recording in {args.rrd}" if args.rrd else "") + "\n"
     )
     return EXIT_OK
 

@@ -5,6 +5,8 @@ just after each failure, during recovery, the end) and writes them to
 DIR/snapshots.npz at close, so `cosim plot DIR` can redraw `snapshots.png` later.
 `metrics.png` comes from DIR/metrics.csv, failure times from DIR/summary.json.
 Drawn with matplotlib's object API on the Agg canvas (no pyplot: faster to import).
+What a picture shows of one sample (`link_pairs`, `served_mask`) lives here too, shared
+with the rerun recording.
 """
 
 from __future__ import annotations
@@ -72,25 +74,25 @@ def link_pairs(q: np.ndarray, alive: np.ndarray, params: Params):
     return i[pos][order], j[pos][order], a[pos][order]
 
 
-BRUTE_MAX_SITES = 128  # up to this many alive MAPs a float32 M×L scan beats a KD-tree
-BRUTE_ROWS = 4096  # MSDs per chunk of that scan (bounded temporaries)
+BRUTE_MAX_SITES = 256  # up to this many alive MAPs one M×L product beats a KD-tree
+BRUTE_ROWS = 8192  # MSDs per block of that product (bounded temporaries)
 
 
 def nearest_site(y: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(index of the nearest row of q, exact float64 squared distance to it) for each y."""
+    """(index of the nearest row of q, exact squared distance to it) for each row of y.
+
+    argmin_j ‖y − q_j‖² = argmin_j (‖q_j‖² − 2 y·q_j): one matrix product per block.
+    """
     if len(q) > BRUTE_MAX_SITES:
         d, j = cKDTree(q).query(y)
         return j, d * d
-    y32, q32 = y.astype(np.float32), q.astype(np.float32)
+    qq = q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1]
+    m2q = -2.0 * q.T
     j = np.empty(len(y), dtype=np.intp)
     for start in range(0, len(y), BRUTE_ROWS):
-        part = y32[start : start + BRUTE_ROWS]
-        dx = part[:, :1] - q32[:, 0]
-        dy = part[:, 1:] - q32[:, 1]
-        dx *= dx
-        dy *= dy
-        dx += dy
-        j[start : start + BRUTE_ROWS] = dx.argmin(axis=1)
+        g = y[start : start + BRUTE_ROWS] @ m2q
+        g += qq
+        j[start : start + BRUTE_ROWS] = g.argmin(axis=1)
     diff = y - q[j]
     return j, diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1]
 
@@ -140,12 +142,21 @@ class SnapshotObserver:
         over = np.zeros(prm.L, dtype=bool)
         over[snap.alive_idx] = snap.n_users > prm.n_max
         i, j, a = link_pairs(w.q, w.alive, prm)
-        self.kept.append({
-            "t_s": np.float64(snap.t_s), "y": w.y.astype(np.float32),
-            "served": served_mask(snap, prm), "q": w.q.astype(np.float32),
-            "alive": w.alive.copy(), "over": over, "centers": np.array(w.centers, dtype=float),
-            "link_i": i, "link_j": j, "strength": a, "coverage": np.float64(snap.sample.coverage),
-        })
+        self.kept.append(
+            {
+                "t_s": np.float64(snap.t_s),
+                "y": w.y.astype(np.float32),
+                "served": served_mask(snap, prm),
+                "q": w.q.astype(np.float32),
+                "alive": w.alive.copy(),
+                "over": over,
+                "centers": np.array(w.centers, dtype=float),
+                "link_i": i,
+                "link_j": j,
+                "strength": a,
+                "coverage": np.float64(snap.sample.coverage),
+            }
+        )
 
     def close(self) -> None:
         """Write DIR/snapshots.npz (also after an interrupted run)."""
@@ -191,8 +202,10 @@ def _events(out_dir: Path) -> tuple[list[tuple[float, str]], list[tuple[float, f
         for f in prm.get("failures", [])
     ]
     jams = [(float(j["t_start_s"]), float(j["t_end_s"])) for j in prm.get("jamming", [])]
-    title = f"{summary.get('scenario', out_dir.name)} · seed {summary.get('seed', '?')} · " \
-            f"{summary.get('mode', '')}"
+    title = (
+        f"{summary.get('scenario', out_dir.name)} · seed {summary.get('seed', '?')} · "
+        f"{summary.get('mode', '')}"
+    )
     if summary.get("interrupted"):
         title += " · interrupted"
     return fails, jams, title
@@ -211,6 +224,8 @@ def metrics_figure(out_dir: Path) -> Path:
     csv = out_dir / "metrics.csv"
     if not csv.is_file():
         raise FigureError(f"{out_dir}: no metrics.csv to plot")
+    from matplotlib.ticker import MaxNLocator
+
     m = read_metrics(csv)
     if len(m.get("t_s", [])) == 0:
         raise FigureError(f"{csv}: no samples")
@@ -225,9 +240,11 @@ def metrics_figure(out_dir: Path) -> Path:
         ax.plot(t, m["pdr"], color="#2ca02c", lw=1.0, alpha=0.8, label="radio delivery ratio")
     ax.set_ylim(0, 1.02)
     ax.set_ylabel("fraction")
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="lower left", fontsize=8)
     axes[1].plot(t, m["fiedler"], color="#9467bd", lw=1.4)
     axes[1].set_ylabel("Fiedler value λ2")
+    top = float(np.nanmax(m["fiedler"])) if np.isfinite(m["fiedler"]).any() else 0.0
+    axes[1].set_ylim(0, top * 1.1 if top > 0 else 1e-2)
     axes[2].step(t, m["alive_maps"], where="post", color="#555555", lw=1.4, label="alive MAPs")
     axes[2].set_ylabel("alive MAPs")
     axes[2].set_ylim(0, max(1.0, float(np.nanmax(m["alive_maps"]))) * 1.08)
@@ -236,15 +253,32 @@ def metrics_figure(out_dir: Path) -> Path:
         ax2.step(t, m["components"], where="post", color="#d62728", lw=1.0, alpha=0.7)
         ax2.set_ylabel("components", color="#d62728")
         ax2.set_ylim(0, max(2.0, float(np.nanmax(m["components"]))) * 1.1)
+        ax2.yaxis.set_major_locator(MaxNLocator(integer=True))
     axes[-1].set_xlabel("simulated time [s]")
     for a in axes:
         a.grid(alpha=0.3)
         _mark(a, fails, jams)
     for tf, label in fails:
-        axes[0].annotate(label, (tf, 0.04), xytext=(4, 0), textcoords="offset points",
-                         color="#d62728", fontsize=8)
+        axes[0].annotate(
+            label,
+            (tf, 0.04),
+            xytext=(4, 0),
+            textcoords="offset points",
+            color="#d62728",
+            fontsize=8,
+        )
+    for t0, _ in jams:
+        axes[0].annotate(
+            "jamming",
+            (t0, 0.96),
+            xytext=(4, 0),
+            textcoords="offset points",
+            color="#d62728",
+            fontsize=8,
+            alpha=0.8,
+        )
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.1, right=0.91, bottom=0.07, top=0.94, hspace=0.08)
     path = out_dir / "metrics.png"
     fig.savefig(path)
     return path
@@ -262,8 +296,8 @@ def snapshots_figure(out_dir: Path) -> Path:
     n = len(d["t_s"])
     cols = min(3, n)
     rows = math.ceil(n / cols)
-    fig = _figure(4.2 * cols, 4.0 * rows + 0.6)
-    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+    fig = _figure(4.0 * cols, 3.9 * rows + 0.9)
+    axes = fig.subplots(rows, cols, squeeze=False, sharex=True, sharey=True).ravel()
     lo = np.minimum(d["y"].min(axis=(0, 1)), d["q"].min(axis=(0, 1))) - 5
     hi = np.maximum(d["y"].max(axis=(0, 1)), d["q"].max(axis=(0, 1))) + 5
     off = d["link_offsets"]
@@ -271,42 +305,43 @@ def snapshots_figure(out_dir: Path) -> Path:
         ax = axes[k]
         y, q, alive, over = d["y"][k], d["q"][k], d["alive"][k], d["over"][k]
         served = d["served"][k]
-        ax.scatter(*y[served].T, s=1.5, c=MSD_SERVED, lw=0, rasterized=True)
-        ax.scatter(*y[~served].T, s=1.5, c=MSD_UNSERVED, lw=0, rasterized=True)
+        ax.plot(*y[served].T, ls="", marker=".", ms=1.5, mew=0, color=MSD_SERVED)
+        ax.plot(*y[~served].T, ls="", marker=".", ms=2.5, mew=0, color=MSD_UNSERVED)
         sl = slice(off[k], off[k + 1])
         i, j, a = d["link_i"][sl], d["link_j"][sl], d["strength"][sl]
         segs = np.stack([q[i], q[j]], axis=1)
-        ax.add_collection(LineCollection(segs, colors="#303030", linewidths=0.3 + 0.9 * a,
-                                         alpha=0.7))
+        ax.add_collection(
+            LineCollection(segs, colors="#303030", linewidths=0.3 + 0.9 * a, alpha=0.7)
+        )
         ok = alive & ~over
         ax.scatter(*q[ok].T, s=16, c=MAP_ALIVE, edgecolors="k", linewidths=0.3, zorder=3)
-        ax.scatter(*q[alive & over].T, s=16, c=MAP_OVER, edgecolors="k", linewidths=0.3,
-                   zorder=3)
+        ax.scatter(*q[alive & over].T, s=16, c=MAP_OVER, edgecolors="k", linewidths=0.3, zorder=3)
         ax.scatter(*q[~alive].T, s=22, c=MAP_FAILED, marker="x", linewidths=1.2, zorder=3)
         ax.scatter(*d["centers"][k].T, s=70, c=CENTER, marker="+", linewidths=1.8, zorder=4)
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
-        ax.set_aspect("equal")
+        ax.set_aspect("equal", adjustable="box")
         ax.tick_params(labelsize=7)
-        ax.set_title(f"t = {float(d['t_s'][k]):g} s · coverage {float(d['coverage'][k]):.2f} · "
-                     f"{int(alive.sum())} MAPs", fontsize=9)
+        ax.set_title(
+            f"t = {float(d['t_s'][k]):g} s · coverage {float(d['coverage'][k]):.2f} · "
+            f"{int(alive.sum())} MAPs",
+            fontsize=9,
+        )
     for ax in axes[n:]:
         ax.set_visible(False)
     handles = [
         Line2D([], [], ls="", marker="o", ms=4, color=MSD_SERVED, label="served MSD"),
         Line2D([], [], ls="", marker="o", ms=4, color=MSD_UNSERVED, label="unserved MSD"),
         Line2D([], [], ls="", marker="o", ms=6, color=MAP_ALIVE, mec="k", label="MAP"),
-        Line2D([], [], ls="", marker="o", ms=6, color=MAP_OVER, mec="k",
-               label="MAP over capacity"),
+        Line2D([], [], ls="", marker="o", ms=6, color=MAP_OVER, mec="k", label="MAP over capacity"),
         Line2D([], [], ls="", marker="x", ms=6, color=MAP_FAILED, label="failed MAP"),
         Line2D([], [], ls="", marker="+", ms=9, color=CENTER, mew=1.8, label="cluster centre"),
         Line2D([], [], color="#303030", lw=1, label="link (width ∝ a_ij)"),
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8,
-               frameon=False)
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
     _, _, title = _events(out_dir)
-    fig.suptitle(f"{title} · top views [m]", fontsize=10)
-    fig.tight_layout(rect=(0, 0.04, 1, 0.97))
+    fig.suptitle(f"{title} · top views, x and y in m", fontsize=10)
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.09, top=0.92, wspace=0.06, hspace=0.14)
     path = out_dir / "snapshots.png"
     fig.savefig(path)
     return path

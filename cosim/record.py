@@ -14,10 +14,10 @@ One entity layout serves the live run and the tlog replay:
     /events                 TextLog: failures, jamming, partitions / merges, refusals
 
 Per-sample `log` calls are slow, so `TopologyRecorder` keeps each sample's arrays in
-memory and sends them with `send_columns` every `flush_every` samples and at close
-(then flushes the sink): an interrupted run loses nothing it sampled, and `close`
-writes the file footer. `RerunObserver` turns simulator snapshots into those frames;
-`cosim.replay` builds them from a tlog.
+memory and sends them with `send_columns` every `flush_every` samples (or `flush_wall_s`
+of wall time) and at close, then flushes the sink: an interrupted run loses nothing it
+sampled, and `close` writes the file footer. `RerunObserver` turns simulator snapshots
+into those frames; `cosim.replay` builds them from a tlog.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ import logging
 import math
 import os
 import sys
+import time
 import uuid
 from collections import deque
 from dataclasses import dataclass, field
@@ -70,7 +71,8 @@ DELIVERY_RAMP = ((0.0, (230, 40, 40)), (0.5, (250, 190, 30)), (1.0, (40, 210, 90
 NO_DELIVERY_COLOR = (110, 110, 110, 255)  # no beacon sent over the link in the window
 
 LIVE_FLUSH_S = 3.0  # a viewer that does not take the data within this is given up
-MSD_RADIUS, MAP_RADIUS, CENTER_RADIUS = -1.5, -5.0, -7.0  # negative: UI points
+MSD_RADIUS, MAP_RADIUS, CENTER_RADIUS = -1.5, -5.0, -9.0  # negative: UI points
+CENTER_LIFT_M = 0.3  # centres drawn just above the MSDs they sit among
 LINK_RADIUS, RING_RADIUS = -0.75, -0.5
 RING_SEGMENTS = 32
 
@@ -152,8 +154,6 @@ class Frame:
     maps_z: np.ndarray | None = None  # n altitudes; None: params.h for every MAP
 
 
-
-
 # ---------------------------------------------------------------- the writer
 
 
@@ -177,8 +177,8 @@ def camera(params: Params, bounds: Bounds | None = None) -> rrb.EyeControls3D:
     lo, hi = bounds if bounds is not None else scene_bounds(params)
     centre = (lo + hi) / 2
     extent = float(max(hi - lo))
-    target = (float(centre[0]), float(centre[1]), params.h / 3)
-    eye = (float(centre[0]), float(centre[1]) - 0.72 * extent, params.h + 0.62 * extent)
+    target = (float(centre[0]), float(centre[1]) - 0.06 * extent, 0.0)
+    eye = (float(centre[0]), float(centre[1]) - 0.62 * extent, params.h + 0.78 * extent)
     return rrb.EyeControls3D(position=eye, look_target=target, eye_up=(0.0, 0.0, 1.0))
 
 
@@ -227,7 +227,8 @@ def blueprint(
             )
         )
     right = rrb.Vertical(
-        *plots, rrb.TextLogView(origin="/events", name="Events"),
+        *plots,
+        rrb.TextLogView(origin="/events", name="Events"),
         row_shares=[*shares, 2.0],
     )
     return rrb.Blueprint(
@@ -261,16 +262,21 @@ class TopologyRecorder:
         delivery: bool = False,
         rings: bool = False,
         flush_every: int = 50,
+        flush_wall_s: float = 5.0,
         title: str = "",
         bounds: Bounds | None = None,
         legend: str = LEGEND,
+        msds: bool = True,
     ) -> None:
         if path is None and not spawn:
             raise ValueError("a recording needs a file, a viewer or both")
         self.params = params
         self.series = series
+        self.delivery = delivery
+        self.msds = msds
         self.rings = rings
         self.flush_every = max(1, flush_every)
+        self.flush_wall_s = flush_wall_s
         self.frames: list[Frame] = []
         self.samples = 0
         self.rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
@@ -278,6 +284,7 @@ class TopologyRecorder:
         self._open_sinks(path, spawn, bp)
         self._labels: list[str] = []
         self._closed = False
+        self._flushed_at = time.monotonic()
         self._log_static(title, legend)
 
     def _open_sinks(self, path: Path | None, spawn: bool, bp: rrb.Blueprint) -> None:
@@ -291,38 +298,49 @@ class TopologyRecorder:
                     "--spawn: no display (DISPLAY / WAYLAND_DISPLAY unset) for the rerun "
                     "viewer; write a file with --rrd FILE and open it with `rerun FILE`"
                 )
-            rr.spawn(connect=False, executable_path=_rerun_binary(), hide_welcome_screen=True,
-                     recording=self.rec)
+            rr.spawn(
+                connect=False,
+                executable_path=_rerun_binary(),
+                hide_welcome_screen=True,
+                recording=self.rec,
+            )
             sinks.append(rr.GrpcSink())
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(path)))
-        self.rec.set_sinks(*sinks, default_blueprint=bp)
+        try:
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.open("wb").close()  # fail here, in one line, not inside the sink
+                sinks.append(rr.FileSink(str(path)))
+            self.rec.set_sinks(*sinks, default_blueprint=bp)
+        except (OSError, RuntimeError) as exc:
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+            raise RecordingError(f"--rrd {path}: cannot be written: {reason}") from None
 
     def _log_static(self, title: str, legend: str) -> None:
         rec = self.rec
         rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        rec.log("/world/msds", rr.AnnotationContext(MSD_CLASSES), static=True)
         rec.log("/world/maps", rr.AnnotationContext(MAP_CLASSES), static=True)
         rec.log(
             "/world/maps",
             rr.Points3D.from_fields(radii=MAP_RADIUS, show_labels=True),
             static=True,
         )
-        rec.log("/world/msds", rr.Points3D.from_fields(radii=MSD_RADIUS), static=True)
+        if self.msds:
+            rec.log("/world/msds", rr.AnnotationContext(MSD_CLASSES), static=True)
+            rec.log("/world/msds", rr.Points3D.from_fields(radii=MSD_RADIUS), static=True)
         rec.log(
             "/world/centers",
             rr.Points3D.from_fields(radii=CENTER_RADIUS, colors=CENTER_COLOR),
             static=True,
         )
         rec.log("/world/links", rr.LineStrips3D.from_fields(radii=LINK_RADIUS), static=True)
-        rec.log(
-            "/world/links/delivery", rr.LineStrips3D.from_fields(radii=LINK_RADIUS), static=True
-        )
+        if self.delivery:
+            rec.log(
+                "/world/links/delivery", rr.LineStrips3D.from_fields(radii=LINK_RADIUS), static=True
+            )
         if self.rings:
             rec.log(
                 "/world/coverage",
-                rr.LineStrips3D.from_fields(radii=RING_RADIUS, colors=(60, 220, 110, 90)),
+                rr.LineStrips3D.from_fields(radii=RING_RADIUS, colors=(40, 105, 60)),
                 static=True,
             )
         for key in self.series:
@@ -334,25 +352,30 @@ class TopologyRecorder:
     # ---------------------------------------------------------------- buffering
 
     def add(self, frame: Frame) -> None:
-        """Buffer one sample; send the buffer every `flush_every` samples."""
+        """Buffer one sample; send the buffer every `flush_every` samples or `flush_wall_s`."""
         self.frames.append(frame)
         self.samples += 1
-        if len(self.frames) >= self.flush_every:
+        now = time.monotonic()
+        if len(self.frames) >= self.flush_every or now - self._flushed_at >= self.flush_wall_s:
             self.flush()
+            self._flushed_at = now
 
     def flush(self) -> None:
         """Send every buffered frame as columns and flush the sinks."""
-        frames, self.frames = self.frames, []
-        if frames:
-            self._send(frames)
+        if self.frames:
+            self._send(self.frames)
+            self.frames = []
         if not self._live:
             self.rec.flush()
             return
         try:
             self.rec.flush(timeout_sec=LIVE_FLUSH_S)
         except RuntimeError as exc:  # the viewer went away: keep writing the file
-            log.warning("rerun viewer unreachable (%s); live view stopped, the .rrd file "
-                        "(if any) is still written", exc)
+            log.warning(
+                "rerun viewer unreachable (%s); live view stopped, the .rrd file "
+                "(if any) is still written",
+                exc,
+            )
             self._live = False
 
     def close(self) -> None:
@@ -377,16 +400,23 @@ class TopologyRecorder:
                 [np.where(f.msd_served, MSD_SERVED, MSD_UNSERVED) for f in frames]
             ).astype(np.uint16)
             lengths = [len(f.msds_xy) for f in frames]
-            send("/world/msds", index,
-                 rr.Points3D.columns(positions=_lift(xy, 0.0), class_ids=cls).partition(lengths))
+            send(
+                "/world/msds",
+                index,
+                rr.Points3D.columns(positions=_lift(xy, 0.0), class_ids=cls).partition(lengths),
+            )
         pos = np.concatenate([self._map_xyz(f) for f in frames])
         lengths = [len(f.maps_xy) for f in frames]
         cls = np.concatenate([f.map_class for f in frames]).astype(np.uint16)
         labels = self._map_labels(np.concatenate([f.map_ids for f in frames]))
-        send("/world/maps", index, rr.Points3D.columns(
-            positions=pos, class_ids=cls, labels=labels).partition(lengths))
-        values = {k: np.concatenate([f.map_values[k] for f in frames])
-                  for k in frames[0].map_values}
+        send(
+            "/world/maps",
+            index,
+            rr.Points3D.columns(positions=pos, class_ids=cls, labels=labels).partition(lengths),
+        )
+        values = {
+            k: np.concatenate([f.map_values[k] for f in frames]) for k in frames[0].map_values
+        }
         if values:
             arrays = {k: pa.array(v) for k, v in values.items()}
             send("/world/maps", index, rr.AnyValues.columns(**arrays).partition(lengths))
@@ -394,8 +424,8 @@ class TopologyRecorder:
         xy = np.concatenate([f.centers_xy for f in frames])
         lengths = [len(f.centers_xy) for f in frames]
         labels = [f"c{k}" for f in frames for k in range(len(f.centers_xy))]
-        send("/world/centers", index,
-             rr.Points3D.columns(positions=_lift(xy, 0.0), labels=labels).partition(lengths))
+        centers = rr.Points3D.columns(positions=_lift(xy, CENTER_LIFT_M), labels=labels)
+        send("/world/centers", index, centers.partition(lengths))
         if self.rings:
             self._send_rings(frames, index)
         for key in self.series:
@@ -432,7 +462,8 @@ class TopologyRecorder:
         strips = strips_arrow(segments)
         colors = ramp(np.concatenate([f.strength for f in frames]), STRENGTH_RAMP)
         self.rec.send_columns(
-            "/world/links", index,
+            "/world/links",
+            index,
             rr.LineStrips3D.columns(strips=strips, colors=colors).partition(lengths),
         )
         if frames[0].delivery is None:
@@ -441,7 +472,8 @@ class TopologyRecorder:
         colors = ramp(np.nan_to_num(ratio, nan=0.0), DELIVERY_RAMP)
         colors[np.isnan(ratio)] = NO_DELIVERY_COLOR
         self.rec.send_columns(
-            "/world/links/delivery", index,
+            "/world/links/delivery",
+            index,
             rr.LineStrips3D.columns(strips=strips, colors=colors).partition(lengths),
         )
 
@@ -455,7 +487,8 @@ class TopologyRecorder:
             ring[:, :, :2] = centre[:, None, :] + unit[None, :, :]
             parts.append(ring)
         self.rec.send_columns(
-            "/world/coverage", index,
+            "/world/coverage",
+            index,
             rr.LineStrips3D.columns(strips=strips_arrow(np.concatenate(parts))).partition(
                 [len(p) for p in parts]
             ),
@@ -491,8 +524,6 @@ def _lift(xy: np.ndarray, z: float) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- from snapshots
-
-
 
 
 class DeliveryWindow:
@@ -554,8 +585,14 @@ class RerunObserver:
         if cosim:
             series.insert(2, "radio_pdr")
         self.recorder = TopologyRecorder(
-            params, path, spawn=spawn, series=tuple(series), delivery=cosim, rings=rings,
-            flush_every=flush_every, title=title,
+            params,
+            path,
+            spawn=spawn,
+            series=tuple(series),
+            delivery=cosim,
+            rings=rings,
+            flush_every=flush_every,
+            title=title,
         )
         self.window = DeliveryWindow(
             params.L, max(1, round(delivery_window_s / params.sample_period_s))
@@ -581,18 +618,32 @@ class RerunObserver:
             delivery = self.window.ratio(sent, delivered, i, j)
         s = snap.sample
         metrics = {
-            "coverage": s.coverage, "info_penetration": s.info_penetration, "fiedler": s.fiedler,
-            "alive_maps": s.alive_maps, "components": s.components,
+            "coverage": s.coverage,
+            "info_penetration": s.info_penetration,
+            "fiedler": s.fiedler,
+            "alive_maps": s.alive_maps,
+            "components": s.components,
         }
         if snap.extra is not None:
             metrics["radio_pdr"] = snap.extra.get("pdr", math.nan)
-        self.recorder.add(Frame(
-            t_s=snap.t_s, maps_xy=q, map_class=cls, map_ids=self._ids,
-            map_values={"users": users}, link_i=i, link_j=j,
-            strength=a, centers_xy=np.array(w.centers, dtype=float), metrics=metrics,
-            events=self._events(snap), delivery=delivery, msds_xy=w.y.astype(np.float32),
-            msd_served=served_mask(snap, prm),
-        ))
+        self.recorder.add(
+            Frame(
+                t_s=snap.t_s,
+                maps_xy=q,
+                map_class=cls,
+                map_ids=self._ids,
+                map_values={"users": users},
+                link_i=i,
+                link_j=j,
+                strength=a,
+                centers_xy=np.array(w.centers, dtype=float),
+                metrics=metrics,
+                events=self._events(snap),
+                delivery=delivery,
+                msds_xy=w.y.astype(np.float32),
+                msd_served=served_mask(snap, prm),
+            )
+        )
 
     def _events(self, snap: Snapshot) -> list[tuple[float, str, str]]:
         """Run events due by this sample (refusals summed per sample), graph splits/merges."""
@@ -600,7 +651,7 @@ class RerunObserver:
         out: list[tuple[float, str, str]] = []
         if self._components is None:
             out.append((t, "INFO", f"start: {self._title}".rstrip(": ")))
-        self._pending.extend(snap.events[self._seen_events:])
+        self._pending.extend(snap.events[self._seen_events :])
         self._seen_events = len(snap.events)
         due = [e for e in self._pending if e["t_s"] <= t + 1e-9]
         self._pending = [e for e in self._pending if e["t_s"] > t + 1e-9]
@@ -614,8 +665,13 @@ class RerunObserver:
                 continue
             out.append((float(e["t_s"]), *event_text(e)))
         for reason, vehicles in refused.items():
-            out.append((t, "ERROR", f"{counts[reason]} setpoint(s) refused by "
-                        f"{len(vehicles)} vehicle(s): {reason}"))
+            out.append(
+                (
+                    t,
+                    "ERROR",
+                    f"{counts[reason]} setpoint(s) refused by {len(vehicles)} vehicle(s): {reason}",
+                )
+            )
         out.extend(self._graph_change(t, snap.sample.components, snap.sample.alive_maps))
         return out
 
@@ -624,11 +680,17 @@ class RerunObserver:
         prev, self._components = self._components, comps
         if prev is None:
             if comps > 1:
-                return [(t, "WARN", f"MAP graph starts in {comps} components")]
+                return [(t, "INFO", f"MAP graph starts in {comps} components")]
             return []
         if comps > prev:
-            return [(t, "WARN", f"partition: MAP graph split into {comps} components "
-                     f"(was {prev}; {alive} MAPs alive)")]
+            return [
+                (
+                    t,
+                    "WARN",
+                    f"partition: MAP graph split into {comps} components "
+                    f"(was {prev}; {alive} MAPs alive)",
+                )
+            ]
         if comps < prev:
             return [(t, "INFO", f"merge: MAP graph now {comps} component(s) (was {prev})")]
         return []

@@ -86,8 +86,11 @@ class Records:
     def msgid(self) -> np.ndarray:
         d, s = self.data, self.start
         v2 = d[s] == MAGIC_V2
-        ext = d[s + 7].astype(np.int64) | (d[s + 8].astype(np.int64) << 8) | (
-            d[s + 9].astype(np.int64) << 16)
+        ext = (
+            d[s + 7].astype(np.int64)
+            | (d[s + 8].astype(np.int64) << 8)
+            | (d[s + 9].astype(np.int64) << 16)
+        )
         return np.where(v2, ext, d[s + 5].astype(np.int64))
 
     def batch(self, rows: np.ndarray) -> FrameBatch:
@@ -125,10 +128,20 @@ def scan(path: Path) -> Records:
     if not starts:
         raise ReplayError(f"{path}: not a tlog (no MAVLink frame after an 8-byte timestamp)")
     if pos < n:
-        log.warning("%s: stopped at byte %d of %d (not a whole MAVLink record); "
-                    "replaying the %d records before it", path, pos, n, len(starts))
-    return Records(np.frombuffer(raw, dtype=np.uint8), np.array(t_us, dtype=np.int64),
-                   np.array(starts, dtype=np.int64), np.array(lengths, dtype=np.int64))
+        log.warning(
+            "%s: stopped at byte %d of %d (not a whole MAVLink record); "
+            "replaying the %d records before it",
+            path,
+            pos,
+            n,
+            len(starts),
+        )
+    return Records(
+        np.frombuffer(raw, dtype=np.uint8),
+        np.array(t_us, dtype=np.int64),
+        np.array(starts, dtype=np.int64),
+        np.array(lengths, dtype=np.int64),
+    )
 
 
 def _parse_v1(rec: Records, rows: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -153,8 +166,9 @@ def _parse_v1(rec: Records, rows: np.ndarray, names: tuple[str, ...]) -> dict[st
     return {k: np.array(v) for k, v in out.items()}
 
 
-def _parse(rec: Records, msgid: np.ndarray, codec: BatchCodec, wanted: int,
-           names: tuple[str, ...]) -> dict[str, np.ndarray]:
+def _parse(
+    rec: Records, msgid: np.ndarray, codec: BatchCodec, wanted: int, names: tuple[str, ...]
+) -> dict[str, np.ndarray]:
     """Valid frames of one message: the named fields plus t_us, sysid and compid."""
     rows = np.flatnonzero(msgid == wanted)
     v2 = rec.data[rec.start[rows]] == MAGIC_V2
@@ -164,8 +178,9 @@ def _parse(rec: Records, msgid: np.ndarray, codec: BatchCodec, wanted: int,
         parsed = codec.parse(rec.batch(r2))
         ok = parsed.valid
         part = {k: np.asarray(parsed.fields[k])[ok] for k in names}
-        part.update(row=r2[ok], sysid=np.asarray(parsed.sysid)[ok],
-                    compid=np.asarray(parsed.compid)[ok])
+        part.update(
+            row=r2[ok], sysid=np.asarray(parsed.sysid)[ok], compid=np.asarray(parsed.compid)[ok]
+        )
         parts.append(part)
     if (~v2).any():
         parts.append(_parse_v1(rec, rows[~v2], names))
@@ -255,8 +270,9 @@ def _lost_after_us(group: np.ndarray, t_us: np.ndarray, n: int) -> np.ndarray:
     return out[:, None]
 
 
-def _beacons(dbg: dict[str, np.ndarray], sysids: np.ndarray, grid_us: np.ndarray,
-             period_s: float) -> tuple[np.ndarray, np.ndarray]:
+def _beacons(
+    dbg: dict[str, np.ndarray], sysids: np.ndarray, grid_us: np.ndarray, period_s: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(user count of the latest beacon, beacons sent per second) per MAP and sample."""
     n, s = len(sysids), len(grid_us)
     users, rate = np.full((n, s), -1, dtype=np.int64), np.zeros((n, s))
@@ -277,8 +293,9 @@ def _beacons(dbg: dict[str, np.ndarray], sysids: np.ndarray, grid_us: np.ndarray
     users[has] = np.rint(data[order[at[has]], 4]).astype(np.int64)
     before = latest_index(keys, np.arange(n), grid_us - round(period_s * 1e6))
     first = np.searchsorted(keys, np.arange(n, dtype=np.int64) * KEY_SHIFT)
-    count = np.where(has, at, first[:, None] - 1) - np.where(before >= 0, before,
-                                                             first[:, None] - 1)
+    count = np.where(has, at, first[:, None] - 1) - np.where(
+        before >= 0, before, first[:, None] - 1
+    )
     rate[:] = count / period_s
     return users, rate
 
@@ -311,26 +328,39 @@ def frames(tl: Timeline, params: Params) -> list[Frame]:
         rows = np.flatnonzero(tl.seen[:, s])
         lost = tl.lost[rows, s]
         users = tl.users[rows, s]
-        cls = np.where(lost, MAP_FAILED,
-                       np.where(users > params.n_max, MAP_OVER_CAPACITY, MAP_ALIVE))
+        cls = np.where(
+            lost, MAP_FAILED, np.where(users > params.n_max, MAP_OVER_CAPACITY, MAP_ALIVE)
+        )
         xy = tl.xy[rows, s]
         i, j, a = link_pairs(xy, ~lost, params)
         alive_xy = xy[~lost]
         A = sparse_adjacency(alive_xy, params)
         comps, lam2, _ = graph_metrics(A)
         metrics = {
-            "alive_maps": float(len(alive_xy)), "components": float(comps), "fiedler": lam2,
+            "alive_maps": float(len(alive_xy)),
+            "components": float(comps),
+            "fiedler": lam2,
             "info_penetration": information_penetration(A, params.tau),
             "beacons_per_s": float(tl.beacons_per_s[:, s].sum()),
         }
         now_lost = np.zeros_like(prev_lost)
         now_lost[rows] = lost
-        out.append(Frame(
-            t_s=t, maps_xy=xy, map_class=cls, map_ids=ids[rows],
-            map_values={"users": users, "beacons_per_s": tl.beacons_per_s[rows, s]},
-            link_i=i, link_j=j, strength=a, centers_xy=tl.centers[s], metrics=metrics,
-            events=_silence_events(t, ids, prev_lost, now_lost), maps_z=tl.z[rows, s],
-        ))
+        out.append(
+            Frame(
+                t_s=t,
+                maps_xy=xy,
+                map_class=cls,
+                map_ids=ids[rows],
+                map_values={"users": users, "beacons_per_s": tl.beacons_per_s[rows, s]},
+                link_i=i,
+                link_j=j,
+                strength=a,
+                centers_xy=tl.centers[s],
+                metrics=metrics,
+                events=_silence_events(t, ids, prev_lost, now_lost),
+                maps_z=tl.z[rows, s],
+            )
+        )
         prev_lost = now_lost
     return out
 
@@ -340,11 +370,18 @@ def _silence_events(t: float, ids: np.ndarray, before: np.ndarray, now: np.ndarr
     out = []
     gone, back = np.flatnonzero(now & ~before), np.flatnonzero(before & ~now)
     if len(gone):
-        out.append((t, "WARN", f"telemetry lost: {len(gone)} MAP(s) silent, shown as failed: "
-                    + ", ".join(str(int(ids[g])) for g in gone)))
+        out.append(
+            (
+                t,
+                "WARN",
+                f"telemetry lost: {len(gone)} MAP(s) silent, shown as failed: "
+                + ", ".join(str(int(ids[g])) for g in gone),
+            )
+        )
     if len(back):
-        out.append((t, "INFO", "telemetry back: MAP(s) " + ", ".join(str(int(ids[g]))
-                                                                     for g in back)))
+        out.append(
+            (t, "INFO", "telemetry back: MAP(s) " + ", ".join(str(int(ids[g])) for g in back))
+        )
     return out
 
 
@@ -356,7 +393,10 @@ def replay_params(overrides: list[str]) -> Params:
 
 
 def replay(
-    tlog: Path, rrd: Path | None, spawn: bool = False, sample_period_s: float = 0.1,
+    tlog: Path,
+    rrd: Path | None,
+    spawn: bool = False,
+    sample_period_s: float = 0.1,
     overrides: list[str] | None = None,
 ) -> dict[str, float]:
     """Rebuild the topology timeline of `tlog` into a recording; returns a few counts."""
@@ -364,19 +404,32 @@ def replay(
     rec = scan(tlog)
     tl = telemetry_timeline(rec, sample_period_s)
     fr = frames(tl, params)
-    fr[0].events.insert(0, (0.0, "INFO", (
+    intro = (
         f"replay of {tlog.name}: {len(tl.sysids)} MAPs (sysid {tl.sysids.min()}–"
-        f"{tl.sysids.max()}), {len(rec.t_us)} frames; links from distance; per-link delivery "
-        "is not in a tlog (beacon rate per MAP shown instead)")))
+        f"{tl.sysids.max()}), {len(rec.t_us)} frames; links from distance; per-link "
+        "delivery is not in a tlog (beacon rate per MAP shown instead)"
+    )
+    fr[0].events.insert(0, (0.0, "INFO", intro))
     seen = tl.xy[tl.seen]
     recorder = TopologyRecorder(
-        params, rrd, spawn=spawn, series=SERIES, title=f"replay of {tlog.name}",
-        flush_every=100, bounds=(seen.min(axis=0), seen.max(axis=0)), legend=LEGEND,
+        params,
+        rrd,
+        spawn=spawn,
+        series=SERIES,
+        title=f"replay of {tlog.name}",
+        flush_every=100,
+        bounds=(seen.min(axis=0), seen.max(axis=0)),
+        legend=LEGEND,
+        msds=False,
     )
     try:
         for f in fr:
             recorder.add(f)
     finally:
         recorder.close()
-    return {"maps": len(tl.sysids), "samples": len(fr), "duration_s": float(tl.times_s[-1]),
-            "frames": len(rec.t_us)}
+    return {
+        "maps": len(tl.sysids),
+        "samples": len(fr),
+        "duration_s": float(tl.times_s[-1]),
+        "frames": len(rec.t_us),
+    }

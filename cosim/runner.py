@@ -109,8 +109,8 @@ def _signals_deferred(redeliver: bool = True) -> Iterator[None]:
             handler = saved[caught[0]]
             if callable(handler):
                 handler(caught[0], None)
-            elif handler == signal.SIG_DFL and caught[0] == signal.SIGINT:
-                raise KeyboardInterrupt
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(caught[0])
 
 
 def _close_all(obs: list[Observer], writer: TlogWriter | None) -> None:
@@ -165,8 +165,9 @@ def run_scenario(
                 obs.append(SnapshotObserver(out_dir / SNAPSHOTS, params))
 
         def on_sample(snap: Snapshot) -> None:
-            for o in obs:
-                o.on_sample(snap)
+            with _signals_deferred():  # an interruption lands between samples, never inside
+                for o in obs:  # an observer (a half-written row or chunk)
+                    o.on_sample(snap)
 
         t0 = time.perf_counter()
         started = True
@@ -198,7 +199,11 @@ def _add_tlog(summary: dict[str, Any], writer: TlogWriter | None, tlog: Path | N
 
 
 def partial_summary(
-    scenario: Scenario, seed: int, mode: str, collector: _Collector, t0: float,
+    scenario: Scenario,
+    seed: int,
+    mode: str,
+    collector: _Collector,
+    t0: float,
     exc: BaseException,
 ) -> dict[str, Any]:
     """summary.json of a run that stopped early: what was sampled, and why it stopped."""

@@ -40,10 +40,15 @@ class Capture:
         self.snaps: list[dict] = []
 
     def on_sample(self, snap) -> None:
-        self.snaps.append({
-            "t": snap.t_s, "q": snap.world.q.copy(), "alive": snap.world.alive.copy(),
-            "n_users": snap.n_users.copy(), "alive_idx": snap.alive_idx.copy(),
-        })
+        self.snaps.append(
+            {
+                "t": snap.t_s,
+                "q": snap.world.q.copy(),
+                "alive": snap.world.alive.copy(),
+                "n_users": snap.n_users.copy(),
+                "alive_idx": snap.alive_idx.copy(),
+            }
+        )
 
     def close(self) -> None:
         pass
@@ -56,8 +61,12 @@ def _record(tmp: Path, mode: str):
     obs = RerunObserver(rrd, scenario.params, cosim=mode == "cosim", title="test")
     summary = run_scenario(scenario, 0, tmp, mode, observers=[obs, cap], figures=False)
     return SimpleNamespace(
-        params=scenario.params, rrd=rrd, data=read_rrd(rrd), csv=read_metrics(tmp / "metrics.csv"),
-        snaps=cap.snaps, summary=summary,
+        params=scenario.params,
+        rrd=rrd,
+        data=read_rrd(rrd),
+        csv=read_metrics(tmp / "metrics.csv"),
+        snaps=cap.snaps,
+        summary=summary,
     )
 
 
@@ -77,9 +86,18 @@ def _temporal(run, entity: str, component: str) -> tuple[np.ndarray, list]:
 
 def test_entity_paths_and_blueprint(cosim_run):
     expected = {
-        "/world/msds", "/world/maps", "/world/links", "/world/links/delivery", "/world/centers",
-        "/metrics/coverage", "/metrics/info_penetration", "/metrics/fiedler",
-        "/metrics/alive_maps", "/metrics/radio_pdr", "/metrics/components", "/events",
+        "/world/msds",
+        "/world/maps",
+        "/world/links",
+        "/world/links/delivery",
+        "/world/centers",
+        "/metrics/coverage",
+        "/metrics/info_penetration",
+        "/metrics/fiedler",
+        "/metrics/alive_maps",
+        "/metrics/radio_pdr",
+        "/metrics/components",
+        "/events",
     }
     assert expected <= set(cosim_run.data)
     import rerun as rr
@@ -93,18 +111,29 @@ def test_entity_paths_and_blueprint(cosim_run):
 def test_one_row_per_sample_on_sim_time(cosim_run):
     n = len(cosim_run.csv["t_s"])
     assert n == 31  # 3 s at 0.1 s, both ends
-    for entity, comp in [("/world/maps", "Points3D:positions"), ("/world/msds", "Points3D:positions"),
-                         ("/world/links", "LineStrips3D:strips"), ("/metrics/coverage",
-                         "Scalars:scalars"), ("/world/centers", "Points3D:positions")]:
+    columns = [
+        ("/world/maps", "Points3D:positions"),
+        ("/world/msds", "Points3D:positions"),
+        ("/world/links", "LineStrips3D:strips"),
+        ("/metrics/coverage", "Scalars:scalars"),
+        ("/world/centers", "Points3D:positions"),
+        ("/world/links/delivery", "LineStrips3D:colors"),
+    ]
+    for entity, comp in columns:
         t, _ = _temporal(cosim_run, entity, comp)
         np.testing.assert_allclose(t, cosim_run.csv["t_s"], atol=1e-9)
 
 
 def test_metric_series_equal_metrics_csv(cosim_run):
     csv = cosim_run.csv
-    for key, column in [("coverage", "coverage"), ("info_penetration", "info_penetration"),
-                        ("fiedler", "fiedler"), ("alive_maps", "alive_maps"),
-                        ("components", "components"), ("radio_pdr", "pdr")]:
+    for key, column in [
+        ("coverage", "coverage"),
+        ("info_penetration", "info_penetration"),
+        ("fiedler", "fiedler"),
+        ("alive_maps", "alive_maps"),
+        ("components", "components"),
+        ("radio_pdr", "pdr"),
+    ]:
         _, values = _temporal(cosim_run, f"/metrics/{key}", "Scalars:scalars")
         got = np.array([v[0] for v in values])
         np.testing.assert_array_equal(got, csv[column], err_msg=key)
@@ -125,8 +154,9 @@ def test_failed_maps_carry_failed_class_at_their_last_place(cosim_run):
             assert not np.any(cls == MAP_FAILED)
         else:
             assert set(np.flatnonzero(cls == MAP_FAILED)) == set(victims)
-            np.testing.assert_allclose(np.array(positions[k])[victims],
-                                       np.array(positions[at_fail])[victims])
+            np.testing.assert_allclose(
+                np.array(positions[k])[victims], np.array(positions[at_fail])[victims]
+            )
     assert np.all(np.array(positions[-1])[:, 2] == cosim_run.params.h)
 
 
@@ -162,8 +192,9 @@ def test_links_are_the_pairs_in_range(cosim_run):
         assert len(strips[k]) == n_pairs > 0
         assert delivery[k] == strips[k]
         seg = np.array(strips[k])
-        np.testing.assert_allclose(np.hypot(*(seg[:, 0, :2] - seg[:, 1, :2]).T).max(), r,
-                                   atol=r * 0.1)
+        np.testing.assert_allclose(
+            np.hypot(*(seg[:, 0, :2] - seg[:, 1, :2]).T).max(), r, atol=r * 0.1
+        )
 
 
 def test_events_log_failure_and_graph_changes(cosim_run):
@@ -178,8 +209,9 @@ def test_events_log_failure_and_graph_changes(cosim_run):
 
 
 def test_rrd_verify_passes(cosim_run):
-    res = subprocess.run([RERUN, "rrd", "verify", str(cosim_run.rrd)], capture_output=True,
-                         text=True, timeout=120)
+    res = subprocess.run(
+        [RERUN, "rrd", "verify", str(cosim_run.rrd)], capture_output=True, text=True, timeout=120
+    )
     assert res.returncode == 0, res.stderr
 
 
@@ -200,8 +232,9 @@ def test_served_mask_equals_the_assignment():
     q = rng.normal(0, 20, (12, 2))
     assignment, n_users, served = match(y, q, prm)
     assert np.any(n_users > prm.n_max)  # the capacity rule is exercised
-    snap = SimpleNamespace(world=SimpleNamespace(y=y, q=q), alive_idx=np.arange(12),
-                           n_users=n_users)
+    snap = SimpleNamespace(
+        world=SimpleNamespace(y=y, q=q), alive_idx=np.arange(12), n_users=n_users
+    )
     mask = served_mask(snap, prm)
     np.testing.assert_array_equal(mask, assignment >= 0)
     assert mask.sum() == served
@@ -222,9 +255,43 @@ def test_delivery_window_counts_both_directions_over_the_window():
 def test_ramp_and_event_text():
     c = ramp(np.array([0.0, 0.5, 1.0]), ((0.0, (0, 0, 0)), (1.0, (200, 100, 0))))
     np.testing.assert_array_equal(c, [[0, 0, 0, 255], [100, 50, 0, 255], [200, 100, 0, 255]])
-    level, text = event_text({"t_s": 1.0, "kind": "refused", "reason": "bad frame",
-                              "vehicles": [1, 2]})
+    level, text = event_text(
+        {"t_s": 1.0, "kind": "refused", "reason": "bad frame", "vehicles": [1, 2]}
+    )
     assert level == "ERROR" and text == "2 setpoint(s) refused: bad frame"
-    level, text = event_text({"t_s": 10.0, "kind": "jamming_start", "center_m": (5.0, -3.0),
-                              "radius_m": 30.0})
+    level, text = event_text(
+        {"t_s": 10.0, "kind": "jamming_start", "center_m": (5.0, -3.0), "radius_m": 30.0}
+    )
     assert level == "WARN" and "(5, -3)" in text and "30 m" in text
+
+
+def test_events_wait_for_their_time_and_refusals_are_summed(tmp_path):
+    obs = RerunObserver(tmp_path / "ev.rrd", Params(L=4, M=10), title="t")
+    jam = (
+        {"t_s": 0.2, "kind": "jamming_start", "center_m": (0.0, 0.0), "radius_m": 30.0},
+        {"t_s": 0.4, "kind": "jamming_end", "center_m": (0.0, 0.0)},
+    )
+    refused = tuple(
+        {"t_s": 0.1, "kind": "refused", "reason": "force setpoint (type_mask 512)", "vehicles": [v]}
+        for v in (1, 2, 2)
+    )
+
+    def snap(t, events, comps):
+        return SimpleNamespace(
+            t_s=t, events=events, sample=SimpleNamespace(components=comps, alive_maps=4)
+        )
+
+    log = [
+        obs._events(snap(0.0, jam, 1)),
+        obs._events(snap(0.1, jam + refused, 1)),
+        obs._events(snap(0.2, jam + refused, 2)),
+        obs._events(snap(0.3, jam + refused, 1)),
+        obs._events(snap(0.4, jam + refused, 1)),
+    ]
+    texts = [[e[2] for e in step] for step in log]
+    assert texts[0] == ["start: t"]  # the jamming at 0.2 s is not announced at 0
+    assert texts[1] == ["3 setpoint(s) refused by 2 vehicle(s): force setpoint (type_mask 512)"]
+    assert texts[2][0].startswith("jamming starts") and texts[2][1].startswith("partition:")
+    assert texts[3] == ["merge: MAP graph now 1 component(s) (was 2)"]
+    assert texts[4] == ["jamming ends: disk at (0, 0) m"]
+    obs.close()

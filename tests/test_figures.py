@@ -1,0 +1,84 @@
+"""Run figures: metrics.png and snapshots.png after every run, `cosim plot DIR` redraws them."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+import scenarios
+from cosim.cli import main
+from cosim.figures import SNAPSHOTS, render, snapshot_times
+
+T_FAIL = 1.5
+OVERRIDES = ["duration_s=3", f'failures=[{{t_s={T_FAIL}, fraction=0.2, kind="random"}}]']
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fig") / "run"
+    argv = ["run", "paper", "--mode", "kernel", "--out", str(out), "--quiet"]
+    for o in OVERRIDES:
+        argv += ["--set", o]
+    assert main(argv) == 0
+    return out
+
+
+def _is_real_picture(path, min_px: int) -> np.ndarray:
+    img = imread(path)
+    assert img.ndim == 3 and min(img.shape[:2]) >= min_px
+    rgb = img[..., :3].reshape(-1, 3)
+    assert rgb.std() > 0.05  # not a blank canvas
+    packed = (rgb * 255).astype(np.uint32) @ np.array([1 << 16, 1 << 8, 1], dtype=np.uint32)
+    assert len(np.unique(packed)) > 50
+    return rgb
+
+
+def test_every_run_gets_both_figures(run_dir):
+    for name in ("metrics.png", "snapshots.png", SNAPSHOTS, "metrics.csv", "summary.json"):
+        assert (run_dir / name).is_file(), name
+    _is_real_picture(run_dir / "metrics.png", 600)
+    rgb = _is_real_picture(run_dir / "snapshots.png", 700)
+    red = (rgb[:, 0] > 0.8) & (rgb[:, 1] < 0.45) & (rgb[:, 2] < 0.4)  # unserved MSDs / marks
+    green = (rgb[:, 1] > 0.5) & (rgb[:, 0] < 0.3) & (rgb[:, 2] < 0.45)  # alive MAPs
+    assert red.sum() > 50 and green.sum() > 500
+
+
+def test_snapshots_are_taken_around_the_failure(run_dir):
+    d = np.load(run_dir / SNAPSHOTS)
+    np.testing.assert_allclose(d["t_s"], [0.0, 0.8, 1.4, 1.5, 2.3, 3.0])
+    alive = d["alive"].sum(axis=1)
+    np.testing.assert_array_equal(alive, [80, 80, 80, 64, 64, 64])
+    assert d["y"].shape == (6, 2000, 2) and d["served"].shape == (6, 2000)
+    assert np.all(np.diff(d["link_offsets"]) > 0)
+
+
+def test_snapshot_times_of_the_paper_failure_scenario():
+    prm = scenarios.load("paper-failure-20").params
+    assert snapshot_times(prm) == [0.0, 5.0, 9.9, 10.0, 17.5, 25.0]
+    assert snapshot_times(scenarios.load("paper").params) == [0.0, 5.0, 10.0, 15.0, 20.0, 25.0]
+
+
+def test_cosim_plot_redraws_them(run_dir, capsys):
+    for name in ("metrics.png", "snapshots.png"):
+        (run_dir / name).unlink()
+    t0 = time.perf_counter()
+    assert main(["plot", str(run_dir)]) == 0
+    assert time.perf_counter() - t0 < 10.0  # the budget is ~1.5 s; slack for a busy machine
+    assert "metrics.png" in capsys.readouterr().out
+    _is_real_picture(run_dir / "metrics.png", 600)
+    _is_real_picture(run_dir / "snapshots.png", 700)
+
+
+def test_plot_of_a_directory_without_a_run_is_one_line(tmp_path, capsys):
+    assert main(["plot", str(tmp_path)]) == 2
+    assert main(["plot", str(tmp_path / "missing")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 2 and "Traceback" not in err
+
+
+def test_metrics_png_without_snapshots(run_dir, tmp_path):
+    (tmp_path / "metrics.csv").write_bytes((run_dir / "metrics.csv").read_bytes())
+    assert [p.name for p in render(tmp_path)] == ["metrics.png"]

@@ -1,0 +1,184 @@
+"""`cosim replay`: the MAP topology timeline rebuilt from a tlog alone equals the run's."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import scenarios
+from cosim.cli import main
+from cosim.output import read_metrics
+from cosim.record import MAP_FAILED, MAP_OVER_CAPACITY, read_rrd
+from cosim.replay import ReplayError, replay, scan
+from cosim.runner import run_scenario
+
+T_FAIL = 1.5
+OVERRIDES = ["duration_s=3", f'failures=[{{t_s={T_FAIL}, fraction=0.2, kind="random"}}]']
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class Capture:
+    """World state at every sample of the run that writes the tlog."""
+
+    def __init__(self) -> None:
+        self.snaps: list[dict] = []
+
+    def on_sample(self, snap) -> None:
+        over = np.zeros(len(snap.world.q), dtype=bool)
+        over[snap.alive_idx] = snap.n_users > 80
+        self.snaps.append(
+            {
+                "t": snap.t_s,
+                "q": snap.world.q.copy(),
+                "alive": snap.world.alive.copy(),
+                "over": over,
+                "centers": np.array(snap.world.centers),
+            }
+        )
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.fixture(scope="module")
+def replayed(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("replay")
+    scenario = scenarios.load("paper", OVERRIDES)
+    cap = Capture()
+    tlog = tmp / "run.tlog"
+    run_scenario(scenario, 0, tmp, "cosim", observers=[cap], tlog=tlog, figures=False)
+    rrd = tmp / "replay.rrd"
+    stats = replay(tlog, rrd)
+    return SimpleNamespace(
+        tmp=tmp,
+        tlog=tlog,
+        rrd=rrd,
+        stats=stats,
+        data=read_rrd(rrd),
+        snaps=cap.snaps,
+        csv=read_metrics(tmp / "metrics.csv"),
+    )
+
+
+def test_replay_has_the_runs_sample_grid(replayed):
+    assert replayed.stats["maps"] == 80 and replayed.stats["samples"] == 31
+    t, _ = replayed.data["/world/maps"]["Points3D:positions"]
+    np.testing.assert_allclose(t, replayed.csv["t_s"], atol=1e-9)
+    assert "/world/msds" not in replayed.data  # a tlog carries no ground devices
+    assert "/world/links/delivery" not in replayed.data  # nor who received a beacon
+
+
+def test_replayed_positions_equal_the_run(replayed):
+    _, positions = replayed.data["/world/maps"]["Points3D:positions"]
+    _, labels = replayed.data["/world/maps"]["Points3D:labels"]
+    for snap, pos, lab in zip(replayed.snaps, positions, labels, strict=True):
+        assert lab == [str(k) for k in range(80)]
+        pos = np.array(pos)
+        alive = snap["alive"]
+        # LOCAL_POSITION_NED carries float32: exactly the run's positions, rounded
+        np.testing.assert_array_equal(pos[alive, :2], snap["q"][alive].astype(np.float32))
+        np.testing.assert_array_equal(pos[:, 2], 20.0)  # altitude from −z
+        # failed MAPs stay where they were last heard: one 10 ms step before the failure
+        np.testing.assert_allclose(pos[~alive, :2], snap["q"][~alive], atol=0.5)
+
+
+def test_failed_maps_are_marked_after_their_telemetry_stops(replayed):
+    t, classes = replayed.data["/world/maps"]["Points3D:class_ids"]
+    for snap, tk, cls in zip(replayed.snaps, t, classes, strict=True):
+        failed = np.array(cls) == MAP_FAILED
+        if tk < T_FAIL + 0.05:  # detection takes up to one sample after the failure
+            assert not failed.any()
+        else:
+            np.testing.assert_array_equal(failed, ~snap["alive"])
+            assert failed.sum() == 16
+
+
+def test_over_capacity_from_the_beacons_user_counts(replayed):
+    t, classes = replayed.data["/world/maps"]["Points3D:class_ids"]
+    for snap, tk, cls in list(zip(replayed.snaps, t, classes, strict=True))[1:]:
+        if abs(tk - T_FAIL) < 0.05:
+            continue  # the failed MAPs are not detected yet: their last beacon still counts
+        over = np.array(cls) == MAP_OVER_CAPACITY
+        np.testing.assert_array_equal(over, snap["over"] & snap["alive"])
+    assert any(s["over"].any() for s in replayed.snaps)
+
+
+def test_links_metrics_beacons_and_centres(replayed):
+    t, strips = replayed.data["/world/links"]["LineStrips3D:strips"]
+    _, positions = replayed.data["/world/maps"]["Points3D:positions"]
+    _, classes = replayed.data["/world/maps"]["Points3D:class_ids"]
+    for k in range(0, len(t), 5):
+        pos = np.array(positions[k])[np.array(classes[k]) != MAP_FAILED, :2].astype(float)
+        d = np.hypot(*(pos[:, None, :] - pos[None, :, :]).transpose(2, 0, 1))
+        assert len(strips[k]) == int(np.sum(np.triu(d < 24.0, 1)))
+    csv = replayed.csv
+    settled = (t < T_FAIL - 1e-9) | (t > T_FAIL + 0.15)
+    for key in ("alive_maps", "components", "info_penetration", "fiedler"):
+        _, v = replayed.data[f"/metrics/{key}"]["Scalars:scalars"]
+        got = np.array([x[0] for x in v])
+        np.testing.assert_allclose(
+            got[settled], csv[key][settled], rtol=1e-3, atol=1e-6, err_msg=key
+        )
+    _, rate = replayed.data["/metrics/beacons_per_s"]["Scalars:scalars"]
+    rate = np.array([x[0] for x in rate])
+    np.testing.assert_allclose(rate[(t > 0.05) & (t < T_FAIL)], 800.0)  # 80 MAPs at 10 Hz
+    np.testing.assert_allclose(rate[t > T_FAIL + 0.15], 640.0)
+    _, centers = replayed.data["/world/centers"]["Points3D:positions"]
+    for snap, c in zip(replayed.snaps, centers, strict=True):
+        np.testing.assert_array_equal(np.array(c)[:, :2], snap["centers"].astype(np.float32))
+
+
+def test_truncated_tlog_replays_what_is_whole(replayed, tmp_path):
+    data = replayed.tlog.read_bytes()
+    cut = tmp_path / "cut.tlog"
+    cut.write_bytes(data[: len(data) // 2 + 7])  # mid-record, as a killed writer leaves it
+    rec = scan(cut)
+    assert 0 < len(rec.t_us) < len(scan(replayed.tlog).t_us)
+    stats = replay(cut, tmp_path / "cut.rrd")
+    assert 0 < stats["samples"] < 31
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    garbage = tmp_path / "garbage.tlog"
+    garbage.write_bytes(b"this is not a tlog at all" * 10)
+    with pytest.raises(ReplayError):
+        replay(garbage, tmp_path / "x.rrd")
+    for argv in (
+        ["replay", str(garbage), "--rrd", str(tmp_path / "g.rrd")],
+        ["replay", str(tmp_path / "missing.tlog"), "--rrd", str(tmp_path / "m.rrd")],
+        ["replay", str(garbage)],
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("cosim: error:") and err.count("\n") == 1
+        assert "Traceback" not in err
+
+
+def test_cli_replay_writes_a_verified_file(replayed, tmp_path):
+    out = tmp_path / "cli.rrd"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cosim",
+            "replay",
+            str(replayed.tlog),
+            "--rrd",
+            str(out),
+            "--sample-period",
+            "0.5",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "80 MAPs, 7 samples" in res.stdout
+    t, _ = read_rrd(out)["/world/maps"]["Points3D:positions"]
+    np.testing.assert_allclose(t, np.arange(7) * 0.5)
