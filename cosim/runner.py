@@ -152,6 +152,9 @@ def run_scenario(
     started = False
     t0 = time.perf_counter()
     try:
+        for path in (out_dir, tlog.parent if tlog is not None else None):
+            if path is not None:
+                path.mkdir(parents=True, exist_ok=True)
         writer = TlogWriter(tlog) if tlog is not None and mode == "cosim" else None
         taps = [lambda t_us, _link, batch: writer.write(t_us, batch)] if writer else []
         if tlog is not None and writer is None:
