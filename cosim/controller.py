@@ -29,6 +29,8 @@ DEBUG_ARRAY = BatchCodec(mav.MAVLink_debug_float_array_message)
 SETPOINT = BatchCodec(mav.MAVLink_set_position_target_local_ned_message)
 BEACON_NAME = b"BEACON"
 CENTERS_NAME = b"CENTERS"
+RX_NAME = b"RXCOUNT"
+RX_PAIRS = 29  # (sender, count) pairs per RXCOUNT frame
 NEVER_US = np.iinfo(np.int64).min // 2
 COMPANION_HEARTBEAT = {
     "type": mav.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -70,6 +72,7 @@ class ControllerBank:
         self.setpoint_seq = np.zeros(n, dtype=np.int64)
         self.beacon_seq = np.zeros(n, dtype=np.int64)
         self.heartbeats = np.zeros(n, dtype=np.int64)
+        self.rx_count = np.zeros((n, n), dtype=np.int64)  # beacons received since report
 
     # ------------------------------------------------------------------ inputs
 
@@ -105,6 +108,7 @@ class ControllerBank:
         self.kp[rid, sender] = data[:, 2] + 1j * data[:, 3]
         self.knu[rid, sender] = data[:, 4]
         self.heard_us[rid, sender] = t_us
+        np.add.at(self.rx_count, (rid, sender), 1)
 
     def on_centers(self, parsed: ParsedBatch, receivers: np.ndarray) -> None:
         """Store the cluster centres of a CENTERS frame at the MAPs that received it."""
@@ -132,6 +136,30 @@ class ControllerBank:
         return HEARTBEAT.pack(
             COMPANION_HEARTBEAT, sysid=sysid_of(ids), compid=COMPANION_COMPID, seq=seq
         )
+
+    def rx_reports(self, ids: np.ndarray, t_us: int) -> FrameBatch:
+        """RXCOUNT reports of MAPs ids: beacons received per sender since the last report.
+
+        DEBUG_FLOAT_ARRAY named `RXCOUNT`, array_id = the receiving MAP, data = (sender id,
+        count) pairs, 29 per frame. They exist so a tlog records who heard whom; they go
+        to the log only and change nothing in the simulation.
+        """
+        r, sender = np.nonzero(self.rx_count[ids])
+        counts = self.rx_count[ids][r, sender]
+        self.rx_count[ids] = 0
+        starts = np.flatnonzero(np.r_[True, r[1:] != r[:-1]]) if len(r) else np.zeros(0, int)
+        rank = np.arange(len(r)) - np.repeat(starts, np.diff(np.r_[starts, len(r)]))
+        stride = self.n + 1
+        key = r * stride + rank // RX_PAIRS
+        # every MAP reports, an empty frame meaning "heard nobody"
+        frames, frame_of = np.unique(np.r_[key, np.arange(len(ids)) * stride], return_inverse=True)
+        data = np.zeros((len(frames), 58), dtype=np.float32)
+        slot = 2 * (rank % RX_PAIRS)
+        data[frame_of[: len(r)], slot] = sender
+        data[frame_of[: len(r)], slot + 1] = counts
+        owner = ids[frames // stride]
+        fields = {"time_usec": t_us, "name": RX_NAME, "array_id": owner, "data": data}
+        return DEBUG_ARRAY.pack(fields, sysid=sysid_of(owner), compid=COMPANION_COMPID)
 
     def ready(self, ids: np.ndarray) -> np.ndarray:
         """The MAPs among ids that can act: they have telemetry and centres."""

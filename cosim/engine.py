@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 
 US = 1_000_000
 GCS_SYSID, GCS_COMPID = 255, 190
+RX_REPORT_S = 1.0  # period of the RXCOUNT reports in the tlog
 MAX_CENTERS = 29  # a DEBUG_FLOAT_ARRAY holds 58 floats: 29 (x, y) centres
 
 #: A tap sees every frame batch sent on any link: (t_us, link name, batch).
@@ -224,6 +225,12 @@ class CoSimulation:
         alive = self.world.alive[receivers]
         self.controllers.on_beacons(parsed, receivers, delivered & alive[None, :], self.env.now)
 
+    def _rx_reports(self) -> None:
+        """Once a second each MAP logs whose beacons it heard (for tlog replay only)."""
+        batch = self.controllers.rx_reports(self.alive, self.env.now)
+        if len(batch):
+            self._send("radio-report", batch)
+
     def _ground(self) -> None:
         w, prm = self.world, self.params
         w.centers = lloyd(w.y, w.centers, prm.kmeans_iters)
@@ -326,6 +333,8 @@ class CoSimulation:
         env.process(self._every(1.0, Phase.TELEMETRY, self._heartbeat))
         env.process(self._every(prm.beacon_period_s, Phase.RADIO_TX, self._beacons))
         env.process(self._every(prm.centroid_period_s, Phase.GROUND_TX, self._ground))
+        if self.taps:  # only a tlog reads them
+            env.process(self._every(RX_REPORT_S, Phase.SAMPLE, self._rx_reports, RX_REPORT_S))
         env.process(self._every(prm.control_s, Phase.CONTROL, self._control))
         sampler = self._sample(hook, progress, out)
         return env.process(self._every(prm.sample_period_s, Phase.SAMPLE, sampler, at_end=True))

@@ -10,10 +10,12 @@ Only the tlog is read, so it works for a simulator run and for real vehicles ali
   speaks again.
 * Links: a_ij from the distance between the MAPs (`cosim.flocking.pair_strength` with
   the Table I parameters, or `--set r=…`), as in the run.
-* Delivery: a tlog records each radio beacon once, when it is sent; who received it is
-  not on the air, so the per-link delivery ratio cannot be rebuilt. Shown instead: the
-  beacons each MAP sent per second (BEACON DEBUG_FLOAT_ARRAY, per MAP on hover and in
-  total), and the user count each beacon carries (over capacity when > N_max).
+* Delivery: each beacon is on the air once; who heard it comes from the receivers'
+  RXCOUNT reports (DEBUG_FLOAT_ARRAY, once a second: beacons heard per sender), which
+  our runs write into every tlog. Per link: heard / sent over each end's latest report
+  window (`LinkDelivery`). A tlog without them (real vehicles) shows the beacons each
+  MAP sent per second instead. Also shown: the user count each beacon carries (over
+  capacity when > N_max).
 * Cluster centres: the ground station's CENTERS frames.
 
 Timestamps are the tlog's own (simulated time for our runs); a log stamped in Unix
@@ -31,7 +33,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from cosim.controller import BEACON_NAME, CENTERS_NAME
+from cosim.controller import BEACON_NAME, CENTERS_NAME, RX_NAME
 from cosim.figures import link_pairs
 from cosim.mavcodec import BatchCodec, FrameBatch
 from cosim.metrics import graph_metrics, information_penetration, sparse_adjacency
@@ -224,6 +226,81 @@ class Timeline:
     users: np.ndarray  # n×S: user count of the last beacon (−1 if none)
     beacons_per_s: np.ndarray  # n×S over the last sample period
     centers: list[np.ndarray]  # per sample, K×2
+    delivery: LinkDelivery | None = None  # from RXCOUNT reports, when the tlog has them
+
+
+@dataclass
+class LinkDelivery:
+    """Measured beacon delivery per link, from the receivers' RXCOUNT reports.
+
+    A report of receiver r at t covers (previous report of r, t]: it lists how many
+    beacons r heard from each sender; the beacons each sender put on the air in that
+    window come from the BEACON frames. Delivery of a link at a sample time uses each
+    end's latest report: (heard i←j + heard j←i) / (sent by j + sent by i).
+    """
+
+    at: np.ndarray  # n×S: index of each receiver's latest report at each sample (−1: none)
+    heard: np.ndarray  # R×n: beacons heard from each sender in report k
+    sent: np.ndarray  # R×n: beacons each sender sent in report k's window
+
+    @staticmethod
+    def from_reports(
+        dbg: dict[str, np.ndarray], sysids: np.ndarray, grid_us: np.ndarray
+    ) -> LinkDelivery | None:
+        names = np.asarray(dbg["name"]).astype(bytes) if len(dbg["t_us"]) else np.array([])
+        is_rx = names == RX_NAME
+        if not is_rx.any():
+            return None
+        n = len(sysids)
+        owner = np.searchsorted(sysids, dbg["array_id"].astype(np.int64)[is_rx] % 254 + 1)
+        t_rx, data = dbg["t_us"][is_rx].astype(np.int64), np.asarray(dbg["data"])[is_rx]
+        order = np.lexsort((t_rx, owner))
+        owner, t_rx, data = owner[order], t_rx[order], data[order]
+        # one report per (receiver, time) — a receiver's report may span several frames
+        key = owner * KEY_SHIFT + t_rx
+        uniq, report_of = np.unique(key, return_inverse=True)
+        r_owner, r_time = uniq // KEY_SHIFT, uniq % KEY_SHIFT
+        heard = np.zeros((len(uniq), n))
+        snd, cnt = data[:, 0::2].astype(np.int64), data[:, 1::2]
+        ok = cnt > 0
+        rows = np.repeat(report_of, ok.sum(axis=1))
+        cols = np.searchsorted(sysids, snd[ok] % 254 + 1).clip(0, n - 1)
+        np.add.at(heard, (rows, cols), cnt[ok])
+        prev = np.where(np.r_[False, r_owner[1:] == r_owner[:-1]], np.r_[0, r_time[:-1]], 0)
+        sent = _beacons_between(dbg, sysids, prev, r_time)
+        at = np.full((n, len(grid_us)), -1, dtype=np.int64)
+        for g in np.unique(r_owner):  # once per MAP
+            mine = np.flatnonzero(r_owner == g)
+            k = np.searchsorted(r_time[mine], grid_us, side="right") - 1
+            at[g] = np.where(k >= 0, mine[np.maximum(k, 0)], -1)
+        return LinkDelivery(at, heard, sent)
+
+    def ratio(self, s: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Delivery of the links (i, j) (MAP rows) at sample s; NaN where unknown."""
+        ki, kj = self.at[i, s], self.at[j, s]
+        known = (ki >= 0) & (kj >= 0)
+        ki, kj = np.maximum(ki, 0), np.maximum(kj, 0)
+        got = self.heard[ki, j] + self.heard[kj, i]
+        sent = self.sent[ki, j] + self.sent[kj, i]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(known & (sent > 0), got / sent, np.nan)
+
+
+def _beacons_between(
+    dbg: dict[str, np.ndarray], sysids: np.ndarray, lo_us: np.ndarray, hi_us: np.ndarray
+) -> np.ndarray:
+    """R×n: beacons each MAP sent in (lo, hi] of each report window."""
+    names = np.asarray(dbg["name"]).astype(bytes)
+    is_b = names == BEACON_NAME
+    sender = np.searchsorted(sysids, dbg["array_id"].astype(np.int64)[is_b] % 254 + 1)
+    t = dbg["t_us"][is_b].astype(np.int64)
+    out = np.zeros((len(lo_us), len(sysids)))
+    for g in range(len(sysids)):  # once per MAP
+        tg = np.sort(t[sender == g])
+        out[:, g] = np.searchsorted(tg, hi_us, side="right") - np.searchsorted(
+            tg, lo_us, side="right"
+        )
+    return out
 
 
 def telemetry_timeline(rec: Records, sample_period_s: float) -> Timeline:
@@ -257,7 +334,8 @@ def telemetry_timeline(rec: Records, sample_period_s: float) -> Timeline:
     dbg = _parse(rec, msgid, DEBUG_ARRAY, MSG_DEBUG_ARRAY, ("name", "array_id", "data"))
     users, rate = _beacons(dbg, sysids, grid_us, sample_period_s)
     centers = _centers(dbg, grid_us)
-    return Timeline(times, sysids, xy, z, seen, lost, users, rate, centers)
+    delivery = LinkDelivery.from_reports(dbg, sysids, grid_us)
+    return Timeline(times, sysids, xy, z, seen, lost, users, rate, centers, delivery)
 
 
 def _lost_after_us(group: np.ndarray, t_us: np.ndarray, n: int) -> np.ndarray:
@@ -359,6 +437,7 @@ def frames(tl: Timeline, params: Params) -> list[Frame]:
                 metrics=metrics,
                 events=_silence_events(t, ids, prev_lost, now_lost),
                 maps_z=tl.z[rows, s],
+                delivery=None if tl.delivery is None else tl.delivery.ratio(s, rows[i], rows[j]),
             )
         )
         prev_lost = now_lost
@@ -406,8 +485,13 @@ def replay(
     fr = frames(tl, params)
     intro = (
         f"replay of {tlog.name}: {len(tl.sysids)} MAPs (sysid {tl.sysids.min()}–"
-        f"{tl.sysids.max()}), {len(rec.t_us)} frames; links from distance; per-link "
-        "delivery is not in a tlog (beacon rate per MAP shown instead)"
+        f"{tl.sysids.max()}), {len(rec.t_us)} frames; links from distance; "
+        + (
+            "delivery from the receivers' RXCOUNT reports"
+            if tl.delivery is not None
+            else "no RXCOUNT reports in this tlog, so no per-link delivery (beacon rate per "
+            "MAP shown instead)"
+        )
     )
     fr[0].events.insert(0, (0.0, "INFO", intro))
     seen = tl.xy[tl.seen]

@@ -70,7 +70,41 @@ def test_replay_has_the_runs_sample_grid(replayed):
     t, _ = replayed.data["/world/maps"]["Points3D:positions"]
     np.testing.assert_allclose(t, replayed.csv["t_s"], atol=1e-9)
     assert "/world/msds" not in replayed.data  # a tlog carries no ground devices
-    assert "/world/links/delivery" not in replayed.data  # nor who received a beacon
+    assert "/world/links/delivery" in replayed.data  # from the receivers' RXCOUNT reports
+
+
+def test_rx_reports_in_the_tlog_count_every_delivered_beacon(tmp_path):
+    """Beacons heard per RXCOUNT report sum to the medium's delivered count, link by link,
+    and the replay's per-link delivery lies in [0, 1]."""
+    from cosim.engine import CoSimulation
+    from cosim.replay import frames, replay_params, scan, telemetry_timeline
+    from cosim.tlog import TlogWriter
+    from scenarios import load
+
+    writer = TlogWriter(tmp_path / "run.tlog")
+    delivered_before_round = {}
+    sim = CoSimulation(
+        load("paper", ["duration_s=2.0"]).params, 0, [lambda t, _link, b: writer.write(t, b)]
+    )
+    orig = sim._beacons
+
+    def spy():  # the medium counts a copy when it is sent; the receiver when it arrives
+        delivered_before_round[sim.env.now] = sim.medium.counters.delivered.copy()
+        orig()
+
+    sim._beacons = spy
+    sim.run()
+    writer.close()
+    tl = telemetry_timeline(scan(tmp_path / "run.tlog"), 0.1)
+    d = tl.delivery
+    assert d is not None and len(d.heard) == 2 * 80  # every MAP reports at 1 s and 2 s
+    # heard[k][j] is what report k's receiver heard from MAP j since its previous report
+    last = d.at[:, -1]  # each MAP's report at t = 2 s
+    first = d.at[:, 10]  # ... and at t = 1 s
+    counts_2s = delivered_before_round[2_000_000].T  # [receiver, sender], rounds ≤ 1.9 s
+    np.testing.assert_array_equal(d.heard[last] + d.heard[first], counts_2s)
+    vals = np.concatenate([f.delivery for f in frames(tl, replay_params([])) if f.t_s >= 1.0])
+    assert np.nanmin(vals) >= 0.0 and np.nanmax(vals) <= 1.0 and np.isfinite(vals).any()
 
 
 def test_replayed_positions_equal_the_run(replayed):
