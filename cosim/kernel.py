@@ -7,6 +7,7 @@ failures due → matching → metrics sample → centres (Lloyd) → control →
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -20,6 +21,8 @@ from cosim.metrics import Sample, sample
 from cosim.params import Params
 from cosim.rng import stream
 from cosim.world import World, choose_failures, failure_steps, initial_world, world_mobility
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,8 @@ class Kernel:
         self.tracker = CoverageTracker(params)
         self.pair_tracker = PairTracker(params.r)
         self.events: list[dict] = []
+        if params.jamming:
+            log.warning("the kernel has no radio: the scenario's jamming events are ignored")
 
     def _apply_failures(self, k: int, due: list) -> None:
         """Fail the MAPs of every event due at step k."""

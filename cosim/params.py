@@ -186,6 +186,18 @@ class Params(BaseModel):
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise ValueError(_bad(name, (lo, hi), "must be (low, high) with low ≤ high"))
+        periods = {
+            "ts": self.ts,
+            "sample_period_s": self.sample_period_s,
+            "beacon_period_s": self.beacon_period_s,
+            "centroid_period_s": self.centroid_period_s,
+            "telemetry_hz": 1.0 / self.telemetry_hz,
+            "control_period_s": self.control_s,
+        }
+        for name, period in periods.items():  # the co-simulation clock ticks in µs
+            if round(period * 1e6) < 1:
+                value = getattr(self, name)
+                raise ValueError(_bad(name, value, "gives a period below 1 µs, the clock's tick"))
         steps = self.duration_s / self.ts
         if not math.isfinite(steps) or steps > 1e8:
             raise ValueError(

@@ -141,3 +141,19 @@ def test_failure_kind_and_jamming_order():
         FailureEvent(kind="smart")
     with pytest.raises(ValidationError, match="t_end_s"):
         JammingEvent(t_start_s=5.0, t_end_s=4.0)
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("telemetry_hz", 2e6),
+        ("beacon_period_s", 1e-8),
+        ("centroid_period_s", 4e-7),
+        ("control_period_s", 1e-9),
+        ("sample_period_s", 1e-7),
+    ],
+)
+def test_periods_below_the_microsecond_clock_are_rejected(key, value):
+    """The co-simulation counts whole µs: a shorter period would never advance time."""
+    with pytest.raises(ValidationError, match=key):
+        Params(**{key: value})
