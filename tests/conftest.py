@@ -7,6 +7,7 @@ Python, so a bug in the vectorised library code cannot hide in its own oracle.
 from __future__ import annotations
 
 import math
+import os
 from types import SimpleNamespace
 
 import numpy as np
@@ -18,7 +19,10 @@ settings.register_profile(
     deadline=None,  # a slow, shared 2-core machine: timing is not what we test
     suppress_health_check=[HealthCheck.too_slow],
 )
-settings.load_profile("cosim")
+# CI explores the same examples every run (a red CI then means a change, not luck);
+# locally hypothesis keeps searching new ones.
+settings.register_profile("ci", parent=settings.get_profile("cosim"), derandomize=True)
+settings.load_profile("ci" if os.environ.get("CI") else "cosim")
 
 
 def sigma(x: float, eps: float) -> float:

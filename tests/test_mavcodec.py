@@ -145,14 +145,21 @@ def _pymavlink_frames(case: Case) -> list[bytes]:
 
 
 def _pack(case: Case) -> FrameBatch:
-    """The case packed by BatchCodec; ids as arrays (scalars when all frames share them)."""
+    """The case packed by BatchCodec; compid/seq as scalars when all frames share them.
+
+    sysid always goes as an array: it is what says how many frames there are when every
+    other value is shared (scalar ids are covered by their own tests).
+    """
 
     def ids(v: list[int]) -> np.ndarray | int:
         return v[0] if len(set(v)) == 1 else np.array(v)
 
     with np.errstate(invalid="ignore"):  # casting a signalling NaN to float32 warns
         return CODECS[case.msg_class].pack(
-            _codec_fields(case), sysid=ids(case.sysid), compid=ids(case.compid), seq=ids(case.seq)
+            _codec_fields(case),
+            sysid=np.array(case.sysid),
+            compid=ids(case.compid),
+            seq=ids(case.seq),
         )
 
 
