@@ -182,7 +182,8 @@ class ControllerBank:
         dp = self.kp.ravel().take(lin) - self.own_p.take(i)
         neighbor = dq.real * dq.real + dq.imag * dq.imag <= prm.r * prm.r
         pair = pair_accel_c(dq, dp, self.knu.ravel().take(lin), neighbor, prm)
-        q, p, centers = self.own_q[ids], self.own_p[ids], self.centers[ids]
+        sel = slice(None) if len(ids) == n else ids  # every MAP: views, not copies
+        q, p, centers = self.own_q[sel], self.own_p[sel], self.centers[sel]
         diff = q[:, None] - centers
         nearest = np.argmin(diff.real * diff.real + diff.imag * diff.imag, axis=1)
         goal = np.take_along_axis(centers, nearest[:, None], axis=1)[:, 0]
@@ -192,7 +193,8 @@ class ControllerBank:
     def setpoints(self, ids: np.ndarray, u: np.ndarray, t_us: int) -> FrameBatch:
         """SET_POSITION_TARGET_LOCAL_NED frames carrying u (mapping in the module doc)."""
         T = self.period_s
-        q, p = self.own_q[ids], self.own_p[ids]
+        sel = slice(None) if len(ids) == self.n else ids
+        q, p = self.own_q[sel], self.own_p[sel]
         pos, vel = q + T * p + 0.5 * T * T * u, p + T * u
         seq = self.setpoint_seq[ids] & 0xFF
         self.setpoint_seq[ids] += 1

@@ -58,7 +58,8 @@ class IdealDynamics:
     def step(
         self, q: np.ndarray, p: np.ndarray, sp: Setpoints, idx: np.ndarray, t_s: float, dt_s: float
     ) -> None:
-        qi, pi = q[idx], p[idx]
+        idx = _rows(idx, len(q))
+        qi, pi = q[idx], p[idx]  # views when idx is every vehicle: all reads happen first
         acc = np.where(sp.use_acc[idx], sp.acc[idx], 0.0)
         zoh_q = qi + dt_s * pi + 0.5 * dt_s * dt_s * acc
         zoh_p = pi + dt_s * acc
@@ -110,15 +111,22 @@ class AutopilotDynamics:
     def step(
         self, q: np.ndarray, p: np.ndarray, sp: Setpoints, idx: np.ndarray, t_s: float, dt_s: float
     ) -> None:
+        idx = _rows(idx, len(q))
         cmd = self._command(q, p, sp, idx, t_s)
         blend = 1.0 if self.tau_s == 0 else 1.0 - np.exp(-dt_s / self.tau_s)
         a = self.accel[idx] + blend * (cmd - self.accel[idx])
         self.accel[idx] = a
         if self.gust_std > 0:
-            a = a + self.gust_std * np.stack([self.gust_rngs[i].standard_normal(2) for i in idx])
+            ids = np.arange(len(q))[idx]
+            a = a + self.gust_std * np.stack([self.gust_rngs[i].standard_normal(2) for i in ids])
         new_p = _limit_norm(p[idx] + dt_s * a, self.max_speed)
         q[idx] = q[idx] + 0.5 * dt_s * (p[idx] + new_p)
         p[idx] = new_p
+
+
+def _rows(idx: np.ndarray, n: int) -> np.ndarray | slice:
+    """`idx` as a slice when it selects every vehicle in order (views, not copies)."""
+    return slice(None) if len(idx) == n else idx
 
 
 def _limit_norm(v: np.ndarray, limit: float) -> np.ndarray:

@@ -106,10 +106,12 @@ class FleetEndpoint:
             {"t_s": t_s, "kind": "refused", "reason": reason, "vehicles": vehicles.tolist()}
         )
 
-    def _apply(self, f: dict[str, np.ndarray], vehicles: np.ndarray, ok: np.ndarray) -> None:
+    def _apply(self, f: dict[str, np.ndarray], vehicles, ok: np.ndarray) -> None:
         """Store accepted setpoints (frame x north, y east → model x, y)."""
         if not ok.all():
             f = {k: v[ok] for k, v in f.items()}
+        if len(vehicles) == self.n and (vehicles == np.arange(self.n)).all():
+            vehicles = slice(None)  # the common case: every vehicle, assigned as views
         sp = self.setpoints
         for dst, (kx, ky) in (
             (sp.pos, ("x", "y")),
