@@ -6,7 +6,7 @@ periods never drift and runs are bit-for-bit repeatable. Events at the same inst
 run in a fixed phase order, set as the simpy event priority (heap key: time,
 priority, insertion id), never by dict or set order:
 
-    MSD_MOVE → VEHICLE_STEP → FAIL → MATCH → TELEMETRY → RADIO_TX → RADIO_RX
+    MSD_MOVE → VEHICLE_STEP → FAIL → TELEMETRY → RADIO_TX → RADIO_RX
              → GROUND_TX → GROUND_RX → CONTROL → SAMPLE
 
 i.e. vehicle step → telemetry → radio → controller, as the kernel orders its step.
@@ -53,7 +53,6 @@ class Phase(IntEnum):
     MSD_MOVE = 0
     VEHICLE_STEP = 1
     FAIL = 2  # after the step to t: a MAP fails where it is at t, as in the kernel
-    MATCH = 3
     TELEMETRY = 4
     RADIO_TX = 5
     RADIO_RX = 6

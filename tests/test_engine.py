@@ -65,7 +65,7 @@ def f32(x) -> np.ndarray:
 
 def test_phase_enum_order():
     assert [p.name for p in sorted(Phase)] == [
-        "MSD_MOVE", "VEHICLE_STEP", "FAIL", "MATCH", "TELEMETRY", "RADIO_TX", "RADIO_RX",
+        "MSD_MOVE", "VEHICLE_STEP", "FAIL", "TELEMETRY", "RADIO_TX", "RADIO_RX",
         "GROUND_TX", "GROUND_RX", "CONTROL", "SAMPLE"]
     assert Phase.VEHICLE_STEP < Phase.TELEMETRY < Phase.RADIO_TX < Phase.RADIO_RX
     assert Phase.RADIO_RX < Phase.CONTROL and Phase.GROUND_RX < Phase.CONTROL
