@@ -550,6 +550,21 @@ class BatchCodec:
                 return n
         return 1
 
+    def _common_length(self, frames: np.ndarray) -> int | None:
+        """The truncated payload length if every frame has the same one, else None.
+
+        The last column with any non-zero byte bounds every frame's length; when all
+        frames are non-zero there, that is everyone's length (the usual case, e.g. a
+        LOCAL_POSITION_NED whose vz is 0 in every frame). Three numpy calls instead of
+        a per-frame search.
+        """
+        payload = frames[:, HEADER_LEN : HEADER_LEN + self.payload_size]
+        used = np.flatnonzero(payload.any(axis=0))
+        if len(used) == 0:
+            return 1  # all-zero payloads keep one byte
+        last = int(used[-1])
+        return last + 1 if payload[:, last].all() else None
+
     def _payload_lengths(self, frames: np.ndarray) -> np.ndarray:
         """MAVLink 2 truncated payload length per frame: last non-zero byte + 1, at least 1."""
         nonzero = frames[:, HEADER_LEN : HEADER_LEN + self.payload_size] != 0
@@ -589,6 +604,9 @@ class BatchCodec:
         if b"\0" not in raw[size - CRC_LEN - 1 :: size].tobytes():  # nothing to truncate
             rec["_crc"] = _xor_lookup(frames, self._pack_table(self.payload_size))
             return FrameBatch._make(raw, _uniform_offsets(n, size), size)
+        common = self._common_length(frames)
+        if common is not None:
+            return self._finish_uniform(raw, frames, common)
         lengths = self._payload_lengths(frames)
         first = int(lengths[0])
         if (lengths == first).all():
