@@ -38,9 +38,7 @@ ModeFactory = Callable[[Params, int, list], Mode]
 
 
 def _kernel(params: Params, seed: int, taps: list) -> Mode:
-    if taps:
-        raise ScenarioError("--tlog needs --mode cosim: the kernel sends no MAVLink frames")
-    return Kernel(params, seed)
+    return Kernel(params, seed)  # no MAVLink frames: nothing for taps to see
 
 
 def _cosim(params: Params, seed: int, taps: list) -> Mode:
@@ -151,14 +149,14 @@ def run_scenario(
     writer: TlogWriter | None = None
     started = False
     t0 = time.perf_counter()
+    if tlog is not None and mode != "cosim":
+        raise ScenarioError("--tlog needs --mode cosim: the kernel sends no MAVLink frames")
     try:
         for path in (out_dir, tlog.parent if tlog is not None else None):
             if path is not None:
                 path.mkdir(parents=True, exist_ok=True)
-        writer = TlogWriter(tlog) if tlog is not None and mode == "cosim" else None
+        writer = TlogWriter(tlog) if tlog is not None else None
         taps = [lambda t_us, _link, batch: writer.write(t_us, batch)] if writer else []
-        if tlog is not None and writer is None:
-            taps = [None]  # let the mode refuse it with its own message
         sim = MODES[mode](params, seed, taps)
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
