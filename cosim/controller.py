@@ -21,7 +21,13 @@ from pymavlink.dialects.v20 import common as mav
 from cosim.flocking import pair_accel_c, sum_by_row
 from cosim.mavcodec import BatchCodec, FrameBatch, ParsedBatch
 from cosim.params import Params
-from vehicles.endpoint import AUTOPILOT_COMPID, HEARTBEAT, sysid_of
+from vehicles.endpoint import (
+    AUTOPILOT_COMPID,
+    HEARTBEAT,
+    LOCAL_POSITION,
+    split_by_msgid,
+    sysid_of,
+)
 
 COMPANION_COMPID = mav.MAV_COMP_ID_ONBOARD_COMPUTER
 SETPOINT_TYPE_MASK = 0xC00  # bits 1024 | 2048: yaw and yaw rate ignored; the rest used
@@ -75,6 +81,15 @@ class ControllerBank:
         self.rx_count = np.zeros((n, n), dtype=np.int64)  # beacons received since report
 
     # ------------------------------------------------------------------ inputs
+
+    def receive(self, batch: FrameBatch, link: np.ndarray) -> None:
+        """Frames from the vehicles: telemetry and heartbeats; anything else is ignored."""
+        for msgid, rows in split_by_msgid(batch):
+            sub, sub_link = (batch, link) if rows is None else (batch.select(rows), link[rows])
+            if msgid == LOCAL_POSITION.msg_id:
+                self.on_telemetry(LOCAL_POSITION.parse(sub), sub_link)
+            elif msgid == HEARTBEAT.msg_id:
+                self.on_heartbeat(HEARTBEAT.parse(sub), sub_link)
 
     def on_telemetry(self, parsed: ParsedBatch, link: np.ndarray) -> None:
         """LOCAL_POSITION_NED from the vehicles on `link`: the MAPs' own state."""

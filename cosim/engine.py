@@ -34,7 +34,8 @@ from cosim.world import choose_failures, failure_steps, initial_world, world_mob
 from radio.medium import Medium
 from radio.models import make_loss_model
 from vehicles.dynamics import make_dynamics
-from vehicles.endpoint import HEARTBEAT, LOCAL_POSITION, FleetEndpoint
+from vehicles.endpoint import FleetEndpoint
+from vehicles.transport import MemoryTransport
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +103,12 @@ class CoSimulation:
         self.ground_rng = stream(seed, "ground")
         self.failure_rng = stream(seed, "failures")
         self.taps: list[FrameTap] = list(taps or [])
+        # the vehicle links, both ways: vehicle → companion and companion → vehicle
+        self.uplink = MemoryTransport(self.controllers.receive, [self._tap("vehicle")])
+        self.downlink = MemoryTransport(
+            lambda batch, link: self.endpoint.receive(batch, link, self.t_s),
+            [self._tap("vehicle")],
+        )
         self.events: list[dict] = []
         self.frames: dict[str, int] = {}
         self._window = {"sent": 0, "delivered": 0, "refused": 0, "corrupted": 0}
@@ -114,6 +121,9 @@ class CoSimulation:
         self.frames[link] = self.frames.get(link, 0) + len(batch)
         for tap in self.taps:
             tap(self.env.now, link, batch)
+
+    def _tap(self, link: str) -> Callable[[FrameBatch], None]:
+        return lambda batch: self._send(link, batch)
 
     def _schedule_rx(self, delay_us: int, callback: Callable[[], None]) -> None:
         wake(self.env, delay_us, Phase.RADIO_RX).callbacks.append(lambda _ev: callback())
@@ -201,16 +211,13 @@ class CoSimulation:
     def _telemetry(self) -> None:
         idx = self.alive
         batch = self.endpoint.telemetry(self.world.q, self.world.p, idx, self.env.now // 1000)
-        self._send("vehicle", batch)
-        self.controllers.on_telemetry(LOCAL_POSITION.parse(batch), idx)
+        self.uplink.send(batch, idx)
 
     def _heartbeat(self) -> None:
         """1 Hz HEARTBEATs both ways on every vehicle link (autopilot and companion)."""
         idx = self.alive
-        batch = self.endpoint.heartbeat(idx)
-        self._send("vehicle", batch)
-        self.controllers.on_heartbeat(HEARTBEAT.parse(batch), idx)
-        self._send("vehicle", self.controllers.heartbeat(idx))
+        self.uplink.send(self.endpoint.heartbeat(idx), idx)
+        self.downlink.send(self.controllers.heartbeat(idx), idx)
 
     def _beacons(self) -> None:
         self._match()
@@ -253,9 +260,7 @@ class CoSimulation:
         if len(ids) == 0:
             return
         u = self.controllers.control(ids, self.env.now)
-        batch = self.controllers.setpoints(ids, u, self.env.now)
-        self._send("vehicle", batch)
-        self.endpoint.receive_setpoints(batch, ids, self.t_s)
+        self.downlink.send(self.controllers.setpoints(ids, u, self.env.now), ids)
         if self.endpoint.refusals:
             self.events.extend(self.endpoint.refusals)
             self.endpoint.refusals.clear()

@@ -252,6 +252,11 @@ def _uniform_width(batch: FrameBatch) -> int:
     return width
 
 
+def uniform_width(batch: FrameBatch) -> int:
+    """Common frame length of a batch, or -1 if its frames differ (cached on the batch)."""
+    return _uniform_width(batch)
+
+
 def _compute_uniform_width(offsets: np.ndarray) -> int:
     """Common length of the segments delimited by `offsets`, or -1 if they differ (or none)."""
     n = len(offsets) - 1

@@ -46,8 +46,10 @@ def setpoint_frame(
 
 def snapshot(ep: FleetEndpoint) -> dict[str, np.ndarray]:
     sp = ep.setpoints
-    return {k: getattr(sp, k).copy() for k in
-            ("pos", "vel", "acc", "use_pos", "use_vel", "use_acc", "t_target_s")}
+    return {
+        k: getattr(sp, k).copy()
+        for k in ("pos", "vel", "acc", "use_pos", "use_vel", "use_acc", "t_target_s")
+    }
 
 
 def assert_same(a: dict, b: dict) -> None:
@@ -162,19 +164,27 @@ GOOD = setpoint_frame(SYS, SYS, 0xC00, pos=(-30.0, 40.0, -H), vel=(1.0, 1.0, 0.0
 REFUSED = {
     "force bit 512": (setpoint_frame(SYS, SYS, 0xC00 | FORCE), "force setpoint (type_mask 512)"),
     "force, position only": (
-        setpoint_frame(SYS, SYS, 0xDF8 | FORCE), "force setpoint (type_mask 512)"),
+        setpoint_frame(SYS, SYS, 0xDF8 | FORCE),
+        "force setpoint (type_mask 512)",
+    ),
     "MAV_FRAME_BODY_NED": (
         setpoint_frame(SYS, SYS, 0xC00, frame=mav.MAV_FRAME_BODY_NED),
-        "frame other than MAV_FRAME_LOCAL_NED"),
+        "frame other than MAV_FRAME_LOCAL_NED",
+    ),
     "MAV_FRAME_LOCAL_OFFSET_NED": (
         setpoint_frame(SYS, SYS, 0xC00, frame=mav.MAV_FRAME_LOCAL_OFFSET_NED),
-        "frame other than MAV_FRAME_LOCAL_NED"),
+        "frame other than MAV_FRAME_LOCAL_NED",
+    ),
     "wrong target system": (setpoint_frame(SYS, SYS + 1, 0xC00), "wrong target system"),
     "wrong target component": (
-        setpoint_frame(SYS, SYS, 0xC00, target_component=2), "wrong target component"),
+        setpoint_frame(SYS, SYS, 0xC00, target_component=2),
+        "wrong target component",
+    ),
     "corrupted CRC byte": (_flip(setpoint_frame(SYS, SYS, 0xC00), -1, 3), "bad frame or checksum"),
     "corrupted payload bit": (
-        _flip(setpoint_frame(SYS, SYS, 0xC00), 20, 6), "bad frame or checksum"),
+        _flip(setpoint_frame(SYS, SYS, 0xC00), 20, 6),
+        "bad frame or checksum",
+    ),
     "truncated frame": (setpoint_frame(SYS, SYS, 0xC00)[:-3], "bad frame or checksum"),
     "not a setpoint (HEARTBEAT)": (_heartbeat_frame(SYS), "bad frame or checksum"),
 }
@@ -194,8 +204,7 @@ def test_refused_setpoint_is_counted_and_changes_nothing(case):
     assert ep.counters[f"refused: {reason}"] == 1
     assert ep.counters["setpoints_accepted"] == 1
     assert ep.counters["setpoint_frames"] == 2
-    assert ep.refusals == [{"t_s": 0.6, "kind": "refused", "reason": reason,
-                            "vehicles": [VEHICLE]}]
+    assert ep.refusals == [{"t_s": 0.6, "kind": "refused", "reason": reason, "vehicles": [VEHICLE]}]
 
 
 def test_refusal_in_a_batch_leaves_the_other_vehicles_served():
@@ -213,7 +222,9 @@ def test_refusal_in_a_batch_leaves_the_other_vehicles_served():
     assert not sp.use_pos[1:].any() and not sp.use_vel[1:].any() and not sp.use_acc[1:].any()
     assert ep.counters["setpoints_refused"] == 2
     assert sorted(r["reason"] for r in ep.refusals) == [
-        "force setpoint (type_mask 512)", "frame other than MAV_FRAME_LOCAL_NED"]
+        "force setpoint (type_mask 512)",
+        "frame other than MAV_FRAME_LOCAL_NED",
+    ]
 
 
 def test_frame_to_another_vehicles_link_is_refused():
@@ -273,3 +284,64 @@ def test_heartbeat_fields_and_per_vehicle_sequence():
     assert tel[0].get_seq() == 1
     hb2 = _parse(ep.heartbeat(np.array([0, 1])))
     assert [m.get_seq() for m in hb2] == [1, 2]
+
+
+# --- transport and mixed batches -------------------------------------------------------
+
+
+def _pymavlink_frame(build, sysid: int, compid: int) -> bytes:
+    link = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    return build(link).pack(link)
+
+
+def test_mixed_batch_from_companions_is_split_by_message():
+    """A setpoint, a companion heartbeat and a stray LOCAL_POSITION_NED on the downlink:
+    the setpoint is applied, the heartbeat counted, the telemetry refused by msgid."""
+    from vehicles.transport import MemoryTransport
+
+    ep = FleetEndpoint(3, 20.0)
+    setpoint = _pymavlink_frame(
+        lambda m: m.set_position_target_local_ned_encode(
+            500,
+            2,
+            1,
+            mav.MAV_FRAME_LOCAL_NED,
+            0xC00,
+            1.0,
+            2.0,
+            -20.0,
+            0.1,
+            0.2,
+            0.0,
+            0.5,
+            -0.5,
+            0.0,
+            0.0,
+            0.0,
+        ),
+        1,
+        191,
+    )
+    heartbeat = _pymavlink_frame(
+        lambda m: m.heartbeat_encode(
+            mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE
+        ),
+        1,
+        191,
+    )
+    stray = _pymavlink_frame(
+        lambda m: m.local_position_ned_encode(0, 1.0, 1.0, -20.0, 0.0, 0.0, 0.0), 1, 191
+    )
+    seen: list[int] = []
+    downlink = MemoryTransport(
+        lambda b, link: ep.receive(b, link, 0.5), [lambda b: seen.append(len(b))]
+    )
+    downlink.send(FrameBatch.from_frames([heartbeat, setpoint, stray]), np.array([0, 1, 2]))
+    assert seen == [3]
+    assert ep.counters["companion_heartbeats"] == 1
+    assert ep.counters["setpoints_accepted"] == 1
+    assert ep.setpoints.acc[1].tolist() == [0.5, -0.5]
+    assert ep.counters["refused: unsupported message id 32"] == 1
+    assert ep.refusals[-1]["vehicles"] == [2]
+    downlink.send(FrameBatch.from_frames([]), np.zeros(0, dtype=np.intp))  # nothing to send
+    assert seen == [3] and downlink.frames == 3

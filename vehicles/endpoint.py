@@ -17,7 +17,7 @@ from collections import Counter
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from cosim.mavcodec import BatchCodec, FrameBatch
+from cosim.mavcodec import BatchCodec, FrameBatch, frame_msgids, uniform_width
 from vehicles.dynamics import Setpoints
 
 log = logging.getLogger(__name__)
@@ -44,6 +44,26 @@ HEARTBEAT_FIELDS = {
 }
 
 
+def split_by_msgid(batch: FrameBatch) -> list[tuple[int, np.ndarray | None]]:
+    """(msgid, rows) groups of a batch in msgid order; rows is None for a one-type batch.
+
+    The common case — frames of one length and one type, as a sender batches them —
+    is recognised on a strided view of the msgid bytes, without a per-frame decode
+    (the parser still checks every frame's magic, length, msgid and CRC).
+    """
+    n = len(batch)
+    if n == 0:
+        return []
+    width = uniform_width(batch)  # cached: the parser reuses it
+    if width >= 12:
+        start = int(batch.offsets[0])
+        head = batch.buf[start : start + n * width].reshape(n, width)[:, 7:10].tobytes()
+        if head == head[:3] * n:  # every frame's 3 msgid bytes equal the first's
+            return [(int.from_bytes(head[:3], "little"), None)]
+    ids = frame_msgids(batch)
+    return [(int(m), np.flatnonzero(ids == m)) for m in np.unique(ids)]
+
+
 def sysid_of(index: np.ndarray | int) -> np.ndarray | int:
     """MAVLink system id of vehicle `index`: 1–254 (ids repeat beyond 254 vehicles;
     each vehicle link is point-to-point, so only tlog readers must care)."""
@@ -61,6 +81,18 @@ class FleetEndpoint:
         self.tx_seq = np.zeros(n, dtype=np.int64)
         self.counters: Counter[str] = Counter()
         self.refusals: list[dict] = []  # every refusal, drained into the run's events
+
+    def receive(self, batch: FrameBatch, link: np.ndarray, t_s: float) -> None:
+        """Frames from the companions: setpoints are applied, heartbeats counted, the rest
+        refused (counted and logged like any refusal)."""
+        for msgid, rows in split_by_msgid(batch):
+            sub, sub_link = (batch, link) if rows is None else (batch.select(rows), link[rows])
+            if msgid == SETPOINT.msg_id:
+                self.receive_setpoints(sub, sub_link, t_s)
+            elif msgid == HEARTBEAT.msg_id:
+                self.counters["companion_heartbeats"] += len(sub)
+            else:
+                self._refuse(f"unsupported message id {msgid}", sub_link, t_s)
 
     def receive_setpoints(self, batch: FrameBatch, link: np.ndarray, t_s: float) -> np.ndarray:
         """Apply the valid setpoints that arrived on the links `link`; returns accepted mask."""
