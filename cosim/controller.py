@@ -201,7 +201,7 @@ class ControllerBank:
         q, p, centers = self.own_q[sel], self.own_p[sel], self.centers[sel]
         diff = q[:, None] - centers
         nearest = np.argmin(diff.real * diff.real + diff.imag * diff.imag, axis=1)
-        goal = np.take_along_axis(centers, nearest[:, None], axis=1)[:, 0]
+        goal = centers.ravel().take(np.arange(len(nearest)) * centers.shape[1] + nearest)
         nav = prm.c1 * (goal - q) - prm.c2 * p
         return sum_by_row(row, pair, len(ids)) + nav
 
