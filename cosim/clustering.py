@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from cosim import jit
+from cosim.nearest import NearestTracker
+
 
 def kmeans_pp(y: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
     """k-means++ seeding: each new centre drawn with probability ∝ squared distance."""
@@ -19,10 +22,10 @@ def kmeans_pp(y: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def nearest_label(y: np.ndarray, centers: np.ndarray) -> np.ndarray:
-    """Index of the nearest centre of each point: argmin of ‖c‖² − 2y·c (one matmul)."""
-    score = y @ (-2.0 * centers.T)
-    score += (centers * centers).sum(axis=1)
-    return np.argmin(score, axis=1)
+    """Index of the nearest centre of each point (squared distances; ties: lowest index)."""
+    dx = y[:, 0, None] - centers[None, :, 0]
+    dy = y[:, 1, None] - centers[None, :, 1]
+    return np.argmin(dx * dx + dy * dy, axis=1)
 
 
 def lloyd(y: np.ndarray, centers: np.ndarray, iters: int = 1) -> np.ndarray:
@@ -52,3 +55,23 @@ def kmeans(y: np.ndarray, k: int, rng: np.random.Generator, max_iters: int = 300
         label = new_label
         centers = lloyd(y, centers, 1)
     return centers
+
+
+class LloydTracker:
+    """Warm-started Lloyd iterations, step after step, for slowly moving points.
+
+    Each point's nearest centre is kept by a `NearestTracker` (no radius), so a step
+    re-labels only the points whose safety margin the motion used up; labels and
+    centres equal `lloyd` on the same inputs exactly (a test checks it).
+    """
+
+    def __init__(self) -> None:
+        self.labels = NearestTracker(np.inf)
+
+    def step(self, y: np.ndarray, centers: np.ndarray, iters: int = 1) -> np.ndarray:
+        """`lloyd(y, centers, iters)`."""
+        y = np.ascontiguousarray(y, dtype=np.float64)
+        centers = np.ascontiguousarray(centers, dtype=np.float64)
+        for _ in range(iters):
+            centers = jit.cluster_means(y, self.labels.update(y, centers), centers)
+        return centers

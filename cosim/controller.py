@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
+from cosim import jit
 from cosim.flocking import pair_accel_c, sum_by_row
 from cosim.mavcodec import BatchCodec, FrameBatch, ParsedBatch
 from cosim.params import Params
@@ -79,6 +80,9 @@ class ControllerBank:
         self.beacon_seq = np.zeros(n, dtype=np.int64)
         self.heartbeats = np.zeros(n, dtype=np.int64)
         self.rx_count = np.zeros((n, n), dtype=np.int64)  # beacons received since report
+        self.law = jit.law_vector(params)
+        #: evaluate the law with the compiled loop, else the numpy reference
+        self.compiled = True
 
     # ------------------------------------------------------------------ inputs
 
@@ -185,6 +189,17 @@ class ControllerBank:
 
         Every fresh entry but a MAP's own column is a neighbour candidate.
         """
+        if self.compiled:
+            since_us = t_us - self.timeout_us
+            return jit.control_heard(
+                ids, self.heard_us, since_us, self.kq, self.kp, self.knu,
+                self.own_q, self.own_p, self.centers.view(np.float64).reshape(self.n, -1, 2),
+                self.law,
+            )  # fmt: skip
+        return self._control_reference(ids, t_us)
+
+    def _control_reference(self, ids: np.ndarray, t_us: int) -> np.ndarray:
+        """numpy reference of `jit.control_heard` (used when not `compiled`)."""
         prm, n = self.params, self.n
         heard = self.heard_us if len(ids) == n else self.heard_us[ids]
         row, j = np.divmod(np.flatnonzero(heard >= t_us - self.timeout_us), n)

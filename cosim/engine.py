@@ -22,7 +22,7 @@ from enum import IntEnum
 import numpy as np
 import simpy
 
-from cosim.clustering import lloyd
+from cosim.clustering import LloydTracker
 from cosim.controller import CENTERS_NAME, DEBUG_ARRAY, ControllerBank, centers_fields
 from cosim.kernel import ProgressHook, RunResult, SampleHook, Snapshot, served_count
 from cosim.matching import CoverageTracker
@@ -92,6 +92,7 @@ class CoSimulation:
         self.world = initial_world(params, seed)
         self.mobility = world_mobility(params, self.world, seed)
         self.tracker = CoverageTracker(params)
+        self.lloyd = LloydTracker()
         self.n_users = np.zeros(params.L, dtype=np.int64)
         gusts = [stream(seed, "vehicles", i) for i in range(params.L)]
         self.dynamics = make_dynamics(params, params.L, gusts)
@@ -239,7 +240,7 @@ class CoSimulation:
 
     def _ground(self) -> None:
         w, prm = self.world, self.params
-        w.centers = lloyd(w.y, w.centers, prm.kmeans_iters)
+        w.centers = self.lloyd.step(w.y, w.centers, prm.kmeans_iters)
         batch = DEBUG_ARRAY.pack(
             centers_fields(w.centers, self.env.now), sysid=GCS_SYSID, compid=GCS_COMPID
         )

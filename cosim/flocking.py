@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from cosim import jit
 from cosim.nearest import as_complex, sq_norm
 from cosim.params import Params
 
@@ -219,20 +220,22 @@ class PairTracker:
 
     def pairs(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(i, j, neighbour mask ‖q_i − q_j‖ ≤ r) for the current positions."""
+        i, j = self.candidates(q)
+        return i, j, sq_norm(q[j] - q[i]) <= self.r_m * self.r_m
+
+    def candidates(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(i, j) of every pair within r + skin and maybe some beyond, sorted by (i, j)."""
         if self._stale(q):
             # sorted by (i, j): sums then run in the order the co-simulation's tables use
             self._pairs = neighbor_pairs(q, self.r_m + self.skin_m, sort=True)
-            self._q_ref = q.copy()
+            self._q_ref = np.ascontiguousarray(q, dtype=np.float64).copy()
             self.rebuilds += 1
-        i, j = self._pairs
-        return i, j, sq_norm(q[j] - q[i]) <= self.r_m * self.r_m
+        return self._pairs
 
     def _stale(self, q: np.ndarray) -> bool:
         if self._q_ref is None or len(q) != len(self._q_ref):
             return True
-        if len(q) == 0:
-            return False
-        return float(sq_norm(q - self._q_ref).max()) > (0.5 * self.skin_m) ** 2
+        return jit.max_distance(q, self._q_ref) > 0.5 * self.skin_m
 
 
 def zoh_step(

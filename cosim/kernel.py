@@ -14,8 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cosim.clustering import lloyd
-from cosim.flocking import PairTracker, control_from_pairs, zoh_step
+from cosim import jit
+from cosim.clustering import LloydTracker
+from cosim.flocking import PairTracker, zoh_step
 from cosim.matching import Candidates, CoverageTracker, assign
 from cosim.metrics import Sample, sample
 from cosim.params import Params
@@ -80,6 +81,8 @@ class Kernel:
         self.failure_rng = stream(seed, "failures")
         self.tracker = CoverageTracker(params)
         self.pair_tracker = PairTracker(params.r)
+        self.lloyd = LloydTracker()
+        self.law = jit.law_vector(params)
         self.events: list[dict] = []
         if params.jamming:
             log.warning("the kernel has no radio: the scenario's jamming events are ignored")
@@ -104,9 +107,8 @@ class Kernel:
         q, p, centers = w.q[idx], w.p[idx], w.centers
         if prm.wire_float32:
             q, p, centers = f32(q), f32(p), f32(centers)
-        i, j, neighbor = self.pair_tracker.pairs(q)
-        u = control_from_pairs(q, p, n_users, centers, i, j, neighbor, prm)
-        u = u.view(np.float64).reshape(-1, 2)
+        i, j = self.pair_tracker.candidates(q)
+        u = jit.control_pairs(q, p, n_users, centers, i, j, self.law)
         return f32(u) if prm.wire_float32 else u
 
     def run(
@@ -128,7 +130,7 @@ class Kernel:
                 samples.append(self._sample(t_s, idx, n_users, on_sample))
             if k == n_steps:
                 break
-            w.centers = lloyd(w.y, w.centers, prm.kmeans_iters)
+            w.centers = self.lloyd.step(w.y, w.centers, prm.kmeans_iters)
             u = self._control(idx, n_users)
             w.q[idx], w.p[idx] = zoh_step(w.q[idx], w.p[idx], u, prm.ts)
             w.y = self.mobility.step(w.y)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cosim import jit
 from cosim.nearest import NearestTracker, pairs_within
 from cosim.params import Params
 
@@ -158,8 +159,7 @@ class CoverageTracker(NearestTracker):
 
     def n_users(self, y: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Aspirant count per MAP: the load term's N_u^j."""
-        aspire = self.update(y, q)
-        return np.bincount(aspire[aspire >= 0], minlength=len(q))
+        return jit.count_assigned(self.update(y, q), len(q))
 
     def candidates(self, y: np.ndarray, q: np.ndarray) -> Candidates:
         """In-range candidates for the current positions (for coverage and assignment)."""

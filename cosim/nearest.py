@@ -15,7 +15,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-_FAR_M = 1.0e12  # position of the sentinel site that pads the candidate matrix
+from cosim import jit
+
+_FAR_M = jit.FAR_M  # position of the sentinel site that pads the candidate matrix
 
 
 def pairs_within(y: np.ndarray, q: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -42,9 +44,15 @@ class NearestTracker:
     """Nearest site within `radius_m` of every point, exact at every update."""
 
     def __init__(
-        self, radius_m: float, skin_m: float = 4.0, radius_sq: float | None = None
+        self,
+        radius_m: float,
+        skin_m: float = 4.0,
+        radius_sq: float | None = None,
+        compiled: bool = True,
     ) -> None:
         self.radius_m = radius_m
+        #: evaluate with the compiled loop (`jit.nearest_refresh`), else the numpy reference
+        self.compiled = compiled
         #: the rule itself: inside when d² < radius_sq (exact, no square root involved)
         self.radius_sq = radius_m * radius_m if radius_sq is None else radius_sq
         self.skin_m = skin_m if np.isfinite(radius_m) else np.inf
@@ -67,11 +75,21 @@ class NearestTracker:
 
     def update(self, y: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Index of the nearest site strictly within the radius for each point, or −1."""
+        y = np.ascontiguousarray(y, dtype=np.float64)
+        q = np.ascontiguousarray(q, dtype=np.float64)
         if self._y_ref is not None and len(q) == len(self._q_prev):
-            self._site_travel_m += float(np.sqrt(sq_norm(q - self._q_prev).max(initial=0.0)))
+            self._site_travel_m += jit.max_distance(q, self._q_prev)
         self._q_prev = q.copy()
-        if self._stale(y, q):
+        stale = self._stale(y, q)
+        if stale:
             self._rebuild(y, q)
+        if self.compiled:
+            self.evaluations += jit.nearest_refresh(
+                y, q, self._cand, self.nearest, self._margin, self._y_eval,
+                self._travel_eval, self._site_travel_m, self.radius_m, self.radius_sq, stale,
+            )  # fmt: skip
+            return self.nearest
+        if stale:
             self._evaluate(np.arange(len(y)), y, q)
             return self.nearest
         own = sq_norm(y - self._y_eval)
@@ -86,7 +104,7 @@ class NearestTracker:
             return True
         if not np.isfinite(self.skin_m):
             return False
-        moved = float(np.sqrt(sq_norm(y - self._y_ref).max(initial=0.0)))
+        moved = jit.max_distance(y, self._y_ref)
         return moved + self._site_travel_m > self.skin_m
 
     def _rebuild(self, y: np.ndarray, q: np.ndarray) -> None:
@@ -108,7 +126,10 @@ class NearestTracker:
         self.rebuilds += 1
 
     def _evaluate(self, rows: np.ndarray, y: np.ndarray, q: np.ndarray) -> None:
-        """Exact nearest candidate of the points in `rows`, and their new safety margins."""
+        """Exact nearest candidate of the points in `rows`, and their new safety margins.
+
+        The numpy reference of `jit.nearest_refresh` (used when not `compiled`).
+        """
         sites = np.empty(len(q) + 1, dtype=np.complex128)
         sites[:-1] = as_complex(q)
         sites[-1] = _FAR_M

@@ -1,0 +1,254 @@
+"""Compiled inner loops (numba) of the per-step hot path.
+
+A numpy call costs 1.5–3 µs here and these loops need dozens of them per step on
+arrays of a few hundred entries. Each function below does in one compiled pass what a
+numpy reference does in many calls — the same floating-point operations in the same
+order (no fast-math, sums in index order as `np.bincount` does), so its results equal
+the reference's bit for bit; the tests check that against the references, which stay
+in `nearest`, `flocking` and `clustering`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from cosim.params import Params
+
+_jit = nb.njit(cache=True, nogil=True)
+
+FAR_M = 1.0e12  # x of the sentinel site that pads candidate matrices
+
+# indices into the law-constants vector (`law_vector`)
+_EPS, _R_SIGMA, _D_SIGMA, _GAMMA, _A, _B, _N_MAX, _NMAX_SIGMA, _REPULSIVE, _R2, _C1, _C2 = range(12)
+
+
+def law_vector(params: Params) -> np.ndarray:
+    """The control law's constants as one float vector (what the compiled loops take)."""
+    r_sigma, d_sigma, nmax_sigma = params.sigma_consts
+    return np.array(
+        [
+            params.eps,
+            r_sigma,
+            d_sigma,
+            params.gamma,
+            params.a,
+            params.b,
+            params.n_max,
+            nmax_sigma,
+            1.0 if params.pair_force == "repulsive" else 0.0,
+            params.r * params.r,
+            params.c1,
+            params.c2,
+        ]
+    )
+
+
+# ----------------------------------------------------------------------------- nearest site
+
+
+@_jit
+def max_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """max_k ‖a_k − b_k‖ over rows of two N×2 arrays (0 when empty)."""
+    best = 0.0
+    for k in range(a.shape[0]):
+        dx = a[k, 0] - b[k, 0]
+        dy = a[k, 1] - b[k, 1]
+        sq = dx * dx + dy * dy
+        if sq > best:
+            best = sq
+    return math.sqrt(best)
+
+
+@_jit
+def _evaluate_row(r, y, q, cand, nearest, margin, y_eval, travel_eval, travel, radius, radius_sq):
+    """Exact nearest candidate of point r and its safety margin (`NearestTracker` doc)."""
+    n_sites = q.shape[0]
+    width = cand.shape[1]
+    d1sq = d2sq = np.inf
+    first = 0
+    for c in range(width):  # candidates ascend by site index: ties go to the lowest
+        s = cand[r, c]
+        if s < n_sites:
+            dx = y[r, 0] - q[s, 0]
+            dy = y[r, 1] - q[s, 1]
+        else:
+            dx = y[r, 0] - FAR_M
+            dy = y[r, 1] - 0.0
+        d2 = dx * dx + dy * dy
+        if d2 < d1sq:
+            d1sq, d2sq, first = d2, d1sq, c
+        elif d2 < d2sq:
+            d2sq = d2
+    d1 = math.sqrt(d1sq)
+    gap_second = 0.5 * (math.sqrt(d2sq) - d1)
+    if d1sq < radius_sq:
+        nearest[r] = cand[r, first]
+        gap = min(gap_second, radius - d1)
+    else:
+        nearest[r] = -1
+        gap = d1 - radius
+    margin[r] = gap - 1e-9 * (1.0 + d1)
+    y_eval[r, 0] = y[r, 0]
+    y_eval[r, 1] = y[r, 1]
+    travel_eval[r] = travel
+
+
+@_jit
+def nearest_refresh(
+    y, q, cand, nearest, margin, y_eval, travel_eval, travel, radius, radius_sq, every
+):
+    """Re-evaluate the points whose margin is used up (all of them if `every`); their count."""
+    evaluated = 0
+    for r in range(y.shape[0]):
+        if not every:
+            dx = y[r, 0] - y_eval[r, 0]
+            dy = y[r, 1] - y_eval[r, 1]
+            own = dx * dx + dy * dy
+            budget = margin[r] - (travel - travel_eval[r])
+            if own < budget * abs(budget):  # budget ≤ 0 always redoes
+                continue
+        _evaluate_row(
+            r, y, q, cand, nearest, margin, y_eval, travel_eval, travel, radius, radius_sq
+        )
+        evaluated += 1
+    return evaluated
+
+
+@_jit
+def count_assigned(nearest: np.ndarray, n_sites: int) -> np.ndarray:
+    """Points per site (−1 entries skipped): `np.bincount(nearest[nearest >= 0])`."""
+    out = np.zeros(n_sites, dtype=np.int64)
+    for s in nearest:
+        if s >= 0:
+            out[s] += 1
+    return out
+
+
+@_jit
+def cluster_means(y: np.ndarray, label: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """Mean of each label's points (a Lloyd update); a centre with no points stays."""
+    k = centers.shape[0]
+    count = np.zeros(k)
+    sx = np.zeros(k)
+    sy = np.zeros(k)
+    for r in range(y.shape[0]):
+        c = label[r]
+        count[c] += 1.0
+        sx[c] += y[r, 0]
+        sy[c] += y[r, 1]
+    out = centers.copy()
+    for c in range(k):
+        if count[c] > 0:
+            out[c, 0] = sx[c] / count[c]
+            out[c, 1] = sy[c] / count[c]
+    return out
+
+
+# ----------------------------------------------------------------------------- control law
+
+
+@_jit
+def _bump(z, z1):
+    """α_{z1,1}(z) exactly as `flocking.bump` computes it."""
+    if z1 >= 1.0:
+        return 1.0 if z < 1.0 else 0.0
+    t = (z - z1) / (1.0 - z1)
+    if t <= 0.0:  # cos(0) = 1 and cos(π) = −1 exactly: the clipped ends need no cosine
+        return 1.0
+    if t >= 1.0:
+        return 0.0
+    return (math.cos(math.pi * t) + 1.0) * 0.5
+
+
+@_jit
+def _pair_term(dx, dy, dpx, dpy, nu_j, law):
+    """One neighbour's contribution to u_i, as `flocking.pair_accel_c` computes it."""
+    eps = law[_EPS]
+    sq = dx * dx + dy * dy
+    root = math.sqrt(1.0 + eps * sq)
+    z_sigma = (root - 1.0) / eps
+    a_ij = _bump(z_sigma / law[_R_SIGMA], law[_GAMMA])
+    loaded = nu_j > law[_N_MAX] and sq <= law[_R2]
+    if a_ij == 0.0 and not loaded:  # beyond r: every term is an exact (signed) zero
+        return 0.0, 0.0
+    zd = z_sigma - law[_D_SIGMA]
+    a, b = law[_A], law[_B]
+    if a == b:
+        psi = (a * a_ij) * zd / math.sqrt(1.0 + zd * zd)
+    else:
+        c = abs(a - b) / math.sqrt(4.0 * a * b)
+        zc = zd + c
+        psi = a_ij * (0.5 * ((a + b) * zc / math.sqrt(1.0 + zc * zc) + (a - b)))
+    if law[_REPULSIVE] != 0.0:
+        psi = min(psi, 0.0)
+    if loaded:
+        excess = nu_j - law[_N_MAX]
+        ratio = ((math.sqrt(1.0 + eps * (excess * excess)) - 1.0) / eps) / law[_NMAX_SIGMA]
+        psi += a * (1.0 - _bump(ratio, 0.0))
+    g = psi / root
+    return g * dx + a_ij * dpx, g * dy + a_ij * dpy
+
+
+@_jit
+def _navigation(qx, qy, px, py, centers, law):
+    """h = c1 (C* − q) − c2 p toward the nearest of `centers` (ties: lowest index)."""
+    best = np.inf
+    gx = gy = 0.0
+    for c in range(centers.shape[0]):
+        dx = qx - centers[c, 0]
+        dy = qy - centers[c, 1]
+        d2 = dx * dx + dy * dy
+        if d2 < best:
+            best, gx, gy = d2, centers[c, 0], centers[c, 1]
+    return law[_C1] * (gx - qx) - law[_C2] * px, law[_C1] * (gy - qy) - law[_C2] * py
+
+
+@_jit
+def control_pairs(q, p, n_users, centers, i, j, law):
+    """u (L×2) from directed pairs (i, j), sorted by i; pairs beyond r add exact zeros."""
+    n = q.shape[0]
+    u = np.zeros((n, 2))
+    for k in range(i.shape[0]):
+        a, b = i[k], j[k]
+        ux, uy = _pair_term(
+            q[b, 0] - q[a, 0],
+            q[b, 1] - q[a, 1],
+            p[b, 0] - p[a, 0],
+            p[b, 1] - p[a, 1],
+            n_users[b],
+            law,
+        )
+        u[a, 0] += ux
+        u[a, 1] += uy
+    for a in range(n):
+        hx, hy = _navigation(q[a, 0], q[a, 1], p[a, 0], p[a, 1], centers, law)
+        u[a, 0] += hx
+        u[a, 1] += hy
+    return u
+
+
+@_jit
+def control_heard(ids, heard_us, since_us, kq, kp, knu, own_q, own_p, centers, law):
+    """u (complex, per MAP in ids) from each MAP's own knowledge tables.
+
+    Row i of kq/kp/knu is what MAP i received; entries heard at or after `since_us`
+    are its neighbour candidates, its own column excepted. `centers` is L×K×2.
+    """
+    u = np.zeros(ids.shape[0], dtype=np.complex128)
+    for row in range(ids.shape[0]):
+        i = ids[row]
+        qi, pi = own_q[i], own_p[i]
+        sx = sy = 0.0
+        for j in range(heard_us.shape[1]):
+            if j == i or heard_us[i, j] < since_us:
+                continue
+            dq, dp = kq[i, j] - qi, kp[i, j] - pi
+            ux, uy = _pair_term(dq.real, dq.imag, dp.real, dp.imag, knu[i, j], law)
+            sx += ux
+            sy += uy
+        hx, hy = _navigation(qi.real, qi.imag, pi.real, pi.imag, centers[i], law)
+        u[row] = complex(sx + hx, sy + hy)
+    return u

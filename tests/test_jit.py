@@ -1,0 +1,122 @@
+"""The compiled loops (cosim.jit) equal their numpy references bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cosim import jit
+from cosim.clustering import LloydTracker, lloyd
+from cosim.controller import ControllerBank
+from cosim.flocking import control_from_pairs, neighbor_pairs
+from cosim.nearest import NearestTracker
+from cosim.params import Params
+
+LAWS = {
+    "paper": {},
+    "lattice": {"pair_force": "lattice"},
+    "uneven": {"a": 3.0, "b": 7.0, "pair_force": "lattice"},
+    "step-bump": {"gamma": 1.0},
+    "no-plateau": {"gamma": 0.0, "n_max": 5},
+}
+
+
+def _swarm(seed: int, n: int, spread_m: float):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(0.0, spread_m, (n, 2))
+    p = rng.normal(0.0, 1.5, (n, 2))
+    n_users = rng.integers(0, 60, n)
+    centers = rng.uniform(0.0, spread_m, (7, 2))
+    return q, p, n_users, centers
+
+
+@pytest.mark.parametrize("law", LAWS)
+@pytest.mark.parametrize("seed", range(4))
+def test_control_pairs_equals_numpy_reference(law, seed):
+    params = Params(**LAWS[law])
+    q, p, n_users, centers = _swarm(seed, 60, 90.0)
+    i, j = neighbor_pairs(q, params.r + 3.0)  # a superset, as the kernel's Verlet list
+    neighbor = ((q[j] - q[i]) ** 2).sum(axis=1) <= params.r**2
+    want = control_from_pairs(q, p, n_users, centers, i, j, neighbor, params)
+    got = jit.control_pairs(q, p, n_users, centers, i, j, jit.law_vector(params))
+    assert np.count_nonzero(neighbor) > 100
+    np.testing.assert_array_equal(got[:, 0], want.real)
+    np.testing.assert_array_equal(got[:, 1], want.imag)
+
+
+def _bank(params: Params, seed: int) -> ControllerBank:
+    """Knowledge tables of 50 MAPs: random positions, some entries stale or never heard."""
+    n, rng = 50, np.random.default_rng(seed)
+    bank = ControllerBank(params, n)
+    bank.own_q = rng.uniform(0, 80, n) + 1j * rng.uniform(0, 80, n)
+    bank.own_p = rng.normal(0, 1, n) + 1j * rng.normal(0, 1, n)
+    bank.kq = bank.own_q[None, :] + rng.normal(0, 0.5, (n, n)) * (1 + 1j)
+    bank.kp = bank.own_p[None, :] + rng.normal(0, 0.2, (n, n)) * (1 - 1j)
+    bank.knu = rng.integers(0, 50, (n, n)).astype(float)
+    bank.heard_us = rng.integers(-3_000_000, 1_000_000, (n, n))
+    bank.heard_us[rng.random((n, n)) < 0.2] = -(2**62)
+    bank.centers = rng.uniform(0, 80, (n, params.k)) + 1j * rng.uniform(0, 80, (n, params.k))
+    return bank
+
+
+@pytest.mark.parametrize("law", LAWS)
+@pytest.mark.parametrize("subset", [False, True])
+def test_control_heard_equals_numpy_reference(law, subset):
+    params = Params(**LAWS[law])
+    bank = _bank(params, seed=len(law))
+    ids = np.arange(bank.n)[::3] if subset else np.arange(bank.n)
+    t_us = 500_000
+    want = bank._control_reference(ids, t_us)
+    got = bank.control(ids, t_us)
+    np.testing.assert_array_equal(got, want)
+    bank.heard_us[:] = -(2**62)  # nobody heard: navigation only
+    np.testing.assert_array_equal(bank.control(ids, t_us), bank._control_reference(ids, t_us))
+
+
+@pytest.mark.parametrize("radius_m", [6.0, 24.0, np.inf])
+@pytest.mark.parametrize("seed", range(3))
+def test_nearest_tracker_compiled_equals_reference(radius_m, seed):
+    rng = np.random.default_rng(seed)
+    y = rng.uniform(0, 100, (400, 2))
+    q = rng.uniform(0, 100, (25, 2))
+    fast, slow = NearestTracker(radius_m), NearestTracker(radius_m, compiled=False)
+    for step in range(120):
+        y = y + rng.uniform(-0.5, 0.5, y.shape)
+        q = q + rng.normal(0, 0.3, q.shape)
+        if step % 40 == 39:  # a site jumps: margins of many points run out at once
+            q[step % len(q)] += 15.0
+        np.testing.assert_array_equal(fast.update(y, q), slow.update(y, q))
+        np.testing.assert_array_equal(fast._margin, slow._margin)
+    assert fast.evaluations == slow.evaluations
+    assert fast.rebuilds == slow.rebuilds
+
+
+@pytest.mark.parametrize("iters", [1, 3])
+def test_lloyd_tracker_equals_lloyd(iters):
+    rng = np.random.default_rng(7)
+    y = np.concatenate([rng.normal(m, 8.0, (300, 2)) for m in (0.0, 40.0, 90.0)])
+    centers = rng.uniform(0, 90, (12, 2))
+    tracker, plain = LloydTracker(), centers
+    for _ in range(60):
+        y = y + rng.uniform(-0.4, 0.4, y.shape)
+        centers = tracker.step(y, centers, iters)
+        plain = lloyd(y, plain, iters)
+        np.testing.assert_array_equal(centers, plain)
+    # the point of the tracker: most points keep their label without re-evaluation
+    assert tracker.labels.evaluations < 0.5 * len(y) * 60 * iters
+
+
+def test_lloyd_keeps_an_empty_cluster_centre():
+    y = np.array([[0.0, 0.0], [1.0, 0.0]])
+    centers = np.array([[0.5, 0.0], [100.0, 100.0]])
+    np.testing.assert_array_equal(LloydTracker().step(y, centers), [[0.5, 0.0], [100.0, 100.0]])
+
+
+def test_small_helpers_equal_numpy():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(50, 2)), rng.normal(size=(50, 2))
+    assert jit.max_distance(a, b) == np.sqrt(((a - b) ** 2).sum(axis=1).max())
+    assert jit.max_distance(a[:0], b[:0]) == 0.0
+    nearest = rng.integers(-1, 9, 500)
+    want = np.bincount(nearest[nearest >= 0], minlength=9)
+    np.testing.assert_array_equal(jit.count_assigned(nearest, 9), want)
