@@ -93,6 +93,7 @@ class CoSimulation:
         self.mobility = world_mobility(params, self.world, seed)
         self.tracker = CoverageTracker(params)
         self.lloyd = LloydTracker()
+        self._alive_idx: np.ndarray | None = None
         self.n_users = np.zeros(params.L, dtype=np.int64)
         gusts = [stream(seed, "vehicles", i) for i in range(params.L)]
         self.dynamics = make_dynamics(params, params.L, gusts)
@@ -159,7 +160,10 @@ class CoSimulation:
 
     @property
     def alive(self) -> np.ndarray:
-        return self.world.alive_idx
+        """Indices of the alive MAPs (cached; refreshed when MAPs fail). Do not modify."""
+        if self._alive_idx is None:
+            self._alive_idx = self.world.alive_idx
+        return self._alive_idx
 
     @property
     def t_s(self) -> float:
@@ -172,6 +176,7 @@ class CoSimulation:
             w = self.world
             victims = choose_failures(event, w.q, w.alive, self.params.r, self.failure_rng)
             w.alive[victims] = False
+            self._alive_idx = None
             w.p[victims] = 0.0
             w.fail_time_s[victims] = self.t_s
             self.tracker.reset()

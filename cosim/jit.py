@@ -252,3 +252,16 @@ def control_heard(ids, heard_us, since_us, kq, kp, knu, own_q, own_p, centers, l
         hx, hy = _navigation(qi.real, qi.imag, pi.real, pi.imag, centers[i], law)
         u[row] = complex(sx + hx, sy + hy)
     return u
+
+
+# ----------------------------------------------------------------------------- MSD walk
+
+
+@_jit
+def walk_step(y: np.ndarray, u: np.ndarray, s_m: float) -> np.ndarray:
+    """y + s·ξ with ξ = −1 + 2u, exactly `rng.uniform(−1, 1)` from the doubles u."""
+    out = np.empty_like(y)
+    for k in range(y.shape[0]):
+        for c in range(y.shape[1]):
+            out[k, c] = y[k, c] + s_m * (-1.0 + 2.0 * u[k, c])
+    return out

@@ -14,6 +14,11 @@ differs from its expected value, so a frame is valid exactly when its XOR-reduce
 Frames of mixed lengths are reduced as if untruncated and corrected per frame by undoing the
 surplus zero bytes (two 256-entry look-ups keyed by the number of bytes cut).
 
+Hot path: by default the per-frame finishing of `pack` (truncation, length byte, CRC,
+concatenation) and the checks of `parse` for equal-length frames run as compiled loops
+(`cosim.codec_jit`); the table paths above remain, with `compiled = False`, as their
+reference in the tests.
+
 Thread safety: codecs hold read-only tables; the CRC index scratch buffer is thread-local.
 """
 
@@ -31,6 +36,8 @@ from functools import lru_cache
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
+
+from cosim import codec_jit
 
 __all__ = [
     "BatchCodec",
@@ -355,6 +362,33 @@ class FrameBatch:
         return FrameBatch._make(buf, offsets, width if width is not None and width >= 0 else None)
 
 
+class FieldViews(Mapping):
+    """Read-only mapping field name → per-frame values, each view made on first access.
+
+    A receiver usually reads a few of a message's fields; making all the views up
+    front would cost about a microsecond per field and batch.
+    """
+
+    __slots__ = ("_names", "_records", "_views")
+
+    def __init__(self, records: np.ndarray, names: tuple[str, ...]) -> None:
+        self._records, self._names, self._views = records, names, {}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        view = self._views.get(name)
+        if view is None:
+            if name not in self._names:
+                raise KeyError(name)
+            view = self._views[name] = self._records[name]
+        return view
+
+    def __iter__(self):
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+
 @dataclass(frozen=True, eq=False)
 class ParsedBatch:
     """Decoded fields (wire dtypes) of every frame, its validity, and its header ids.
@@ -364,7 +398,7 @@ class ParsedBatch:
     decode to.
     """
 
-    fields: dict[str, np.ndarray]
+    fields: Mapping[str, np.ndarray]
     valid: np.ndarray  # bool (n,)
     seq: np.ndarray
     sysid: np.ndarray
@@ -372,7 +406,7 @@ class ParsedBatch:
 
     @classmethod
     def _make(
-        cls, fields: dict[str, np.ndarray], valid: np.ndarray, *ids: np.ndarray
+        cls, fields: Mapping[str, np.ndarray], valid: np.ndarray, *ids: np.ndarray
     ) -> ParsedBatch:
         """Construct without the frozen dataclass __init__ overhead (hot path)."""
         parsed = object.__new__(cls)
@@ -485,6 +519,8 @@ class BatchCodec:
         self._tables: dict[int, np.ndarray] = {}
         self._pack_tables: dict[int, np.ndarray] = {}
         self._template_buf = np.zeros(0, dtype=np.uint8)
+        #: finish and check frames in compiled passes (`codec_jit`), else the numpy tables
+        self.compiled = True
 
     # ------------------------------------------------------------------ helpers
 
@@ -606,6 +642,11 @@ class BatchCodec:
         for key, value in (("_seq", seq), ("_sysid", sysid), ("_compid", compid)):
             rec[key] = int(value) & 0xFF if isinstance(value, _INTEGERS) else value
         frames = raw.reshape(n, size)
+        if self.compiled:
+            buf, offsets, width = codec_jit.finish_frames(frames, self.crc_extra, _BYTE_TABLE)
+            if width >= 0:
+                return FrameBatch._make(buf, _uniform_offsets(n, width), width)
+            return FrameBatch._make(buf, offsets)
         if b"\0" not in raw[size - CRC_LEN - 1 :: size].tobytes():  # nothing to truncate
             rec["_crc"] = _xor_lookup(frames, self._pack_table(self.payload_size))
             return FrameBatch._make(raw, _uniform_offsets(n, size), size)
@@ -660,7 +701,10 @@ class BatchCodec:
         """Parse n back-to-back frames of one length (the common case: no gathering, no copy)."""
         width = HEADER_LEN + plen + CRC_LEN
         frames = buf.reshape(n, width)
-        valid = _xor_lookup(frames, self._table(plen)) == 0
+        if self.compiled:
+            valid = codec_jit.check_uniform(frames, self.msg_id, self.crc_extra, _BYTE_TABLE)
+        else:
+            valid = _xor_lookup(frames, self._table(plen)) == 0
         rec = np.frombuffer(buf, self._view_dtype(plen, width))
         rec.flags.writeable = False  # the views below alias the batch's buffer
         if plen == self.payload_size:
@@ -700,5 +744,5 @@ class BatchCodec:
 
     def _result(self, payload: np.ndarray, valid: np.ndarray, header: np.ndarray) -> ParsedBatch:
         """Bundle field views of `payload` records and the ids of `header` records."""
-        fields = {name: payload[name] for name in self.field_names}
+        fields = FieldViews(payload, self.field_names)
         return ParsedBatch._make(fields, valid, header["_seq"], header["_sysid"], header["_compid"])

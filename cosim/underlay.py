@@ -7,6 +7,7 @@ from typing import Protocol
 
 import numpy as np
 
+from cosim import jit
 from cosim.params import Params
 
 
@@ -41,7 +42,9 @@ class RandomWalk:
     rng: np.random.Generator
 
     def step(self, y: np.ndarray) -> np.ndarray:
-        return y + self.s_m * self.rng.uniform(-1.0, 1.0, size=y.shape)
+        # rng.uniform(-1, 1) is −1 + 2·(a double of rng.random); fused with the update
+        y = np.ascontiguousarray(y, dtype=np.float64)
+        return jit.walk_step(y, self.rng.random(y.shape), self.s_m)
 
 
 @dataclass

@@ -17,6 +17,7 @@ import numpy as np
 
 from cosim.mavcodec import BatchCodec, FrameBatch, ParsedBatch
 from cosim.params import Params
+from radio import kernels
 from radio.models import LossModel
 
 #: (parsed frames, sender per frame, receiver ids, delivered[frame, receiver]).
@@ -127,7 +128,15 @@ class Medium:
         return corrupted
 
     def _count(self, senders, receivers, reach, delivered, corrupted) -> None:
-        c, ix = self.counters, np.ix_(senders, receivers)
+        c = self.counters
+        if len(np.unique(receivers)) == len(receivers):
+            kernels.count_round(
+                c.sent, c.delivered, c.corrupted, c.dropped,
+                np.asarray(senders, dtype=np.intp), np.asarray(receivers, dtype=np.intp),
+                reach, delivered, corrupted,
+            )  # fmt: skip
+            return
+        ix = np.ix_(senders, receivers)
         c.sent[ix] += reach
         c.delivered[ix] += delivered
         c.corrupted[ix] += corrupted

@@ -120,3 +120,12 @@ def test_small_helpers_equal_numpy():
     nearest = rng.integers(-1, 9, 500)
     want = np.bincount(nearest[nearest >= 0], minlength=9)
     np.testing.assert_array_equal(jit.count_assigned(nearest, 9), want)
+
+
+def test_walk_step_equals_numpy_uniform():
+    from cosim.underlay import RandomWalk
+
+    y = np.random.default_rng(0).normal(size=(300, 2))
+    got = RandomWalk(0.07, np.random.default_rng(11)).step(y)
+    want = y + 0.07 * np.random.default_rng(11).uniform(-1.0, 1.0, size=y.shape)
+    np.testing.assert_array_equal(got, want)

@@ -13,7 +13,13 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mav
 
-from cosim.mavcodec import BatchCodec, FrameBatch, crc16_mcrf4xx, frame_msgids
+from cosim.mavcodec import (
+    BatchCodec,
+    FrameBatch,
+    crc16_mcrf4xx,
+    frame_msgids,
+    uniform_width,
+)
 
 SETPOINT = mav.MAVLink_set_position_target_local_ned_message
 LOCAL_POS = mav.MAVLink_local_position_ned_message
@@ -579,3 +585,31 @@ def test_uniform_width_hint_survives_select_and_concat() -> None:
     assert codec.parse(mixed).sysid.tolist() == [1, 2, 3, 4, 5]
     same = FrameBatch.concat([a, a.select(np.array([2]))])
     assert codec.parse(same).valid.all() and codec.parse(same).sysid.tolist() == [1, 2, 3, 3]
+
+
+def _table_codec(msg_class: type) -> BatchCodec:
+    """A codec on the numpy table paths (the compiled passes' reference)."""
+    codec = BatchCodec(msg_class)
+    codec.compiled = False
+    return codec
+
+
+@RELAXED
+@given(data=st.data())
+def test_compiled_passes_equal_the_table_paths(data: st.DataObject) -> None:
+    """Packing and checking in compiled loops gives the table paths' bytes and verdicts."""
+    msg_class = data.draw(st.sampled_from(MESSAGES))
+    case = data.draw(cases(msg_class, max_frames=10))
+    table = _table_codec(msg_class)
+    ids = {"sysid": np.array(case.sysid), "compid": np.array(case.compid), "seq": case.seq[0]}
+    with np.errstate(invalid="ignore"):  # casting a signalling NaN to float32 warns
+        fast = CODECS[msg_class].pack(_codec_fields(case), **ids)
+        slow = table.pack(_codec_fields(case), **ids)
+    assert fast.frames() == slow.frames()
+    assert uniform_width(fast) == uniform_width(slow)
+    buf = fast.buf.copy()
+    for pos in data.draw(st.lists(st.integers(0, len(buf) - 1), max_size=4)):
+        buf[pos] ^= 1 << data.draw(st.integers(0, 7))
+    corrupted = FrameBatch(buf, fast.offsets)
+    got, want = CODECS[msg_class].parse(corrupted), table.parse(corrupted)
+    assert got.valid.tolist() == want.valid.tolist()

@@ -14,6 +14,7 @@ from typing import Protocol
 import numpy as np
 
 from cosim.params import Params
+from vehicles import kernels
 
 
 @dataclass
@@ -33,9 +34,9 @@ class Setpoints:
         self.pos = np.zeros((self.n, 2))
         self.vel = np.zeros((self.n, 2))
         self.acc = np.zeros((self.n, 2))
-        self.use_pos = np.zeros((self.n, 2), dtype=bool)
-        self.use_vel = np.zeros((self.n, 2), dtype=bool)
-        self.use_acc = np.zeros((self.n, 2), dtype=bool)
+        #: position, velocity, acceleration masks as one (3, n, 2) array; use_* are views
+        self.use = np.zeros((3, self.n, 2), dtype=bool)
+        self.use_pos, self.use_vel, self.use_acc = self.use
         self.t_target_s = np.zeros(self.n)
 
 
@@ -90,6 +91,8 @@ class AutopilotDynamics:
         self.gust_std = params.gust_std_mps2
         self.gust_rngs = gust_rngs
         self.accel = np.zeros((n, 2))
+        #: step with the compiled loop (`kernels.autopilot_step`), else the numpy reference
+        self.compiled = True
 
     def _command(self, q, p, sp: Setpoints, idx: np.ndarray, t_s: float) -> np.ndarray:
         """Limited acceleration command of the vehicles in idx."""
@@ -111,9 +114,12 @@ class AutopilotDynamics:
     def step(
         self, q: np.ndarray, p: np.ndarray, sp: Setpoints, idx: np.ndarray, t_s: float, dt_s: float
     ) -> None:
+        blend = 1.0 if self.tau_s == 0 else 1.0 - np.exp(-dt_s / self.tau_s)
+        if self.compiled:
+            self._step_compiled(q, p, sp, idx, t_s, dt_s, blend)
+            return
         idx = _rows(idx, len(q))
         cmd = self._command(q, p, sp, idx, t_s)
-        blend = 1.0 if self.tau_s == 0 else 1.0 - np.exp(-dt_s / self.tau_s)
         a = self.accel[idx] + blend * (cmd - self.accel[idx])
         self.accel[idx] = a
         if self.gust_std > 0:
@@ -122,6 +128,23 @@ class AutopilotDynamics:
         new_p = _limit_norm(p[idx] + dt_s * a, self.max_speed)
         q[idx] = q[idx] + 0.5 * dt_s * (p[idx] + new_p)
         p[idx] = new_p
+
+
+    def _step_compiled(self, q, p, sp: Setpoints, idx, t_s: float, dt_s: float, blend: float):
+        """`step` in one compiled pass (same operations, same order)."""
+        idx = np.asarray(idx, dtype=np.intp)
+        gust = _NO_GUST
+        if self.gust_std > 0:
+            ids = np.arange(len(q))[idx]
+            gust = self.gust_std * np.stack([self.gust_rngs[i].standard_normal(2) for i in ids])
+        cfg = (t_s, dt_s, self.kp, self.kv, blend, self.max_accel, self.max_speed)
+        kernels.autopilot_step(
+            q, p, sp.pos, sp.vel, sp.acc, sp.use, sp.t_target_s, self.accel, idx, gust,
+            np.array(cfg, dtype=np.float64),
+        )  # fmt: skip
+
+
+_NO_GUST = np.zeros((0, 2))
 
 
 def _rows(idx: np.ndarray, n: int) -> np.ndarray | slice:

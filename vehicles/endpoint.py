@@ -18,6 +18,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from cosim.mavcodec import BatchCodec, FrameBatch, frame_msgids, uniform_width
+from vehicles import kernels
 from vehicles.dynamics import Setpoints
 
 log = logging.getLogger(__name__)
@@ -28,6 +29,7 @@ _POS_BITS = np.array([1, 2], dtype=np.uint16)  # type_mask bits of x, y (set = i
 _VEL_BITS = np.array([8, 16], dtype=np.uint16)
 _ACC_BITS = np.array([64, 128], dtype=np.uint16)
 MAX_LOGGED_REFUSALS = 5
+_CHECK_CONSTS = np.array([AUTOPILOT_COMPID, mav.MAV_FRAME_LOCAL_NED, FORCE_BIT], dtype=np.int64)
 
 SETPOINT = BatchCodec(mav.MAVLink_set_position_target_local_ned_message)
 LOCAL_POSITION = BatchCodec(mav.MAVLink_local_position_ned_message)
@@ -81,6 +83,8 @@ class FleetEndpoint:
         self.tx_seq = np.zeros(n, dtype=np.int64)
         self.counters: Counter[str] = Counter()
         self.refusals: list[dict] = []  # every refusal, drained into the run's events
+        #: check and store setpoints in compiled loops, else the numpy reference
+        self.compiled = True
 
     def receive(self, batch: FrameBatch, link: np.ndarray, t_s: float) -> None:
         """Frames from the companions: setpoints are applied, heartbeats counted, the rest
@@ -99,6 +103,8 @@ class FleetEndpoint:
         parsed = SETPOINT.parse(batch)
         f = parsed.fields
         self.counters["setpoint_frames"] += len(batch)
+        if self.compiled:
+            return self._receive_compiled(parsed, np.asarray(link, dtype=np.intp), t_s)
         reasons = self._refusal_reasons(parsed, link)
         refused = np.zeros(len(batch), dtype=bool)
         for reason, bad in reasons.items():
@@ -108,6 +114,28 @@ class FleetEndpoint:
             refused |= bad
         ok = ~refused
         self._apply(f, link[ok], ok)
+        self.counters["setpoints_accepted"] += int(np.count_nonzero(ok))
+        return ok
+
+    def _receive_compiled(self, parsed, link: np.ndarray, t_s: float) -> np.ndarray:
+        """Checks and stores of `receive_setpoints` as compiled loops (same outcome)."""
+        f = parsed.fields
+        verdict = kernels.setpoint_verdicts(
+            parsed.valid, f["target_system"], f["target_component"], f["coordinate_frame"],
+            f["type_mask"], link, self.sysids, _CHECK_CONSTS,
+        )  # fmt: skip
+        if verdict.any():
+            for code, reason in enumerate(kernels.VERDICTS, start=1):
+                bad = verdict == code
+                if bad.any():
+                    self._refuse(reason, link[bad], t_s)
+        sp = self.setpoints
+        values = tuple(f[k] for k in ("x", "y", "vx", "vy", "afx", "afy"))
+        kernels.apply_setpoints(
+            verdict, link, f["time_boot_ms"], f["type_mask"], values,
+            sp.pos, sp.vel, sp.acc, sp.use, sp.t_target_s,
+        )  # fmt: skip
+        ok = verdict == 0
         self.counters["setpoints_accepted"] += int(np.count_nonzero(ok))
         return ok
 

@@ -1,0 +1,118 @@
+"""Compiled per-vehicle loops (numba) of the setpoint path and the autopilot model.
+
+Each loop does the same floating-point operations in the same order as the numpy code
+it stands in for (`FleetEndpoint._refusal_reasons` / `_apply`, `AutopilotDynamics`),
+which stays as the tests' reference: results are bit-identical.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+_jit = nb.njit(cache=True, nogil=True)
+
+#: verdict codes of `setpoint_verdicts`, in the order the checks run (0: accepted)
+VERDICTS = (
+    "bad frame or checksum",
+    "wrong target system",
+    "wrong target component",
+    "frame other than MAV_FRAME_LOCAL_NED",
+    "force setpoint (type_mask 512)",
+)
+
+
+@_jit
+def setpoint_verdicts(valid, target_sys, target_comp, frame, type_mask, link, sysids, consts):
+    """First failed check of each setpoint frame (1-based index into VERDICTS), else 0.
+
+    consts = (autopilot component id, MAV_FRAME_LOCAL_NED, force bit).
+    """
+    compid, local_ned, force_bit = consts[0], consts[1], consts[2]
+    out = np.zeros(valid.shape[0], dtype=np.int8)
+    for k in range(valid.shape[0]):
+        if not valid[k]:
+            out[k] = 1
+        elif target_sys[k] != sysids[link[k]] and target_sys[k] != 0:
+            out[k] = 2
+        elif target_comp[k] != compid and target_comp[k] != 0:
+            out[k] = 3
+        elif frame[k] != local_ned:
+            out[k] = 4
+        elif type_mask[k] & force_bit:
+            out[k] = 5
+    return out
+
+
+@_jit
+def apply_setpoints(verdict, link, t_ms, type_mask, fields, sp_pos, sp_vel, sp_acc, use, t_target):
+    """Store the accepted setpoints (verdict 0) of vehicles `link` (a later frame wins).
+
+    fields: the parsed x, y, vx, vy, afx, afy; use: (3, L, 2) position, velocity and
+    acceleration masks, set where type_mask does not ignore the axis.
+    """
+    x, y, vx, vy, afx, afy = fields
+    for k in range(verdict.shape[0]):
+        if verdict[k] != 0:
+            continue
+        v, mask = link[k], type_mask[k]
+        sp_pos[v, 0], sp_pos[v, 1] = x[k], y[k]
+        sp_vel[v, 0], sp_vel[v, 1] = vx[k], vy[k]
+        sp_acc[v, 0], sp_acc[v, 1] = afx[k], afy[k]
+        for m in range(3):
+            use[m, v, 0] = (mask & (1 << (3 * m))) == 0
+            use[m, v, 1] = (mask & (2 << (3 * m))) == 0
+        t_target[v] = np.float64(t_ms[k]) * 1e-3
+
+
+@_jit
+def _limit(x, y, limit):
+    """(x, y) scaled back onto norm `limit` if longer, as `dynamics._limit_norm`."""
+    norm = math.sqrt(x * x + y * y)
+    if norm > limit:
+        s = limit / norm
+        return x * s, y * s
+    return x, y
+
+
+@_jit
+def autopilot_step(q, p, sp_pos, sp_vel, sp_acc, use, t_target, accel, idx, gust, cfg):
+    """`AutopilotDynamics.step` for the vehicles idx (gust: (len(idx), 2) or empty).
+
+    cfg = (t_s, dt_s, kp, kv, blend, max_accel, max_speed).
+    """
+    t_s, dt_s, kp, kv, blend = cfg[0], cfg[1], cfg[2], cfg[3], cfg[4]
+    max_accel, max_speed = cfg[5], cfg[6]
+    full = True  # every axis of every vehicle uses all three: the controller's setpoints
+    for v in idx:
+        for ax in range(2):
+            full = full and use[0, v, ax] and use[1, v, ax] and use[2, v, ax]
+    cmd = np.empty(2)
+    for k in range(idx.shape[0]):
+        v = idx[k]
+        tau = t_s - t_target[v]
+        for ax in range(2):
+            acc, vel, pos = sp_acc[v, ax], sp_vel[v, ax], sp_pos[v, ax]
+            if full:
+                x_ref = pos + (vel + 0.5 * acc * tau) * tau
+                cmd[ax] = acc + kp * (x_ref - q[v, ax]) + kv * (vel + acc * tau - p[v, ax])
+                continue
+            use_pos, use_vel, use_acc = use[0, v, ax], use[1, v, ax], use[2, v, ax]
+            ff = acc if use_acc else 0.0
+            v_ref = vel + ff * tau
+            x_ref = pos + (vel * tau if use_vel else 0.0) + 0.5 * ff * tau * tau
+            c = ff + (kp * (x_ref - q[v, ax]) if use_pos else 0.0)
+            damp_to = v_ref if use_vel else 0.0
+            cmd[ax] = c + (kv * (damp_to - p[v, ax]) if use_vel or use_pos else 0.0)
+        cx, cy = _limit(cmd[0], cmd[1], max_accel)
+        ax_ = accel[v, 0] + blend * (cx - accel[v, 0])
+        ay_ = accel[v, 1] + blend * (cy - accel[v, 1])
+        accel[v, 0], accel[v, 1] = ax_, ay_
+        if gust.shape[0]:
+            ax_, ay_ = ax_ + gust[k, 0], ay_ + gust[k, 1]
+        px, py = _limit(p[v, 0] + dt_s * ax_, p[v, 1] + dt_s * ay_, max_speed)
+        q[v, 0] = q[v, 0] + 0.5 * dt_s * (p[v, 0] + px)
+        q[v, 1] = q[v, 1] + 0.5 * dt_s * (p[v, 1] + py)
+        p[v, 0], p[v, 1] = px, py
