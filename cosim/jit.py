@@ -265,3 +265,31 @@ def walk_step(y: np.ndarray, u: np.ndarray, s_m: float) -> np.ndarray:
         for c in range(y.shape[1]):
             out[k, c] = y[k, c] + s_m * (-1.0 + 2.0 * u[k, c])
     return out
+
+
+# ----------------------------------------------------------------------------- radio
+
+
+@_jit
+def distance_matrix(pos: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """‖pos[rows[a]] − pos[cols[b]]‖ for every (a, b)."""
+    out = np.empty((rows.shape[0], cols.shape[0]))
+    for a in range(rows.shape[0]):
+        for b in range(cols.shape[0]):
+            dx = pos[rows[a], 0] - pos[cols[b], 0]
+            dy = pos[rows[a], 1] - pos[cols[b], 1]
+            out[a, b] = math.sqrt(dx * dx + dy * dy)
+    return out
+
+
+@_jit
+def strength_matrix(dist_m: np.ndarray, law: np.ndarray) -> np.ndarray:
+    """a_ij = α_{γ,1}(‖d‖_σ / ‖r‖_σ) of every distance, as `flocking.pair_strength`."""
+    eps = law[_EPS]
+    out = np.empty_like(dist_m)
+    for a in range(dist_m.shape[0]):
+        for b in range(dist_m.shape[1]):
+            x = dist_m[a, b]
+            z = (math.sqrt(1.0 + eps * (x * x)) - 1.0) / eps
+            out[a, b] = _bump(z / law[_R_SIGMA], law[_GAMMA])
+    return out

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cosim import jit
 from cosim.mavcodec import BatchCodec, FrameBatch, ParsedBatch
 from cosim.params import Params
 from radio import kernels
@@ -89,8 +90,11 @@ class Medium:
             return
         if len(np.unique(senders)) != len(senders):
             raise ValueError("a broadcast round carries at most one frame per sender")
-        diff = pos[senders][:, None, :] - pos[receivers][None, :, :]
-        dist = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
+        dist = jit.distance_matrix(
+            np.ascontiguousarray(pos, dtype=np.float64),
+            np.asarray(senders, dtype=np.intp),
+            np.asarray(receivers, dtype=np.intp),
+        )
         reach, delivered = self.model.deliver(dist, senders, receivers, pos, t_s, self.rng)
         delivered &= reach
         corrupted = self._corrupt(batch, delivered)

@@ -129,3 +129,20 @@ def test_walk_step_equals_numpy_uniform():
     got = RandomWalk(0.07, np.random.default_rng(11)).step(y)
     want = y + 0.07 * np.random.default_rng(11).uniform(-1.0, 1.0, size=y.shape)
     np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_radio_matrices_equal_numpy(law):
+    from cosim.flocking import pair_strength
+
+    params = Params(**LAWS[law])
+    rng = np.random.default_rng(9)
+    pos = rng.uniform(0, 60, (30, 2))
+    rows, cols = np.array([3, 0, 17, 29]), np.arange(30)
+    diff = pos[rows][:, None, :] - pos[cols][None, :, :]
+    want = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
+    dist = jit.distance_matrix(pos, rows, cols)
+    np.testing.assert_array_equal(dist, want)
+    strength = jit.strength_matrix(dist, jit.law_vector(params))
+    np.testing.assert_array_equal(strength, pair_strength(want, params))
+    assert 0 < np.count_nonzero(strength) < strength.size
