@@ -81,6 +81,7 @@ class ControllerBank:
         self.heartbeats = np.zeros(n, dtype=np.int64)
         self.rx_count = np.zeros((n, n), dtype=np.int64)  # beacons received since report
         self.law = jit.law_vector(params)
+        self.sysids = sysid_of(np.arange(n)).astype(np.uint8)  # MAVLink system id per MAP
         #: evaluate the law with the compiled loop, else the numpy reference
         self.compiled = True
 
@@ -97,11 +98,11 @@ class ControllerBank:
 
     def on_telemetry(self, parsed: ParsedBatch, link: np.ndarray) -> None:
         """LOCAL_POSITION_NED from the vehicles on `link`: the MAPs' own state."""
-        ok = parsed.valid
-        f, ids = parsed.fields, link[ok]
-        self.own_q[ids] = f["x"][ok] + 1j * f["y"][ok].astype(np.float64)
-        self.own_p[ids] = f["vx"][ok] + 1j * f["vy"][ok].astype(np.float64)
-        self.has_telemetry[ids] = True
+        f = parsed.fields
+        jit.store_state(
+            parsed.valid, np.asarray(link, dtype=np.intp), f["x"], f["y"], f["vx"], f["vy"],
+            self.own_q, self.own_p, self.has_telemetry,
+        )  # fmt: skip
 
     def on_heartbeat(self, parsed: ParsedBatch, link: np.ndarray) -> None:
         """Counts vehicle heartbeats (liveness of the vehicle link)."""
@@ -146,14 +147,14 @@ class ControllerBank:
         seq = self.beacon_seq[ids] & 0xFF
         self.beacon_seq[ids] += 1
         fields = beacon_fields(ids, self.own_q[ids], self.own_p[ids], self.own_users[ids], t_us)
-        return DEBUG_ARRAY.pack(fields, sysid=sysid_of(ids), compid=COMPANION_COMPID, seq=seq)
+        return DEBUG_ARRAY.pack(fields, sysid=self.sysids[ids], compid=COMPANION_COMPID, seq=seq)
 
     def heartbeat(self, ids: np.ndarray) -> FrameBatch:
         """HEARTBEAT of the companion computers of MAPs ids (component 191)."""
         seq = self.setpoint_seq[ids] & 0xFF
         self.setpoint_seq[ids] += 1
         return HEARTBEAT.pack(
-            COMPANION_HEARTBEAT, sysid=sysid_of(ids), compid=COMPANION_COMPID, seq=seq
+            COMPANION_HEARTBEAT, sysid=self.sysids[ids], compid=COMPANION_COMPID, seq=seq
         )
 
     def rx_reports(self, ids: np.ndarray, t_us: int) -> FrameBatch:
@@ -223,26 +224,25 @@ class ControllerBank:
     def setpoints(self, ids: np.ndarray, u: np.ndarray, t_us: int) -> FrameBatch:
         """SET_POSITION_TARGET_LOCAL_NED frames carrying u (mapping in the module doc)."""
         T = self.period_s
-        sel = slice(None) if len(ids) == self.n else ids
-        q, p = self.own_q[sel], self.own_p[sel]
-        pos, vel = q + T * p + 0.5 * T * T * u, p + T * u
+        target = jit.setpoint_targets(self.own_q, self.own_p, u, ids, T)
         seq = self.setpoint_seq[ids] & 0xFF
         self.setpoint_seq[ids] += 1
+        sysids = self.sysids[ids]
         fields = {
             "time_boot_ms": (t_us + round(T * 1e6)) // 1000,
-            "target_system": sysid_of(ids),
+            "target_system": sysids,
             "target_component": AUTOPILOT_COMPID,
             "coordinate_frame": mav.MAV_FRAME_LOCAL_NED,
             "type_mask": SETPOINT_TYPE_MASK,
-            "x": pos.real,
-            "y": pos.imag,
+            "x": target[:, 0],
+            "y": target[:, 1],
             "z": -self.params.h,
-            "vx": vel.real,
-            "vy": vel.imag,
+            "vx": target[:, 2],
+            "vy": target[:, 3],
             "afx": u.real,
             "afy": u.imag,
         }
-        return SETPOINT.pack(fields, sysid=sysid_of(ids), compid=COMPANION_COMPID, seq=seq)
+        return SETPOINT.pack(fields, sysid=sysids, compid=COMPANION_COMPID, seq=seq)
 
 
 def centers_fields(centers: np.ndarray, t_us: int) -> dict:

@@ -293,3 +293,118 @@ def strength_matrix(dist_m: np.ndarray, law: np.ndarray) -> np.ndarray:
             z = (math.sqrt(1.0 + eps * (x * x)) - 1.0) / eps
             out[a, b] = _bump(z / law[_R_SIGMA], law[_GAMMA])
     return out
+
+
+# ----------------------------------------------------------------------------- controllers
+
+
+@_jit
+def store_state(valid, link, x, y, vx, vy, own_q, own_p, has_state):
+    """Own state from valid telemetry frames: own_q[link] = x + iy (float32 → float64)."""
+    for k in range(valid.shape[0]):
+        if valid[k]:
+            i = link[k]
+            own_q[i] = complex(np.float64(x[k]), np.float64(y[k]))
+            own_p[i] = complex(np.float64(vx[k]), np.float64(vy[k]))
+            has_state[i] = True
+
+
+@_jit
+def setpoint_targets(own_q, own_p, u, ids, period_s):
+    """(n, 4) x, y, vx, vy the double integrator reaches after one period under u:
+    q̂ + T p̂ + ½T²u and p̂ + T u (the same operations as the complex numpy form)."""
+    half_t2 = 0.5 * period_s * period_s
+    out = np.empty((ids.shape[0], 4))
+    for k in range(ids.shape[0]):
+        q, p, a = own_q[ids[k]], own_p[ids[k]], u[k]
+        out[k, 0] = q.real + period_s * p.real + half_t2 * a.real
+        out[k, 1] = q.imag + period_s * p.imag + half_t2 * a.imag
+        out[k, 2] = p.real + period_s * a.real
+        out[k, 3] = p.imag + period_s * a.imag
+    return out
+
+
+# ----------------------------------------------------------------------------- Verlet lists
+
+
+@_jit
+def _grid(q, radius_m):
+    """Sites binned into square cells no smaller than radius_m (so a 3×3 block of cells
+    holds every site within radius_m of a point), at most ~4 cells per site."""
+    x0, y0 = q[0, 0], q[0, 1]
+    x1, y1 = x0, y0
+    for s in range(q.shape[0]):
+        x0, x1 = min(x0, q[s, 0]), max(x1, q[s, 0])
+        y0, y1 = min(y0, q[s, 1]), max(y1, q[s, 1])
+    cell_m = max(radius_m * (1.0 + 1e-9), math.sqrt((x1 - x0) * (y1 - y0) / (4.0 * q.shape[0])))
+    cell_m = max(cell_m, (x1 - x0) / 4096.0, (y1 - y0) / 4096.0)
+    nx = int((x1 - x0) / cell_m) + 1
+    ny = int((y1 - y0) / cell_m) + 1
+    cell = np.empty(q.shape[0], dtype=np.int64)
+    start = np.zeros(nx * ny + 1, dtype=np.int64)
+    for s in range(q.shape[0]):
+        cx = min(int((q[s, 0] - x0) / cell_m), nx - 1)
+        cy = min(int((q[s, 1] - y0) / cell_m), ny - 1)
+        cell[s] = cx * ny + cy
+        start[cell[s] + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    order = np.empty(q.shape[0], dtype=np.int64)
+    fill = start[:-1].copy()
+    for s in range(q.shape[0]):  # ascending site index within each cell
+        order[fill[cell[s]]] = s
+        fill[cell[s]] += 1
+    return x0, y0, cell_m, nx, ny, start, order
+
+
+@_jit
+def candidate_matrix(y, q, radius_m):
+    """Sites within radius_m of each point as a padded (M, W ≥ 2) matrix, ascending per
+    row, padded with len(q); and the count per row.
+
+    A uniform grid of cells ≥ radius_m: each point scans the 3×3 block around its cell,
+    one contiguous run of cell-ordered sites per column of the block (no M×L scan).
+    Two passes (count, then fill); the loop is written out once for both, as calls to a
+    helper taking the grid would cost more than the scan.
+    """
+    m, n_sites = y.shape[0], q.shape[0]
+    counts = np.zeros(m, dtype=np.int64)
+    if n_sites == 0 or radius_m <= 0.0:
+        return np.full((m, 2), n_sites, dtype=np.intp), counts
+    radius_sq = radius_m * radius_m
+    x0, y0, cell_m, nx, ny, start, order = _grid(q, radius_m)
+    cell_q = np.empty((n_sites, 2))
+    for k in range(n_sites):
+        cell_q[k, 0], cell_q[k, 1] = q[order[k], 0], q[order[k], 1]
+    row = np.empty(n_sites, dtype=np.intp)
+    cand = np.empty((0, 0), dtype=np.intp)
+    for fill in range(2):
+        for r in range(m):
+            px, py = y[r, 0], y[r, 1]
+            cx = math.floor((px - x0) / cell_m)
+            cy = math.floor((py - y0) / cell_m)
+            n = 0
+            for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+                lo, hi = gx * ny + max(cy - 1, 0), gx * ny + min(cy + 2, ny)
+                if hi <= lo:
+                    continue
+                for k in range(start[lo], start[hi]):
+                    dx, dy = px - cell_q[k, 0], py - cell_q[k, 1]
+                    if dx * dx + dy * dy <= radius_sq:
+                        if fill:  # insertion keeps the row ascending (a handful of sites)
+                            s, j = order[k], n
+                            while j > 0 and row[j - 1] > s:
+                                row[j] = row[j - 1]
+                                j -= 1
+                            row[j] = s
+                        n += 1
+            if fill:
+                cand[r, :n] = row[:n]
+            else:
+                counts[r] = n
+        if not fill:
+            width = 2
+            for r in range(m):
+                width = max(width, counts[r])
+            cand = np.full((m, width), n_sites, dtype=np.intp)
+    return cand, counts

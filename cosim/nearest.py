@@ -62,12 +62,20 @@ class NearestTracker:
         self._q_ref = np.empty((0, 2))
         self._q_prev = np.empty((0, 2))
         self._site_travel_m = 0.0  # upper bound of any site's travel since the rebuild
-        self.pairs = (np.empty(0, dtype=np.intp), np.empty(0, dtype=np.intp))
+        self._pairs: tuple[np.ndarray, np.ndarray] | None = None
         self._cand = np.empty((0, 2), dtype=np.intp)
         self.nearest = np.empty(0, dtype=np.intp)
         self._y_eval = np.empty((0, 2))
         self._travel_eval = np.empty(0)
         self._margin = np.empty(0)
+
+    @property
+    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The Verlet list as (point, site) index pairs, sorted by (point, site)."""
+        if self._pairs is None:
+            real = self._cand < len(self._q_ref)
+            self._pairs = (np.nonzero(real)[0], self._cand[real])
+        return self._pairs
 
     def reset(self) -> None:
         """Force a rebuild at the next update (e.g. after sites disappeared)."""
@@ -109,14 +117,19 @@ class NearestTracker:
 
     def _rebuild(self, y: np.ndarray, q: np.ndarray) -> None:
         """New Verlet list: candidate sites within radius + skin, as a padded matrix."""
-        pt, site = pairs_within(y, q, self.radius_m + self.skin_m)
-        self.pairs = (pt, site)
-        counts = np.bincount(pt, minlength=len(y))
-        width = max(2, int(counts.max(initial=0)))
-        cand = np.full((len(y), width), len(q), dtype=np.intp)  # len(q) is the sentinel
-        starts = np.r_[0, np.cumsum(counts)[:-1]]
-        cand[pt, np.arange(len(pt)) - np.repeat(starts, counts)] = site
-        self._cand = cand
+        reach_m = self.radius_m + self.skin_m
+        if np.isfinite(reach_m):  # a grid in one compiled pass (len(q) is the sentinel)
+            self._cand, _ = jit.candidate_matrix(y, q, reach_m)
+            self._pairs = None
+        else:
+            pt, site = pairs_within(y, q, reach_m)
+            self._pairs = (pt, site)
+            counts = np.bincount(pt, minlength=len(y))
+            width = max(2, int(counts.max(initial=0)))
+            cand = np.full((len(y), width), len(q), dtype=np.intp)
+            starts = np.r_[0, np.cumsum(counts)[:-1]]
+            cand[pt, np.arange(len(pt)) - np.repeat(starts, counts)] = site
+            self._cand = cand
         self._y_ref, self._q_ref = y.copy(), q.copy()
         self._y_eval = y.copy()
         self._travel_eval = np.zeros(len(y))

@@ -146,3 +146,23 @@ def test_radio_matrices_equal_numpy(law):
     strength = jit.strength_matrix(dist, jit.law_vector(params))
     np.testing.assert_array_equal(strength, pair_strength(want, params))
     assert 0 < np.count_nonzero(strength) < strength.size
+
+
+@pytest.mark.parametrize(
+    ("m", "n", "radius_m", "spread_m"),
+    [(2000, 80, 36.0, 200.0), (500, 30, 5.0, 100.0), (300, 5, 1e3, 50.0), (100, 50, 0.5, 1e4),
+     (50, 1, 3.0, 10.0), (0, 5, 3.0, 10.0), (20, 0, 3.0, 10.0)],
+)  # fmt: skip
+def test_candidate_matrix_equals_kdtree_pairs(m, n, radius_m, spread_m):
+    from cosim.nearest import pairs_within
+
+    rng = np.random.default_rng(m + n)
+    y, q = rng.uniform(0, spread_m, (m, 2)), rng.uniform(0, spread_m, (n, 2))
+    q[:2] = y[:2] if m >= 2 and n >= 2 else q[:2]  # exact coincidences
+    cand, counts = jit.candidate_matrix(y, q, radius_m)
+    pt, site = pairs_within(y, q, radius_m)
+    real = cand < n
+    np.testing.assert_array_equal(np.nonzero(real)[0], pt)
+    np.testing.assert_array_equal(cand[real], site)
+    np.testing.assert_array_equal(counts, real.sum(axis=1))
+    assert cand.shape[1] >= 2
