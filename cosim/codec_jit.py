@@ -94,3 +94,33 @@ def check_uniform(frames, msg_id, crc_extra, table):
             continue
         valid[r] = f[end] == (crc[r] & 0xFF) and f[end + 1] == (crc[r] >> 8)
     return valid
+
+
+# ----------------------------------------------------------------------------- field readers
+# Little-endian fields read straight from a parsed batch's rows (ParsedBatch.rows) at the
+# byte offsets BatchCodec.offsets_of gives. Bytes at or past HEADER_LEN + payload_len
+# were truncated on the wire and read as zero, as MAVLink 2 prescribes.
+
+
+@_jit
+def read_u8(rows, r, payload_len, off):
+    """uint8 field of frame r."""
+    return np.int64(rows[r, off]) if off < HEADER_LEN + payload_len else np.int64(0)
+
+
+@_jit
+def read_uint(rows, r, payload_len, off, size):
+    """Unsigned little-endian field of `size` ≤ 4 bytes of frame r."""
+    end = HEADER_LEN + payload_len
+    value = np.int64(0)
+    for b in range(size):
+        if off + b < end:
+            value |= np.int64(rows[r, off + b]) << (8 * b)
+    return value
+
+
+@_jit
+def read_f32(rows, r, payload_len, off, scratch):
+    """float32 field of frame r, as float64 (scratch: a 1-element uint32 array)."""
+    scratch[0] = np.uint32(read_uint(rows, r, payload_len, off, 4))
+    return np.float64(scratch.view(np.float32)[0])

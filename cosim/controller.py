@@ -39,6 +39,7 @@ CENTERS_NAME = b"CENTERS"
 RX_NAME = b"RXCOUNT"
 RX_PAIRS = 29  # (sender, count) pairs per RXCOUNT frame
 NEVER_US = np.iinfo(np.int64).min // 2
+_STATE_OFFSETS = LOCAL_POSITION.offsets_of(("x", "y", "vx", "vy"))
 COMPANION_HEARTBEAT = {
     "type": mav.MAV_TYPE_ONBOARD_CONTROLLER,
     "autopilot": mav.MAV_AUTOPILOT_INVALID,
@@ -98,10 +99,9 @@ class ControllerBank:
 
     def on_telemetry(self, parsed: ParsedBatch, link: np.ndarray) -> None:
         """LOCAL_POSITION_NED from the vehicles on `link`: the MAPs' own state."""
-        f = parsed.fields
-        jit.store_state(
-            parsed.valid, np.asarray(link, dtype=np.intp), f["x"], f["y"], f["vx"], f["vy"],
-            self.own_q, self.own_p, self.has_telemetry,
+        jit.store_state_rows(
+            parsed.valid, parsed.rows, parsed.payload_len, _STATE_OFFSETS,
+            np.asarray(link, dtype=np.intp), self.own_q, self.own_p, self.has_telemetry,
         )  # fmt: skip
 
     def on_heartbeat(self, parsed: ParsedBatch, link: np.ndarray) -> None:

@@ -15,6 +15,7 @@ import math
 import numba as nb
 import numpy as np
 
+from cosim import codec_jit
 from cosim.params import Params
 
 _jit = nb.njit(cache=True, nogil=True)
@@ -299,6 +300,22 @@ def strength_matrix(dist_m: np.ndarray, law: np.ndarray) -> np.ndarray:
 
 
 @_jit
+def store_state_rows(valid, rows, payload_len, offs, link, own_q, own_p, has_state):
+    """`store_state` reading x, y, vx, vy (offsets offs) straight from the frame bytes."""
+    scratch = np.empty(1, dtype=np.uint32)
+    for k in range(valid.shape[0]):
+        if valid[k]:
+            i = link[k]
+            x = codec_jit.read_f32(rows, k, payload_len, offs[0], scratch)
+            y = codec_jit.read_f32(rows, k, payload_len, offs[1], scratch)
+            vx = codec_jit.read_f32(rows, k, payload_len, offs[2], scratch)
+            vy = codec_jit.read_f32(rows, k, payload_len, offs[3], scratch)
+            own_q[i] = complex(x, y)
+            own_p[i] = complex(vx, vy)
+            has_state[i] = True
+
+
+@_jit
 def store_state(valid, link, x, y, vx, vy, own_q, own_p, has_state):
     """Own state from valid telemetry frames: own_q[link] = x + iy (float32 → float64)."""
     for k in range(valid.shape[0]):
@@ -408,3 +425,19 @@ def candidate_matrix(y, q, radius_m):
                 width = max(width, counts[r])
             cand = np.full((m, width), n_sites, dtype=np.intp)
     return cand, counts
+
+
+@_jit
+def dense_adjacency(q: np.ndarray, law: np.ndarray) -> np.ndarray:
+    """L×L link strengths a_ij of MAPs at q, zero diagonal (`flocking.link_strength`)."""
+    n, eps = q.shape[0], law[_EPS]
+    out = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            if i == j:
+                continue
+            dx, dy = q[j, 0] - q[i, 0], q[j, 1] - q[i, 1]
+            x = math.sqrt(dx * dx + dy * dy)
+            z = (math.sqrt(1.0 + eps * (x * x)) - 1.0) / eps
+            out[i, j] = _bump(z / law[_R_SIGMA], law[_GAMMA])
+    return out

@@ -362,6 +362,24 @@ class FrameBatch:
         return FrameBatch._make(buf, offsets, width if width is not None and width >= 0 else None)
 
 
+class _PaddedPayload:
+    """Zero-padded payload records of truncated frames, copied only when a field is read."""
+
+    __slots__ = ("_codec", "_frames", "_plen", "_records")
+
+    def __init__(self, codec: BatchCodec, frames: np.ndarray, plen: int) -> None:
+        self._codec, self._frames, self._plen, self._records = codec, frames, plen, None
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if self._records is None:
+            n, codec = len(self._frames), self._codec
+            padded = np.zeros((n, codec.payload_size), dtype=np.uint8)
+            padded[:, : self._plen] = self._frames[:, HEADER_LEN : HEADER_LEN + self._plen]
+            self._records = np.frombuffer(padded, codec._payload_dtype)
+            self._records.flags.writeable = False
+        return self._records[name]
+
+
 class FieldViews(Mapping):
     """Read-only mapping field name → per-frame values, each view made on first access.
 
@@ -389,34 +407,52 @@ class FieldViews(Mapping):
         return len(self._names)
 
 
-@dataclass(frozen=True, eq=False)
 class ParsedBatch:
     """Decoded fields (wire dtypes) of every frame, its validity, and its header ids.
 
     Arrays are read-only views (of the batch's own buffer when all frames have one length:
     zero-copy); copy them to modify. Fields of invalid frames hold whatever their bytes
-    decode to.
+    decode to. Field and header views are made when first read.
     """
+
+    __slots__ = ("_header", "fields", "payload_len", "rows", "valid")
 
     fields: Mapping[str, np.ndarray]
     valid: np.ndarray  # bool (n,)
-    seq: np.ndarray
-    sysid: np.ndarray
-    compid: np.ndarray
+    #: the frames as (n, width) bytes, for compiled readers (`codec_jit.read_*`); payload
+    #: bytes at or past HEADER_LEN + payload_len are truncated zeros, not stored
+    rows: np.ndarray | None
+    payload_len: int
 
     @classmethod
     def _make(
-        cls, fields: Mapping[str, np.ndarray], valid: np.ndarray, *ids: np.ndarray
+        cls,
+        fields: Mapping[str, np.ndarray],
+        valid: np.ndarray,
+        header: np.ndarray,
+        rows: np.ndarray | None = None,
+        payload_len: int = 0,
     ) -> ParsedBatch:
-        """Construct without the frozen dataclass __init__ overhead (hot path)."""
+        """Construct from field views and header records (with _seq, _sysid, _compid)."""
         parsed = object.__new__(cls)
-        setattr_ = object.__setattr__
-        setattr_(parsed, "fields", fields)
-        setattr_(parsed, "valid", valid)
-        setattr_(parsed, "seq", ids[0])
-        setattr_(parsed, "sysid", ids[1])
-        setattr_(parsed, "compid", ids[2])
+        parsed.fields, parsed.valid, parsed._header = fields, valid, header
+        parsed.rows, parsed.payload_len = rows, payload_len
         return parsed
+
+    @property
+    def seq(self) -> np.ndarray:
+        """Sequence number of each frame (uint8)."""
+        return self._header["_seq"]
+
+    @property
+    def sysid(self) -> np.ndarray:
+        """Sender system id of each frame (uint8)."""
+        return self._header["_sysid"]
+
+    @property
+    def compid(self) -> np.ndarray:
+        """Sender component id of each frame (uint8)."""
+        return self._header["_compid"]
 
 
 def frame_msgids(batch: FrameBatch) -> np.ndarray:
@@ -521,6 +557,7 @@ class BatchCodec:
         self._template_buf = np.zeros(0, dtype=np.uint8)
         #: finish and check frames in compiled passes (`codec_jit`), else the numpy tables
         self.compiled = True
+        self._offsets_cache: dict[tuple[str, ...], np.ndarray] = {}
 
     # ------------------------------------------------------------------ helpers
 
@@ -701,6 +738,7 @@ class BatchCodec:
         """Parse n back-to-back frames of one length (the common case: no gathering, no copy)."""
         width = HEADER_LEN + plen + CRC_LEN
         frames = buf.reshape(n, width)
+        frames.flags.writeable = False  # exposed as ParsedBatch.rows
         if self.compiled:
             valid = codec_jit.check_uniform(frames, self.msg_id, self.crc_extra, _BYTE_TABLE)
         else:
@@ -708,12 +746,8 @@ class BatchCodec:
         rec = np.frombuffer(buf, self._view_dtype(plen, width))
         rec.flags.writeable = False  # the views below alias the batch's buffer
         if plen == self.payload_size:
-            return self._result(rec, valid, rec)
-        padded = np.zeros((n, self.payload_size), dtype=np.uint8)
-        padded[:, :plen] = frames[:, HEADER_LEN : HEADER_LEN + plen]
-        payload = np.frombuffer(padded, self._payload_dtype)
-        payload.flags.writeable = False
-        return self._result(payload, valid, rec)
+            return self._result(rec, valid, rec, frames, plen)
+        return self._result(_PaddedPayload(self, frames, plen), valid, rec, frames, plen)
 
     def _parse_mixed(self, batch: FrameBatch) -> ParsedBatch:
         """Parse frames of differing lengths: copy each into a zero-padded (n, 12+P) row."""
@@ -740,9 +774,21 @@ class BatchCodec:
         valid = length_ok & header_ok & (received == crc)
         rec = np.frombuffer(frames, self._full_dtype)
         rec.flags.writeable = False
-        return self._result(rec, valid, rec)
+        frames.flags.writeable = False
+        return self._result(rec, valid, rec, frames, self.payload_size)
 
-    def _result(self, payload: np.ndarray, valid: np.ndarray, header: np.ndarray) -> ParsedBatch:
+    def _result(self, payload, valid: np.ndarray, header: np.ndarray, rows, plen) -> ParsedBatch:
         """Bundle field views of `payload` records and the ids of `header` records."""
         fields = FieldViews(payload, self.field_names)
-        return ParsedBatch._make(fields, valid, header["_seq"], header["_sysid"], header["_compid"])
+        return ParsedBatch._make(fields, valid, header, rows=rows, payload_len=plen)
+
+    def offsets_of(self, names: Sequence[str]) -> np.ndarray:
+        """Byte offsets in the frame of the named fields (for `codec_jit.read_*`)."""
+        key = tuple(names)
+        cached = self._offsets_cache.get(key)
+        if cached is None:
+            where = {name: off for name, _, off in self._in_frame}
+            cached = np.array([where[name] for name in key], dtype=np.int64)
+            cached.setflags(write=False)
+            self._offsets_cache[key] = cached
+        return cached

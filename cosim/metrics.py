@@ -10,6 +10,7 @@ from scipy.linalg.lapack import dsyevr
 from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import eigsh
 
+from cosim import jit
 from cosim.flocking import neighbor_pairs, pair_strength
 from cosim.nearest import sq_norm
 from cosim.params import Params
@@ -154,7 +155,9 @@ def sample(
     `pairs` may pass candidate MAP pairs (any superset of the neighbours) to skip the
     KD-tree query.
     """
-    if pairs is None:
+    if len(q_alive) <= DENSE_EIG_MAX:  # every pair in one compiled pass
+        A = jit.dense_adjacency(np.ascontiguousarray(q_alive, dtype=np.float64), params.law)
+    elif pairs is None:
         A = sparse_adjacency(q_alive, params)
     else:
         A = adjacency_from_pairs(q_alive, *pairs, params)

@@ -213,6 +213,15 @@ class Params(BaseModel):
             float((math.sqrt(1.0 + e * x * x) - 1.0) / e) for x in (self.r, self.d, self.n_max)
         )
 
+    @cached_property
+    def law(self):
+        """The control law's constants as the vector the compiled loops take (read-only)."""
+        from cosim.jit import law_vector  # cosim.jit imports this module
+
+        vector = law_vector(self)
+        vector.setflags(write=False)
+        return vector
+
     @property
     def control_s(self) -> float:
         """Controller tick period (defaults to the integration step)."""

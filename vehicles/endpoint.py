@@ -34,6 +34,7 @@ _CHECK_CONSTS = np.array([AUTOPILOT_COMPID, mav.MAV_FRAME_LOCAL_NED, FORCE_BIT],
 SETPOINT = BatchCodec(mav.MAVLink_set_position_target_local_ned_message)
 LOCAL_POSITION = BatchCodec(mav.MAVLink_local_position_ned_message)
 HEARTBEAT = BatchCodec(mav.MAVLink_heartbeat_message)
+_SETPOINT_OFFSETS = SETPOINT.offsets_of(kernels.SETPOINT_FIELDS)
 
 #: HEARTBEAT of a flying, guided quadrotor with a generic autopilot.
 HEARTBEAT_FIELDS = {
@@ -118,26 +119,21 @@ class FleetEndpoint:
         return ok
 
     def _receive_compiled(self, parsed, link: np.ndarray, t_s: float) -> np.ndarray:
-        """Checks and stores of `receive_setpoints` as compiled loops (same outcome)."""
-        f = parsed.fields
-        verdict = kernels.setpoint_verdicts(
-            parsed.valid, f["target_system"], f["target_component"], f["coordinate_frame"],
-            f["type_mask"], link, self.sysids, _CHECK_CONSTS,
+        """Checks and stores of `receive_setpoints` in one compiled pass over the frame
+        bytes (same outcome as the numpy reference)."""
+        sp = self.setpoints
+        verdict = kernels.receive_setpoint_rows(
+            parsed.valid, parsed.rows, parsed.payload_len, _SETPOINT_OFFSETS, link,
+            self.sysids, _CHECK_CONSTS, sp.pos, sp.vel, sp.acc, sp.use, sp.t_target_s,
         )  # fmt: skip
-        if verdict.any():
+        accepted = len(verdict) - int(np.count_nonzero(verdict))
+        if accepted < len(verdict):
             for code, reason in enumerate(kernels.VERDICTS, start=1):
                 bad = verdict == code
                 if bad.any():
                     self._refuse(reason, link[bad], t_s)
-        sp = self.setpoints
-        values = tuple(f[k] for k in ("x", "y", "vx", "vy", "afx", "afy"))
-        kernels.apply_setpoints(
-            verdict, link, f["time_boot_ms"], f["type_mask"], values,
-            sp.pos, sp.vel, sp.acc, sp.use, sp.t_target_s,
-        )  # fmt: skip
-        ok = verdict == 0
-        self.counters["setpoints_accepted"] += int(np.count_nonzero(ok))
-        return ok
+        self.counters["setpoints_accepted"] += accepted
+        return verdict == 0
 
     def _refusal_reasons(self, parsed, link: np.ndarray) -> dict[str, np.ndarray]:
         """Why each frame is refused, by reason (checked in this order); {} if none is."""

@@ -12,6 +12,8 @@ import math
 import numba as nb
 import numpy as np
 
+from cosim import codec_jit
+
 _jit = nb.njit(cache=True, nogil=True)
 
 #: verdict codes of `setpoint_verdicts`, in the order the checks run (0: accepted)
@@ -116,3 +118,55 @@ def autopilot_step(q, p, sp_pos, sp_vel, sp_acc, use, t_target, accel, idx, gust
         q[v, 0] = q[v, 0] + 0.5 * dt_s * (p[v, 0] + px)
         q[v, 1] = q[v, 1] + 0.5 * dt_s * (p[v, 1] + py)
         p[v, 0], p[v, 1] = px, py
+
+
+#: the setpoint fields `receive_setpoint_rows` reads, in the order of its offsets
+SETPOINT_FIELDS = (
+    "target_system", "target_component", "coordinate_frame", "type_mask", "time_boot_ms",
+    "x", "y", "vx", "vy", "afx", "afy",
+)  # fmt: skip
+
+
+@_jit
+def receive_setpoint_rows(
+    valid, rows, payload_len, offs, link, sysids, consts, sp_pos, sp_vel, sp_acc, use, t_target
+):
+    """`setpoint_verdicts` then `apply_setpoints`, reading the fields from the frame bytes.
+
+    offs: byte offsets of SETPOINT_FIELDS. Returns the verdict of every frame.
+    """
+    n = valid.shape[0]
+    compid, local_ned, force_bit = consts[0], consts[1], consts[2]
+    verdict = np.zeros(n, dtype=np.int8)
+    scratch = np.empty(1, dtype=np.uint32)
+    for k in range(n):
+        target_sys = codec_jit.read_u8(rows, k, payload_len, offs[0])
+        target_comp = codec_jit.read_u8(rows, k, payload_len, offs[1])
+        mask = codec_jit.read_uint(rows, k, payload_len, offs[3], 2)
+        if not valid[k]:
+            verdict[k] = 1
+        elif target_sys != sysids[link[k]] and target_sys != 0:
+            verdict[k] = 2
+        elif target_comp != compid and target_comp != 0:
+            verdict[k] = 3
+        elif codec_jit.read_u8(rows, k, payload_len, offs[2]) != local_ned:
+            verdict[k] = 4
+        elif mask & force_bit:
+            verdict[k] = 5
+    for k in range(n):
+        if verdict[k] != 0:
+            continue
+        v = link[k]
+        mask = codec_jit.read_uint(rows, k, payload_len, offs[3], 2)
+        sp_pos[v, 0] = codec_jit.read_f32(rows, k, payload_len, offs[5], scratch)
+        sp_pos[v, 1] = codec_jit.read_f32(rows, k, payload_len, offs[6], scratch)
+        sp_vel[v, 0] = codec_jit.read_f32(rows, k, payload_len, offs[7], scratch)
+        sp_vel[v, 1] = codec_jit.read_f32(rows, k, payload_len, offs[8], scratch)
+        sp_acc[v, 0] = codec_jit.read_f32(rows, k, payload_len, offs[9], scratch)
+        sp_acc[v, 1] = codec_jit.read_f32(rows, k, payload_len, offs[10], scratch)
+        for m in range(3):
+            use[m, v, 0] = (mask & (1 << (3 * m))) == 0
+            use[m, v, 1] = (mask & (2 << (3 * m))) == 0
+        t_ms = codec_jit.read_uint(rows, k, payload_len, offs[4], 4)
+        t_target[v] = np.float64(t_ms) * 1e-3
+    return verdict
