@@ -124,3 +124,25 @@ def read_f32(rows, r, payload_len, off, scratch):
     """float32 field of frame r, as float64 (scratch: a 1-element uint32 array)."""
     scratch[0] = np.uint32(read_uint(rows, r, payload_len, off, 4))
     return np.float64(scratch.view(np.float32)[0])
+
+
+@_jit
+def write_uint(rows, r, off, size, value):
+    """Unsigned little-endian field of `size` bytes into frame r (wraps like numpy)."""
+    for b in range(size):
+        rows[r, off + b] = (value >> (8 * b)) & 0xFF
+
+
+@_jit
+def write_f32(rows, r, off, value, scratch):
+    """float32 field (value rounded from float64) into frame r; scratch: 1-element float32."""
+    scratch[0] = value
+    write_uint(rows, r, off, 4, np.int64(scratch.view(np.uint32)[0]))
+
+
+@_jit
+def write_ids(rows, r, seq, sysid, compid):
+    """Header seq, sysid and compid of frame r (each mod 256)."""
+    rows[r, 4] = seq & 0xFF
+    rows[r, 5] = sysid & 0xFF
+    rows[r, 6] = compid & 0xFF

@@ -26,6 +26,7 @@ from vehicles.endpoint import (
     AUTOPILOT_COMPID,
     HEARTBEAT,
     LOCAL_POSITION,
+    check_uint32,
     split_by_msgid,
     sysid_of,
 )
@@ -40,6 +41,7 @@ RX_NAME = b"RXCOUNT"
 RX_PAIRS = 29  # (sender, count) pairs per RXCOUNT frame
 NEVER_US = np.iinfo(np.int64).min // 2
 _STATE_OFFSETS = LOCAL_POSITION.offsets_of(("x", "y", "vx", "vy"))
+_SETPOINT_OFFSETS = SETPOINT.offsets_of(jit.SETPOINT_FIELDS)
 COMPANION_HEARTBEAT = {
     "type": mav.MAV_TYPE_ONBOARD_CONTROLLER,
     "autopilot": mav.MAV_AUTOPILOT_INVALID,
@@ -224,12 +226,25 @@ class ControllerBank:
     def setpoints(self, ids: np.ndarray, u: np.ndarray, t_us: int) -> FrameBatch:
         """SET_POSITION_TARGET_LOCAL_NED frames carrying u (mapping in the module doc)."""
         T = self.period_s
-        target = jit.setpoint_targets(self.own_q, self.own_p, u, ids, T)
         seq = self.setpoint_seq[ids] & 0xFF
         self.setpoint_seq[ids] += 1
+        t_ms = (t_us + round(T * 1e6)) // 1000
+        if self.compiled:
+            check_uint32("time_boot_ms", t_ms)
+            frames = SETPOINT.template_rows(len(ids))
+            ints = np.array(
+                [t_ms, AUTOPILOT_COMPID, mav.MAV_FRAME_LOCAL_NED, SETPOINT_TYPE_MASK,
+                 COMPANION_COMPID], dtype=np.int64,
+            )  # fmt: skip
+            jit.pack_setpoints(
+                frames, _SETPOINT_OFFSETS, self.own_q, self.own_p, u, ids, ints,
+                np.array([T, -self.params.h]), self.sysids, seq,
+            )  # fmt: skip
+            return SETPOINT.finish_rows(frames)
+        target = jit.setpoint_targets(self.own_q, self.own_p, u, ids, T)
         sysids = self.sysids[ids]
         fields = {
-            "time_boot_ms": (t_us + round(T * 1e6)) // 1000,
+            "time_boot_ms": t_ms,
             "target_system": sysids,
             "target_component": AUTOPILOT_COMPID,
             "coordinate_frame": mav.MAV_FRAME_LOCAL_NED,

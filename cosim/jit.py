@@ -441,3 +441,40 @@ def dense_adjacency(q: np.ndarray, law: np.ndarray) -> np.ndarray:
             z = (math.sqrt(1.0 + eps * (x * x)) - 1.0) / eps
             out[i, j] = _bump(z / law[_R_SIGMA], law[_GAMMA])
     return out
+
+
+#: the setpoint fields `pack_setpoints` writes, in the order of its offsets
+SETPOINT_FIELDS = (
+    "time_boot_ms", "target_system", "target_component", "coordinate_frame", "type_mask",
+    "x", "y", "z", "vx", "vy", "afx", "afy",
+)  # fmt: skip
+
+
+@_jit
+def pack_setpoints(frames, offs, own_q, own_p, u, ids, ints, reals, sysids, seq):
+    """Write SET_POSITION_TARGET_LOCAL_NED fields and ids into template frames.
+
+    ints = (time_boot_ms, target component, frame, type_mask, sender compid);
+    reals = (period T, z). Position and velocity are what `setpoint_targets` gives.
+    """
+    period_s, z = reals[0], reals[1]
+    half_t2 = 0.5 * period_s * period_s
+    scratch = np.empty(1, dtype=np.float32)
+    for k in range(ids.shape[0]):
+        i = ids[k]
+        q, p, a = own_q[i], own_p[i], u[k]
+        codec_jit.write_uint(frames, k, offs[0], 4, ints[0])
+        codec_jit.write_uint(frames, k, offs[1], 1, np.int64(sysids[i]))
+        codec_jit.write_uint(frames, k, offs[2], 1, ints[1])
+        codec_jit.write_uint(frames, k, offs[3], 1, ints[2])
+        codec_jit.write_uint(frames, k, offs[4], 2, ints[3])
+        x = q.real + period_s * p.real + half_t2 * a.real
+        y = q.imag + period_s * p.imag + half_t2 * a.imag
+        codec_jit.write_f32(frames, k, offs[5], x, scratch)
+        codec_jit.write_f32(frames, k, offs[6], y, scratch)
+        codec_jit.write_f32(frames, k, offs[7], z, scratch)
+        codec_jit.write_f32(frames, k, offs[8], p.real + period_s * a.real, scratch)
+        codec_jit.write_f32(frames, k, offs[9], p.imag + period_s * a.imag, scratch)
+        codec_jit.write_f32(frames, k, offs[10], a.real, scratch)
+        codec_jit.write_f32(frames, k, offs[11], a.imag, scratch)
+        codec_jit.write_ids(frames, k, seq[k], np.int64(sysids[i]), ints[4])

@@ -680,10 +680,7 @@ class BatchCodec:
             rec[key] = int(value) & 0xFF if isinstance(value, _INTEGERS) else value
         frames = raw.reshape(n, size)
         if self.compiled:
-            buf, offsets, width = codec_jit.finish_frames(frames, self.crc_extra, _BYTE_TABLE)
-            if width >= 0:
-                return FrameBatch._make(buf, _uniform_offsets(n, width), width)
-            return FrameBatch._make(buf, offsets)
+            return self.finish_rows(frames)
         if b"\0" not in raw[size - CRC_LEN - 1 :: size].tobytes():  # nothing to truncate
             rec["_crc"] = _xor_lookup(frames, self._pack_table(self.payload_size))
             return FrameBatch._make(raw, _uniform_offsets(n, size), size)
@@ -695,6 +692,19 @@ class BatchCodec:
         if (lengths == first).all():
             return self._finish_uniform(raw, frames, first)
         return self._finish_mixed(raw, frames, lengths)
+
+    def template_rows(self, n: int) -> np.ndarray:
+        """Writable (n, 12+P) untruncated frames, all zero but magic and msgid: for compiled
+        packers that write fields themselves (`codec_jit.write_*`), then `finish_rows`."""
+        return self._template(n).reshape(n, self.frame_size)
+
+    def finish_rows(self, frames: np.ndarray) -> FrameBatch:
+        """Truncate, checksum and concatenate untruncated frames (the end of `pack`)."""
+        n = len(frames)
+        buf, offsets, width = codec_jit.finish_frames(frames, self.crc_extra, _BYTE_TABLE)
+        if width >= 0:
+            return FrameBatch._make(buf, _uniform_offsets(n, width), width)
+        return FrameBatch._make(buf, offsets)
 
     def _finish_uniform(self, raw: np.ndarray, frames: np.ndarray, plen: int) -> FrameBatch:
         """Length, CRC and layout for frames that all truncate to `plen` payload bytes."""

@@ -166,3 +166,14 @@ def test_candidate_matrix_equals_kdtree_pairs(m, n, radius_m, spread_m):
     np.testing.assert_array_equal(cand[real], site)
     np.testing.assert_array_equal(counts, real.sum(axis=1))
     assert cand.shape[1] >= 2
+
+
+@pytest.mark.parametrize("subset", [False, True])
+def test_compiled_setpoint_frames_equal_the_codec(subset):
+    fast, slow = _bank(Params(), 3), _bank(Params(), 3)
+    slow.compiled = False
+    ids = np.arange(fast.n)[1::4] if subset else np.arange(fast.n)
+    u = np.random.default_rng(4).normal(0, 2, len(ids)) * (1 + 0.5j)
+    u[0] = 0.0  # an all-zero acceleration truncates differently
+    for t_us in (0, 10_000, 4_000_000_000):
+        assert fast.setpoints(ids, u, t_us).frames() == slow.setpoints(ids, u, t_us).frames()

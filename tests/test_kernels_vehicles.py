@@ -105,3 +105,18 @@ def test_count_round_equals_index_grid_add():
             arr[ix] += add
     for got, want in zip(fast, slow, strict=True):
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("subset", [False, True])
+def test_compiled_telemetry_frames_equal_the_codec(subset):
+    n, rng = 30, np.random.default_rng(8)
+    q, p = rng.normal(0, 50, (n, 2)), rng.normal(0, 3, (n, 2))
+    p[3] = 0.0  # a vehicle at rest: its frame truncates shorter
+    idx = np.arange(n)[::3] if subset else np.arange(n)
+    fast, slow = FleetEndpoint(n, 12.5), FleetEndpoint(n, 12.5)
+    slow.compiled = False
+    for t_ms in (0, 1234, 2**32 - 1):
+        assert fast.telemetry(q, p, idx, t_ms).frames() == slow.telemetry(q, p, idx, t_ms).frames()
+    for ep in (fast, slow):  # past uint32: both refuse the same way
+        with pytest.raises(OverflowError):
+            ep.telemetry(q, p, idx, 2**32)

@@ -35,6 +35,7 @@ SETPOINT = BatchCodec(mav.MAVLink_set_position_target_local_ned_message)
 LOCAL_POSITION = BatchCodec(mav.MAVLink_local_position_ned_message)
 HEARTBEAT = BatchCodec(mav.MAVLink_heartbeat_message)
 _SETPOINT_OFFSETS = SETPOINT.offsets_of(kernels.SETPOINT_FIELDS)
+_TELEMETRY_OFFSETS = LOCAL_POSITION.offsets_of(kernels.LOCAL_POSITION_FIELDS)
 
 #: HEARTBEAT of a flying, guided quadrotor with a generic autopilot.
 HEARTBEAT_FIELDS = {
@@ -65,6 +66,12 @@ def split_by_msgid(batch: FrameBatch) -> list[tuple[int, np.ndarray | None]]:
             return [(int.from_bytes(head[:3], "little"), None)]
     ids = frame_msgids(batch)
     return [(int(m), np.flatnonzero(ids == m)) for m in np.unique(ids)]
+
+
+def check_uint32(name: str, value: int) -> None:
+    """Raise like the codec's cast does for a value a uint32 field cannot hold."""
+    if not 0 <= value <= 0xFFFF_FFFF:
+        raise OverflowError(f"{name} = {value} does not fit a uint32 field")
 
 
 def sysid_of(index: np.ndarray | int) -> np.ndarray | int:
@@ -190,6 +197,14 @@ class FleetEndpoint:
     def telemetry(self, q: np.ndarray, p: np.ndarray, idx: np.ndarray, t_ms: int) -> FrameBatch:
         """LOCAL_POSITION_NED of vehicles idx (z = −h, vz = 0)."""
         self.counters["telemetry_frames"] += len(idx)
+        if self.compiled:
+            check_uint32("time_boot_ms", t_ms)
+            frames = LOCAL_POSITION.template_rows(len(idx))
+            kernels.pack_local_position(
+                frames, _TELEMETRY_OFFSETS, q, p, np.asarray(idx, dtype=np.intp), int(t_ms),
+                -float(self.altitude_m), self.sysids, self._next_seq(idx), AUTOPILOT_COMPID,
+            )  # fmt: skip
+            return LOCAL_POSITION.finish_rows(frames)
         fields = {
             "time_boot_ms": t_ms,
             "x": q[idx, 0],

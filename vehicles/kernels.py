@@ -170,3 +170,22 @@ def receive_setpoint_rows(
         t_ms = codec_jit.read_uint(rows, k, payload_len, offs[4], 4)
         t_target[v] = np.float64(t_ms) * 1e-3
     return verdict
+
+
+#: the telemetry fields `pack_local_position` writes, in the order of its offsets
+LOCAL_POSITION_FIELDS = ("time_boot_ms", "x", "y", "z", "vx", "vy")
+
+
+@_jit
+def pack_local_position(frames, offs, q, p, idx, t_ms, z, sysids, seq, compid):
+    """Write LOCAL_POSITION_NED fields (vz = 0) and ids of vehicles idx into template frames."""
+    scratch = np.empty(1, dtype=np.float32)
+    for k in range(idx.shape[0]):
+        v = idx[k]
+        codec_jit.write_uint(frames, k, offs[0], 4, t_ms)
+        codec_jit.write_f32(frames, k, offs[1], q[v, 0], scratch)
+        codec_jit.write_f32(frames, k, offs[2], q[v, 1], scratch)
+        codec_jit.write_f32(frames, k, offs[3], z, scratch)
+        codec_jit.write_f32(frames, k, offs[4], p[v, 0], scratch)
+        codec_jit.write_f32(frames, k, offs[5], p[v, 1], scratch)
+        codec_jit.write_ids(frames, k, seq[k], np.int64(sysids[v]), compid)
