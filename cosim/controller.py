@@ -42,6 +42,8 @@ RX_PAIRS = 29  # (sender, count) pairs per RXCOUNT frame
 NEVER_US = np.iinfo(np.int64).min // 2
 _STATE_OFFSETS = LOCAL_POSITION.offsets_of(("x", "y", "vx", "vy"))
 _SETPOINT_OFFSETS = SETPOINT.offsets_of(jit.SETPOINT_FIELDS)
+_BEACON_OFFSETS = DEBUG_ARRAY.offsets_of(jit.BEACON_FIELDS)
+_BEACON_NAME10 = np.frombuffer(BEACON_NAME.ljust(10, b"\0"), dtype=np.uint8)
 COMPANION_HEARTBEAT = {
     "type": mav.MAV_TYPE_ONBOARD_CONTROLLER,
     "autopilot": mav.MAV_AUTOPILOT_INVALID,
@@ -118,6 +120,13 @@ class ControllerBank:
         t_us: int,
     ) -> None:
         """Store delivered beacons: row = receiver, column = the MAP id the beacon carries."""
+        if self.compiled:
+            tables = (self.kq, self.kp, self.knu, self.heard_us, self.rx_count)
+            jit.store_beacons(
+                parsed.valid, parsed.rows, parsed.payload_len, _BEACON_OFFSETS, _BEACON_NAME10,
+                np.asarray(receivers, dtype=np.intp), delivered, tables, t_us,
+            )  # fmt: skip
+            return
         f = parsed.fields
         is_beacon = parsed.valid & (f["name"] == BEACON_NAME) & (f["array_id"] < self.n)
         k, r = np.nonzero(delivered & is_beacon[:, None])

@@ -478,3 +478,43 @@ def pack_setpoints(frames, offs, own_q, own_p, u, ids, ints, reals, sysids, seq)
         codec_jit.write_f32(frames, k, offs[10], a.real, scratch)
         codec_jit.write_f32(frames, k, offs[11], a.imag, scratch)
         codec_jit.write_ids(frames, k, seq[k], np.int64(sysids[i]), ints[4])
+
+
+#: the beacon fields `store_beacons` reads, in the order of its offsets
+BEACON_FIELDS = ("array_id", "name", "data")
+
+
+@_jit
+def store_beacons(valid, rows, payload_len, offs, name, receivers, delivered, tables, t_us):
+    """Store the delivered beacons: row = receiver, column = the MAP id the beacon carries.
+
+    A beacon is a valid frame whose name is `name` (10 bytes, NUL-padded) and whose
+    array_id is a MAP id; data[0:5] = x, y, vx, vy, N_u. tables = (kq, kp, knu,
+    heard_us, rx_count) of the controllers. Frames in order, receivers in order, as
+    `ControllerBank.on_beacons` stores them.
+    """
+    kq, kp, knu, heard_us, rx_count = tables
+    n = kq.shape[0]
+    scratch = np.empty(1, dtype=np.uint32)
+    v = np.empty(5)
+    for k in range(valid.shape[0]):
+        if not valid[k]:
+            continue
+        sender = codec_jit.read_uint(rows, k, payload_len, offs[0], 2)
+        if sender >= n:
+            continue
+        same = True
+        for b in range(10):
+            same = same and codec_jit.read_u8(rows, k, payload_len, offs[1] + b) == name[b]
+        if not same:
+            continue
+        for c in range(5):
+            v[c] = codec_jit.read_f32(rows, k, payload_len, offs[2] + 4 * c, scratch)
+        for r in range(receivers.shape[0]):
+            if delivered[k, r]:
+                rid = receivers[r]
+                kq[rid, sender] = complex(v[0], v[1])
+                kp[rid, sender] = complex(v[2], v[3])
+                knu[rid, sender] = v[4]
+                heard_us[rid, sender] = t_us
+                rx_count[rid, sender] += 1

@@ -177,3 +177,36 @@ def test_compiled_setpoint_frames_equal_the_codec(subset):
     u[0] = 0.0  # an all-zero acceleration truncates differently
     for t_us in (0, 10_000, 4_000_000_000):
         assert fast.setpoints(ids, u, t_us).frames() == slow.setpoints(ids, u, t_us).frames()
+
+
+def test_compiled_beacon_store_equals_numpy_reference():
+    from cosim.controller import DEBUG_ARRAY, beacon_fields
+    from cosim.mavcodec import FrameBatch
+
+    n, rng = 12, np.random.default_rng(21)
+    ids = np.array([0, 3, 3, 5, 40, 7, 9, 11])  # a duplicate sender and a non-MAP id
+    q = rng.normal(0, 30, len(ids)) + 1j * rng.normal(0, 30, len(ids))
+    p = rng.normal(0, 2, len(ids)) * (1 - 1j)
+    users = rng.integers(0, 90, len(ids)).astype(float)
+    users[6] = 0.0  # truncates this frame's payload inside the data
+    fields = beacon_fields(ids, q, p, users, 123)
+    fields["name"] = np.array([b"BEACON"] * 5 + [b"BEACONX", b"BEACON", b"OTHER"])
+    batch = DEBUG_ARRAY.pack(fields, sysid=ids % 254 + 1, compid=191)
+    buf = batch.buf.copy()
+    buf[batch.offsets[1] + 20] ^= 4  # a corrupted frame
+    batch = FrameBatch(buf, batch.offsets)
+    receivers = np.array([0, 2, 3, 5, 8, 11])
+    delivered = rng.random((len(ids), len(receivers))) < 0.7
+    banks = []
+    for compiled in (True, False):
+        bank = ControllerBank(Params(), n)
+        bank.compiled = compiled
+        bank.on_beacons(DEBUG_ARRAY.parse(batch), receivers, delivered, 1_000)  # mixed lengths
+        for k in range(len(ids)):  # one frame at a time: each batch of one (truncated) length
+            one = DEBUG_ARRAY.parse(batch.select([k]))
+            bank.on_beacons(one, receivers, delivered[[k]], 2_000 + k)
+        banks.append(bank)
+    fast, slow = banks
+    for name in ("kq", "kp", "knu", "heard_us", "rx_count"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name))
+    assert fast.rx_count.sum() > 0
