@@ -197,6 +197,11 @@ class CoSimulation:
     def _move_msds(self) -> None:
         self.world.y = self.mobility.step(self.world.y)
 
+    def _move_and_step(self) -> None:
+        """Phases MSD_MOVE then VEHICLE_STEP of one integration step."""
+        self._move_msds()
+        self._step_vehicles()
+
     def _step_vehicles(self) -> None:
         w, ts = self.world, self.params.ts
         self.dynamics.step(w.q, w.p, self.endpoint.setpoints, self.alive, self.t_s - ts, ts)
@@ -337,8 +342,9 @@ class CoSimulation:
             for at_s, kind in ((e.t_start_s, "jamming_start"), (e.t_end_s, "jamming_end")):
                 info = {"kind": kind, "center_m": e.center_m, "radius_m": e.radius_m}
                 env.process(self._once(at_s, Phase.FAIL, self._note(info)))
-        env.process(self._every(prm.ts, Phase.MSD_MOVE, self._move_msds, prm.ts))
-        env.process(self._every(prm.ts, Phase.VEHICLE_STEP, self._step_vehicles, prm.ts))
+        # MSD_MOVE and VEHICLE_STEP share their instants and nothing runs between them:
+        # one process does both, in phase order (one simpy event per step, not two)
+        env.process(self._every(prm.ts, Phase.MSD_MOVE, self._move_and_step, prm.ts))
         env.process(self._every(1.0 / prm.telemetry_hz, Phase.TELEMETRY, self._telemetry))
         env.process(self._every(1.0, Phase.TELEMETRY, self._heartbeat))
         env.process(self._every(prm.beacon_period_s, Phase.RADIO_TX, self._beacons))

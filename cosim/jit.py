@@ -21,6 +21,9 @@ from cosim.params import Params
 _jit = nb.njit(cache=True, nogil=True)
 
 FAR_M = 1.0e12  # x of the sentinel site that pads candidate matrices
+#: d² > r²·_BEYOND means d > r by far more than rounding: the bump is exactly 0 there
+#: (its σ-ratio is ≥ 1 with a margin of ~1e-9 against errors of ~1e-16)
+_BEYOND = 1.0 + 4e-9
 
 # indices into the law-constants vector (`law_vector`)
 _EPS, _R_SIGMA, _D_SIGMA, _GAMMA, _A, _B, _N_MAX, _NMAX_SIGMA, _REPULSIVE, _R2, _C1, _C2 = range(12)
@@ -169,6 +172,8 @@ def _pair_term(dx, dy, dpx, dpy, nu_j, law):
     """One neighbour's contribution to u_i, as `flocking.pair_accel_c` computes it."""
     eps = law[_EPS]
     sq = dx * dx + dy * dy
+    if sq > law[_R2] * _BEYOND:  # surely past r: a_ij = 0, no load term, exact zeros
+        return 0.0, 0.0
     root = math.sqrt(1.0 + eps * sq)
     z_sigma = (root - 1.0) / eps
     a_ij = _bump(z_sigma / law[_R_SIGMA], law[_GAMMA])
@@ -291,6 +296,9 @@ def strength_matrix(dist_m: np.ndarray, law: np.ndarray) -> np.ndarray:
     for a in range(dist_m.shape[0]):
         for b in range(dist_m.shape[1]):
             x = dist_m[a, b]
+            if x * x > law[_R2] * _BEYOND:  # surely past r: exactly 0
+                out[a, b] = 0.0
+                continue
             z = (math.sqrt(1.0 + eps * (x * x)) - 1.0) / eps
             out[a, b] = _bump(z / law[_R_SIGMA], law[_GAMMA])
     return out
@@ -437,7 +445,10 @@ def dense_adjacency(q: np.ndarray, law: np.ndarray) -> np.ndarray:
             if i == j:
                 continue
             dx, dy = q[j, 0] - q[i, 0], q[j, 1] - q[i, 1]
-            x = math.sqrt(dx * dx + dy * dy)
+            sq = dx * dx + dy * dy
+            if sq > law[_R2] * _BEYOND:  # surely past r: exactly 0 (out is zeros)
+                continue
+            x = math.sqrt(sq)
             z = (math.sqrt(1.0 + eps * (x * x)) - 1.0) / eps
             out[i, j] = _bump(z / law[_R_SIGMA], law[_GAMMA])
     return out
