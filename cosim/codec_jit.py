@@ -146,3 +146,20 @@ def write_ids(rows, r, seq, sysid, compid):
     rows[r, 4] = seq & 0xFF
     rows[r, 5] = sysid & 0xFF
     rows[r, 6] = compid & 0xFF
+
+
+@_jit
+def gather_segments(buf, offsets, idx):
+    """Frames idx of a batch (buf, offsets) laid end to end: (buf, offsets) of the subset."""
+    n = idx.shape[0]
+    out_offsets = np.empty(n + 1, dtype=np.int64)
+    total = 0
+    for k in range(n):
+        out_offsets[k] = total
+        total += offsets[idx[k] + 1] - offsets[idx[k]]
+    out_offsets[n] = total
+    out = np.empty(total, dtype=np.uint8)
+    for k in range(n):
+        start, length = offsets[idx[k]], out_offsets[k + 1] - out_offsets[k]
+        out[out_offsets[k] : out_offsets[k + 1]] = buf[start : start + length]
+    return out, out_offsets

@@ -43,6 +43,7 @@ NEVER_US = np.iinfo(np.int64).min // 2
 _STATE_OFFSETS = LOCAL_POSITION.offsets_of(("x", "y", "vx", "vy"))
 _SETPOINT_OFFSETS = SETPOINT.offsets_of(jit.SETPOINT_FIELDS)
 _BEACON_OFFSETS = DEBUG_ARRAY.offsets_of(jit.BEACON_FIELDS)
+_BEACON_PACK_OFFSETS = DEBUG_ARRAY.offsets_of(("time_usec", *jit.BEACON_FIELDS))
 _BEACON_NAME10 = np.frombuffer(BEACON_NAME.ljust(10, b"\0"), dtype=np.uint8)
 COMPANION_HEARTBEAT = {
     "type": mav.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -157,6 +158,14 @@ class ControllerBank:
         """Beacon frames of MAPs `ids` (their own telemetry state and user count)."""
         seq = self.beacon_seq[ids] & 0xFF
         self.beacon_seq[ids] += 1
+        if self.compiled:
+            frames = DEBUG_ARRAY.template_rows(len(ids))
+            jit.pack_beacons(
+                frames, _BEACON_PACK_OFFSETS, np.asarray(ids, dtype=np.intp), self.own_q,
+                self.own_p, self.own_users, int(t_us), _BEACON_NAME10, self.sysids, seq,
+                COMPANION_COMPID,
+            )  # fmt: skip
+            return DEBUG_ARRAY.finish_rows(frames)
         fields = beacon_fields(ids, self.own_q[ids], self.own_p[ids], self.own_users[ids], t_us)
         return DEBUG_ARRAY.pack(fields, sysid=self.sysids[ids], compid=COMPANION_COMPID, seq=seq)
 

@@ -529,3 +529,20 @@ def store_beacons(valid, rows, payload_len, offs, name, receivers, delivered, ta
                 knu[rid, sender] = v[4]
                 heard_us[rid, sender] = t_us
                 rx_count[rid, sender] += 1
+
+
+@_jit
+def pack_beacons(frames, offs, ids, own_q, own_p, own_users, t_us, name, sysids, seq, compid):
+    """Write the beacon DEBUG_FLOAT_ARRAY fields (`controller.beacon_fields`) and ids of
+    MAPs ids into template frames; offs: offsets of ("time_usec",) + BEACON_FIELDS."""
+    scratch = np.empty(1, dtype=np.float32)
+    for k in range(ids.shape[0]):
+        i = ids[k]
+        codec_jit.write_uint(frames, k, offs[0], 8, t_us)
+        codec_jit.write_uint(frames, k, offs[1], 2, i)
+        for b in range(10):
+            frames[k, offs[2] + b] = name[b]
+        values = (own_q[i].real, own_q[i].imag, own_p[i].real, own_p[i].imag, own_users[i])
+        for c in range(5):
+            codec_jit.write_f32(frames, k, offs[3] + 4 * c, values[c], scratch)
+        codec_jit.write_ids(frames, k, seq[k], np.int64(sysids[i]), compid)

@@ -343,10 +343,15 @@ class FrameBatch:
             start = int(self.offsets[0])
             rows = self.buf[start : start + n * width].reshape(n, width)[idx]
             return FrameBatch._make(rows.reshape(-1), _uniform_offsets(len(rows), width), width)
-        starts = self.offsets[:-1][idx]
-        lengths = (self.offsets[1:] - self.offsets[:-1])[idx]
-        buf = self.buf[_segment_index(starts, lengths)]
-        return FrameBatch._make(buf, _offsets_from_lengths(lengths))
+        n = len(self.offsets) - 1
+        if idx.dtype == bool:
+            if idx.shape != (n,):
+                raise IndexError(f"boolean mask of shape {idx.shape} for a batch of {n}")
+            idx = np.flatnonzero(idx)
+        idx = np.where(idx < 0, idx + n, idx).astype(np.int64)
+        if len(idx) and (idx.min() < 0 or idx.max() >= n):
+            raise IndexError(f"frame index out of range for a batch of {n}")
+        return FrameBatch._make(*codec_jit.gather_segments(self.buf, self.offsets, idx))
 
     @staticmethod
     def concat(batches: Sequence[FrameBatch]) -> FrameBatch:

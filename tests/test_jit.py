@@ -210,3 +210,13 @@ def test_compiled_beacon_store_equals_numpy_reference():
     for name in ("kq", "kp", "knu", "heard_us", "rx_count"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name))
     assert fast.rx_count.sum() > 0
+
+
+def test_compiled_beacon_frames_equal_the_codec():
+    fast, slow = _bank(Params(), 5), _bank(Params(), 5)
+    slow.compiled = False
+    for bank in (fast, slow):
+        bank.own_users = np.arange(bank.n) % 7 * 9.0  # some zero counts: shorter frames
+    ids = np.arange(fast.n)[::2]
+    for t_us in (0, 123_456, 2**40 + 3):
+        assert fast.beacons(ids, t_us).frames() == slow.beacons(ids, t_us).frames()

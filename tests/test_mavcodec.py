@@ -613,3 +613,20 @@ def test_compiled_passes_equal_the_table_paths(data: st.DataObject) -> None:
     corrupted = FrameBatch(buf, fast.offsets)
     got, want = CODECS[msg_class].parse(corrupted), table.parse(corrupted)
     assert got.valid.tolist() == want.valid.tolist()
+
+
+def test_select_of_mixed_lengths_by_index_and_mask() -> None:
+    """select keeps the frames asked for, in order, for batches of differing lengths."""
+    codec = CODECS[LOCAL_POS]
+    batch = codec.pack(
+        {"x": np.array([1.0, 0.0, 3.0, 0.0]), "vz": np.array([0, 0, 0, 2.0])}, sysid=1
+    )
+    frames = batch.frames()
+    assert uniform_width(batch) == -1
+    assert batch.select([3, 0, -1]).frames() == [frames[3], frames[0], frames[3]]
+    assert batch.select(np.array([True, False, True, False])).frames() == [frames[0], frames[2]]
+    assert batch.select([]).frames() == []
+    with pytest.raises(IndexError):
+        batch.select([4])
+    with pytest.raises(IndexError):
+        batch.select(np.array([True, False]))
