@@ -156,16 +156,16 @@ class ControllerBank:
 
     def beacons(self, ids: np.ndarray, t_us: int) -> FrameBatch:
         """Beacon frames of MAPs `ids` (their own telemetry state and user count)."""
-        seq = self.beacon_seq[ids] & 0xFF
-        self.beacon_seq[ids] += 1
         if self.compiled:
             frames = DEBUG_ARRAY.template_rows(len(ids))
             jit.pack_beacons(
                 frames, _BEACON_PACK_OFFSETS, np.asarray(ids, dtype=np.intp), self.own_q,
-                self.own_p, self.own_users, int(t_us), _BEACON_NAME10, self.sysids, seq,
-                COMPANION_COMPID,
+                self.own_p, self.own_users, int(t_us), _BEACON_NAME10, self.sysids,
+                self.beacon_seq, COMPANION_COMPID,
             )  # fmt: skip
             return DEBUG_ARRAY.finish_rows(frames)
+        seq = self.beacon_seq[ids] & 0xFF
+        self.beacon_seq[ids] += 1
         fields = beacon_fields(ids, self.own_q[ids], self.own_p[ids], self.own_users[ids], t_us)
         return DEBUG_ARRAY.pack(fields, sysid=self.sysids[ids], compid=COMPANION_COMPID, seq=seq)
 
@@ -244,8 +244,6 @@ class ControllerBank:
     def setpoints(self, ids: np.ndarray, u: np.ndarray, t_us: int) -> FrameBatch:
         """SET_POSITION_TARGET_LOCAL_NED frames carrying u (mapping in the module doc)."""
         T = self.period_s
-        seq = self.setpoint_seq[ids] & 0xFF
-        self.setpoint_seq[ids] += 1
         t_ms = (t_us + round(T * 1e6)) // 1000
         if self.compiled:
             check_uint32("time_boot_ms", t_ms)
@@ -256,9 +254,11 @@ class ControllerBank:
             )  # fmt: skip
             jit.pack_setpoints(
                 frames, _SETPOINT_OFFSETS, self.own_q, self.own_p, u, ids, ints,
-                np.array([T, -self.params.h]), self.sysids, seq,
+                np.array([T, -self.params.h]), self.sysids, self.setpoint_seq,
             )  # fmt: skip
             return SETPOINT.finish_rows(frames)
+        seq = self.setpoint_seq[ids] & 0xFF
+        self.setpoint_seq[ids] += 1
         target = jit.setpoint_targets(self.own_q, self.own_p, u, ids, T)
         sysids = self.sysids[ids]
         fields = {

@@ -462,8 +462,9 @@ SETPOINT_FIELDS = (
 
 
 @_jit
-def pack_setpoints(frames, offs, own_q, own_p, u, ids, ints, reals, sysids, seq):
-    """Write SET_POSITION_TARGET_LOCAL_NED fields and ids into template frames.
+def pack_setpoints(frames, offs, own_q, own_p, u, ids, ints, reals, sysids, counter):
+    """Write SET_POSITION_TARGET_LOCAL_NED fields and ids into template frames; each
+    frame's seq is its sender's counter (mod 256), then counted.
 
     ints = (time_boot_ms, target component, frame, type_mask, sender compid);
     reals = (period T, z). Position and velocity are what `setpoint_targets` gives.
@@ -488,7 +489,8 @@ def pack_setpoints(frames, offs, own_q, own_p, u, ids, ints, reals, sysids, seq)
         codec_jit.write_f32(frames, k, offs[9], p.imag + period_s * a.imag, scratch)
         codec_jit.write_f32(frames, k, offs[10], a.real, scratch)
         codec_jit.write_f32(frames, k, offs[11], a.imag, scratch)
-        codec_jit.write_ids(frames, k, seq[k], np.int64(sysids[i]), ints[4])
+        codec_jit.write_ids(frames, k, counter[i], np.int64(sysids[i]), ints[4])
+        counter[i] += 1
 
 
 #: the beacon fields `store_beacons` reads, in the order of its offsets
@@ -532,9 +534,10 @@ def store_beacons(valid, rows, payload_len, offs, name, receivers, delivered, ta
 
 
 @_jit
-def pack_beacons(frames, offs, ids, own_q, own_p, own_users, t_us, name, sysids, seq, compid):
+def pack_beacons(frames, offs, ids, own_q, own_p, own_users, t_us, name, sysids, counter, compid):
     """Write the beacon DEBUG_FLOAT_ARRAY fields (`controller.beacon_fields`) and ids of
-    MAPs ids into template frames; offs: offsets of ("time_usec",) + BEACON_FIELDS."""
+    MAPs ids into template frames (seq from `counter`, as `pack_setpoints`); offs: offsets
+    of ("time_usec",) + BEACON_FIELDS."""
     scratch = np.empty(1, dtype=np.float32)
     for k in range(ids.shape[0]):
         i = ids[k]
@@ -545,4 +548,5 @@ def pack_beacons(frames, offs, ids, own_q, own_p, own_users, t_us, name, sysids,
         values = (own_q[i].real, own_q[i].imag, own_p[i].real, own_p[i].imag, own_users[i])
         for c in range(5):
             codec_jit.write_f32(frames, k, offs[3] + 4 * c, values[c], scratch)
-        codec_jit.write_ids(frames, k, seq[k], np.int64(sysids[i]), compid)
+        codec_jit.write_ids(frames, k, counter[i], np.int64(sysids[i]), compid)
+        counter[i] += 1

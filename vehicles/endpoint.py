@@ -202,7 +202,7 @@ class FleetEndpoint:
             frames = LOCAL_POSITION.template_rows(len(idx))
             kernels.pack_local_position(
                 frames, _TELEMETRY_OFFSETS, q, p, np.asarray(idx, dtype=np.intp), int(t_ms),
-                -float(self.altitude_m), self.sysids, self._next_seq(idx), AUTOPILOT_COMPID,
+                -float(self.altitude_m), self.sysids, self.tx_seq, AUTOPILOT_COMPID,
             )  # fmt: skip
             return LOCAL_POSITION.finish_rows(frames)
         fields = {

@@ -177,8 +177,9 @@ LOCAL_POSITION_FIELDS = ("time_boot_ms", "x", "y", "z", "vx", "vy")
 
 
 @_jit
-def pack_local_position(frames, offs, q, p, idx, t_ms, z, sysids, seq, compid):
-    """Write LOCAL_POSITION_NED fields (vz = 0) and ids of vehicles idx into template frames."""
+def pack_local_position(frames, offs, q, p, idx, t_ms, z, sysids, counter, compid):
+    """Write LOCAL_POSITION_NED fields (vz = 0) and ids of vehicles idx into template
+    frames; each frame's seq is its vehicle's counter (mod 256), then counted."""
     scratch = np.empty(1, dtype=np.float32)
     for k in range(idx.shape[0]):
         v = idx[k]
@@ -188,4 +189,5 @@ def pack_local_position(frames, offs, q, p, idx, t_ms, z, sysids, seq, compid):
         codec_jit.write_f32(frames, k, offs[3], z, scratch)
         codec_jit.write_f32(frames, k, offs[4], p[v, 0], scratch)
         codec_jit.write_f32(frames, k, offs[5], p[v, 1], scratch)
-        codec_jit.write_ids(frames, k, seq[k], np.int64(sysids[v]), compid)
+        codec_jit.write_ids(frames, k, counter[v], np.int64(sysids[v]), compid)
+        counter[v] += 1
