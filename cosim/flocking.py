@@ -208,8 +208,8 @@ def control_from_pairs(
 
 
 class PairTracker:
-    """Directed MAP pairs within r + skin, re-queried from a KD-tree only after some
-    MAP travelled more than skin/2: always a superset of the neighbour pairs."""
+    """Directed MAP pairs within r + skin, re-queried (from a uniform grid) only after
+    some MAP travelled more than skin/2: always a superset of the neighbour pairs."""
 
     def __init__(self, r_m: float, skin_m: float = 2.0) -> None:
         self.r_m = r_m
@@ -227,8 +227,11 @@ class PairTracker:
         """(i, j) of every pair within r + skin and maybe some beyond, sorted by (i, j)."""
         if self._stale(q):
             # sorted by (i, j): sums then run in the order the co-simulation's tables use
-            self._pairs = neighbor_pairs(q, self.r_m + self.skin_m, sort=True)
-            self._q_ref = np.ascontiguousarray(q, dtype=np.float64).copy()
+            q = np.ascontiguousarray(q, dtype=np.float64)
+            cand, _ = jit.candidate_matrix(q, q, self.r_m + self.skin_m)  # a grid, no KD-tree
+            real = (cand < len(q)) & (cand != np.arange(len(q))[:, None])
+            self._pairs = (np.nonzero(real)[0], cand[real])
+            self._q_ref = q.copy()
             self.rebuilds += 1
         return self._pairs
 
