@@ -86,6 +86,8 @@ def _evaluate_row(r, y, q, cand, nearest, margin, y_eval, travel_eval, travel, r
             d1sq, d2sq, first = d2, d1sq, c
         elif d2 < d2sq:
             d2sq = d2
+        if s >= n_sites:  # the padding: every further entry is this same sentinel
+            break
     d1 = math.sqrt(d1sq)
     gap_second = 0.5 * (math.sqrt(d2sq) - d1)
     if d1sq < radius_sq:
