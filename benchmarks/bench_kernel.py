@@ -43,11 +43,28 @@ def time_run(params: Params, seed: int = 0) -> float:
     return time.perf_counter() - t0
 
 
+def steady_per_step_us(params: Params, tail: float = 0.2, seed: int = 0) -> float:
+    """µs per step over the last `tail` of a run (after the swarm has formed)."""
+    marks: list[tuple[float, float]] = []
+    kernel = Kernel(params, seed)
+    kernel.run(progress=lambda frac: marks.append((frac, time.perf_counter())))
+    end = time.perf_counter()
+    frac0, t0 = next((f, t) for f, t in marks if f >= 1.0 - tail)
+    return (end - t0) / ((1.0 - frac0) * params.n_steps) * 1e6
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3, help="runs per figure (best is reported)")
     ap.add_argument("--steps", type=int, default=500, help="steps per scaling run")
     ap.add_argument("--sizes", type=int, nargs="+", default=[80, 320, 1280])
+    ap.add_argument(
+        "--steady",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="also time the last 20%% of runs of STEPS steps (the formed swarm)",
+    )
     args = ap.parse_args()
     print(
         f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}"
@@ -67,6 +84,13 @@ def main() -> None:
             f"{n:>6} {prm.M:>7} {prm.n_steps:>6} {wall:>8.3f} {per_step:>9.0f} "
             f"{per_step / (prm.M + n):>14.4f}"
         )
+    if args.steady:
+        print(f"steady state: last 20 % of {args.steady} steps")
+        print(f"{'L':>6} {'M':>7} {'us/step':>9} {'us/step/(M+L)':>14}")
+        for n in args.sizes:
+            prm = scaled_params(n, args.steady * Params().ts)
+            per_step = steady_per_step_us(prm)
+            print(f"{n:>6} {prm.M:>7} {per_step:>9.0f} {per_step / (prm.M + n):>14.4f}")
 
 
 if __name__ == "__main__":
