@@ -301,12 +301,16 @@ class CoSimulation:
                         self._window_stats(),
                         tuple(self.events),
                         self._link_counts,
+                        self._aspirations,
                     )
                 )
             if progress is not None:
                 progress(self.t_s / prm.duration_s)
 
         return act
+
+    def _aspirations(self) -> np.ndarray:
+        return self.tracker.nearest
 
     def _link_counts(self) -> tuple[np.ndarray, np.ndarray]:
         c = self.medium.counters

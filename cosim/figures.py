@@ -19,9 +19,12 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from cosim import jit
 from cosim.flocking import neighbor_pairs, pair_strength
 from cosim.kernel import Snapshot
 from cosim.matching import coverage_radius
+from cosim.metrics import DENSE_EIG_MAX
+from cosim.nearest import sq_norm
 from cosim.output import read_metrics
 from cosim.params import Params
 
@@ -65,10 +68,14 @@ def link_pairs(q: np.ndarray, alive: np.ndarray, params: Params):
     if len(idx) < 2:
         empty = np.empty(0, dtype=np.intp)
         return empty, empty, np.empty(0)
+    if len(idx) <= DENSE_EIG_MAX:  # the metrics' own adjacency: one compiled pass
+        A = jit.dense_adjacency(np.ascontiguousarray(q[idx], dtype=np.float64), params.law)
+        i, j = np.nonzero(np.triu(A, 1))  # row-major: sorted by (i, j)
+        return idx[i], idx[j], A[i, j]
     i, j = neighbor_pairs(q[idx], params.r, sort=False)
     keep = i < j
     i, j = idx[i[keep]], idx[j[keep]]
-    a = pair_strength(np.hypot(*(q[j] - q[i]).T), params)
+    a = pair_strength(np.sqrt(sq_norm(q[j] - q[i])), params)
     pos = a > 0
     order = np.lexsort((j[pos], i[pos]))
     return i[pos][order], j[pos][order], a[pos][order]
@@ -105,12 +112,25 @@ def served_mask(snap: Snapshot, params: Params) -> np.ndarray:
     q = snap.world.q[snap.alive_idx]
     if len(q) == 0:
         return np.zeros(len(y), dtype=bool)
-    radius = coverage_radius(params)
-    j, d2 = nearest_site(y, q)
-    served = d2 < radius * radius
     over = np.flatnonzero(snap.n_users > params.n_max)
-    if len(over) == 0:
-        return served
+    aspirations = getattr(snap, "aspirations", None)
+    if aspirations is not None:  # the matching tracker's exact answer: no scan at all
+        j = aspirations()
+        served = j >= 0
+        if len(over) == 0:
+            return served
+        d2 = np.zeros(len(y))  # needed only for the aspirants of overloaded MAPs
+        is_over = np.zeros(len(q) + 1, dtype=bool)
+        is_over[over] = True
+        near = np.flatnonzero(is_over[j])  # j = −1 reads the last (False) entry
+        diff = y[near] - q[j[near]]
+        d2[near] = diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1]
+    else:
+        radius = coverage_radius(params)
+        j, d2 = nearest_site(y, q)
+        served = d2 < radius * radius
+        if len(over) == 0:
+            return served
     # an overloaded MAP serves only its N_max nearest aspirants
     is_over = np.zeros(len(q), dtype=bool)
     is_over[over] = True

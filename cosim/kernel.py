@@ -40,6 +40,9 @@ class Snapshot:
     events: tuple[dict, ...] = ()  # run events so far (failures, jamming, refusals), in order
     #: co-simulation only: cumulative per-link (sent, delivered) counts, L×L over all MAPs
     link_counts: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None
+    #: nearest rule: each MSD's aspired MAP (index into alive_idx) or −1, as the matching
+    #: tracker holds it at this instant (read-only)
+    aspirations: Callable[[], np.ndarray] | None = None
 
     def assignment(self, params: Params) -> np.ndarray:
         """MAP index (into all MAPs) serving each MSD, or −1."""
@@ -144,6 +147,9 @@ class Kernel:
         }
         return RunResult(samples, w, wall_s, n_steps, stats, self.events)
 
+    def _aspirations(self) -> np.ndarray:
+        return self.tracker.nearest
+
     def _sample(
         self, t_s: float, idx: np.ndarray, n_users: np.ndarray, hook: SampleHook | None
     ) -> Sample:
@@ -158,7 +164,19 @@ class Kernel:
         i, j, _ = self.pair_tracker.pairs(q)
         s = sample(t_s, q, served, n_users, prm, pairs=(i, j))
         if hook is not None:
-            hook(Snapshot(t_s, w, idx, n_users, s, candidates, events=tuple(self.events)))
+            events = tuple(self.events)
+            hook(
+                Snapshot(
+                    t_s,
+                    w,
+                    idx,
+                    n_users,
+                    s,
+                    candidates,
+                    events=events,
+                    aspirations=self._aspirations,
+                )
+            )
         return s
 
 

@@ -82,3 +82,25 @@ def test_plot_of_a_directory_without_a_run_is_one_line(tmp_path, capsys):
 def test_metrics_png_without_snapshots(run_dir, tmp_path):
     (tmp_path / "metrics.csv").write_bytes((run_dir / "metrics.csv").read_bytes())
     assert [p.name for p in render(tmp_path)] == ["metrics.png"]
+
+
+def test_link_pairs_dense_path_equals_the_pair_list():
+    from cosim.figures import link_pairs
+    from cosim.flocking import neighbor_pairs, pair_strength
+    from cosim.params import Params
+
+    prm = Params()
+    rng = np.random.default_rng(2)
+    q = rng.uniform(0, 90, (60, 2))
+    alive = rng.random(60) < 0.8
+    i, j, a = link_pairs(q, alive, prm)
+    idx = np.flatnonzero(alive)
+    pi, pj = neighbor_pairs(q[idx], prm.r)
+    keep = pi < pj
+    pi, pj = idx[pi[keep]], idx[pj[keep]]
+    d = q[pj] - q[pi]
+    pa = pair_strength(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]), prm)
+    np.testing.assert_array_equal(i, pi[pa > 0])
+    np.testing.assert_array_equal(j, pj[pa > 0])
+    np.testing.assert_array_equal(a, pa[pa > 0])
+    assert len(i) > 20

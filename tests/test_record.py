@@ -12,7 +12,7 @@ import rerun_cli
 
 import scenarios
 from cosim.figures import served_mask
-from cosim.matching import match
+from cosim.matching import CoverageTracker, match
 from cosim.output import read_metrics
 from cosim.params import Params
 from cosim.record import (
@@ -238,6 +238,10 @@ def test_served_mask_equals_the_assignment():
     mask = served_mask(snap, prm)
     np.testing.assert_array_equal(mask, assignment >= 0)
     assert mask.sum() == served
+    tracker = CoverageTracker(prm)  # the runs' snapshots hand over the tracker's answers
+    tracker.update(y, q)
+    snap.aspirations = lambda: tracker.nearest
+    np.testing.assert_array_equal(served_mask(snap, prm), mask)
 
 
 def test_delivery_window_counts_both_directions_over_the_window():
