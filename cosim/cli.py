@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from cosim import jit
 from cosim.runner import MODES, run_scenario
 from scenarios import ScenarioError, builtin_names, describe_keys, load
 
@@ -168,6 +169,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
             )
         except RecordingError as exc:
             raise ScenarioError(str(exc)) from None
+    if not jit.cache_ready():
+        log.warning(
+            "first run: compiling the simulator's hot loops once (about 20 s here); "
+            "later runs load them from numba's cache"
+        )
     progress = Progress(f"{scenario.name} seed {seed}", not args.quiet)
     try:
         summary = run_scenario(

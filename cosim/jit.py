@@ -11,6 +11,7 @@ in `nearest`, `flocking` and `clustering`.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numba as nb
 import numpy as np
@@ -27,6 +28,13 @@ _BEYOND = 1.0 + 4e-9
 
 # indices into the law-constants vector (`law_vector`)
 _EPS, _R_SIGMA, _D_SIGMA, _GAMMA, _A, _B, _N_MAX, _NMAX_SIGMA, _REPULSIVE, _R2, _C1, _C2 = range(12)
+
+
+def cache_ready() -> bool:
+    """Whether numba's on-disk cache already holds these loops (else the first calls
+    compile them: about 20 s on the CI machine, once per checkout)."""
+    pycache = Path(__file__).with_name("__pycache__")
+    return any(pycache.glob(f"{Path(__file__).stem}.*.nbi"))
 
 
 def law_vector(params: Params) -> np.ndarray:
