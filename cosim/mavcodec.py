@@ -367,6 +367,22 @@ class FrameBatch:
         return FrameBatch._make(buf, offsets, width if width is not None and width >= 0 else None)
 
 
+class _FullPayload:
+    """Records of untruncated frames in a batch's buffer, viewed only when a field is read."""
+
+    __slots__ = ("_buf", "_codec", "_records", "_width")
+
+    def __init__(self, codec: BatchCodec, buf: np.ndarray, width: int) -> None:
+        self._codec, self._buf, self._width, self._records = codec, buf, width, None
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if self._records is None:
+            dtype = self._codec._view_dtype(self._codec.payload_size, self._width)
+            self._records = np.frombuffer(self._buf, dtype)
+            self._records.flags.writeable = False  # the views alias the batch's buffer
+        return self._records[name]
+
+
 class _PaddedPayload:
     """Zero-padded payload records of truncated frames, copied only when a field is read."""
 
@@ -417,47 +433,41 @@ class ParsedBatch:
 
     Arrays are read-only views (of the batch's own buffer when all frames have one length:
     zero-copy); copy them to modify. Fields of invalid frames hold whatever their bytes
-    decode to. Field and header views are made when first read.
+    decode to. Field views are made when first read.
     """
 
-    __slots__ = ("_header", "fields", "payload_len", "rows", "valid")
+    __slots__ = ("fields", "payload_len", "rows", "valid")
 
     fields: Mapping[str, np.ndarray]
     valid: np.ndarray  # bool (n,)
-    #: the frames as (n, width) bytes, for compiled readers (`codec_jit.read_*`); payload
-    #: bytes at or past HEADER_LEN + payload_len are truncated zeros, not stored
-    rows: np.ndarray | None
+    #: the frames as (n, width) read-only bytes, for compiled readers (`codec_jit.read_*`);
+    #: payload bytes at or past HEADER_LEN + payload_len are truncated zeros, not stored
+    rows: np.ndarray
     payload_len: int
 
     @classmethod
     def _make(
-        cls,
-        fields: Mapping[str, np.ndarray],
-        valid: np.ndarray,
-        header: np.ndarray,
-        rows: np.ndarray | None = None,
-        payload_len: int = 0,
+        cls, fields: Mapping[str, np.ndarray], valid: np.ndarray, rows: np.ndarray, plen: int
     ) -> ParsedBatch:
-        """Construct from field views and header records (with _seq, _sysid, _compid)."""
+        """Construct from field views, validity and the frames' rows."""
         parsed = object.__new__(cls)
-        parsed.fields, parsed.valid, parsed._header = fields, valid, header
-        parsed.rows, parsed.payload_len = rows, payload_len
+        parsed.fields, parsed.valid, parsed.rows, parsed.payload_len = fields, valid, rows, plen
         return parsed
 
     @property
     def seq(self) -> np.ndarray:
         """Sequence number of each frame (uint8)."""
-        return self._header["_seq"]
+        return self.rows[:, 4]
 
     @property
     def sysid(self) -> np.ndarray:
         """Sender system id of each frame (uint8)."""
-        return self._header["_sysid"]
+        return self.rows[:, 5]
 
     @property
     def compid(self) -> np.ndarray:
         """Sender component id of each frame (uint8)."""
-        return self._header["_compid"]
+        return self.rows[:, 6]
 
 
 def frame_msgids(batch: FrameBatch) -> np.ndarray:
@@ -758,11 +768,9 @@ class BatchCodec:
             valid = codec_jit.check_uniform(frames, self.msg_id, self.crc_extra, _BYTE_TABLE)
         else:
             valid = _xor_lookup(frames, self._table(plen)) == 0
-        rec = np.frombuffer(buf, self._view_dtype(plen, width))
-        rec.flags.writeable = False  # the views below alias the batch's buffer
-        if plen == self.payload_size:
-            return self._result(rec, valid, rec, frames, plen)
-        return self._result(_PaddedPayload(self, frames, plen), valid, rec, frames, plen)
+        if plen == self.payload_size:  # field views of the batch's own bytes, when read
+            return self._result(_FullPayload(self, buf, width), valid, frames, plen)
+        return self._result(_PaddedPayload(self, frames, plen), valid, frames, plen)
 
     def _parse_mixed(self, batch: FrameBatch) -> ParsedBatch:
         """Parse frames of differing lengths: copy each into a zero-padded (n, 12+P) row."""
@@ -790,12 +798,12 @@ class BatchCodec:
         rec = np.frombuffer(frames, self._full_dtype)
         rec.flags.writeable = False
         frames.flags.writeable = False
-        return self._result(rec, valid, rec, frames, self.payload_size)
+        return self._result(rec, valid, frames, self.payload_size)
 
-    def _result(self, payload, valid: np.ndarray, header: np.ndarray, rows, plen) -> ParsedBatch:
-        """Bundle field views of `payload` records and the ids of `header` records."""
+    def _result(self, payload, valid: np.ndarray, rows: np.ndarray, plen: int) -> ParsedBatch:
+        """Bundle field views of `payload` records with the frames' rows."""
         fields = FieldViews(payload, self.field_names)
-        return ParsedBatch._make(fields, valid, header, rows=rows, payload_len=plen)
+        return ParsedBatch._make(fields, valid, rows, plen)
 
     def offsets_of(self, names: Sequence[str]) -> np.ndarray:
         """Byte offsets in the frame of the named fields (for `codec_jit.read_*`)."""
