@@ -111,6 +111,47 @@ def _signals_deferred(redeliver: bool = True) -> Iterator[None]:
                 signal.raise_signal(caught[0])
 
 
+class _HeldSignals:
+    """SIGINT/SIGTERM recorded while a run computes, acted on only at safe points.
+
+    A handler that raised wherever the signal landed could land inside a callback of
+    compiled (numba) code and turn the interruption into a SystemError; so the run
+    only notes the signal, and `act` — called between samples, in plain Python —
+    hands it to the previous handler (which raises KeyboardInterrupt, say).
+    """
+
+    def __init__(self) -> None:
+        self.caught: list[int] = []
+        self.saved: dict[int, Any] = {}
+
+    def __enter__(self) -> _HeldSignals:
+        if threading.current_thread() is threading.main_thread():
+            self.saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+            for s in self.saved:
+                signal.signal(s, lambda signum, _frame: self.caught.append(signum))
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._restore()
+
+    def _restore(self) -> None:
+        for s, handler in self.saved.items():
+            signal.signal(s, handler)
+        self.saved = {}
+
+    def act(self) -> None:
+        """Deliver a signal caught so far to the handler it was meant for."""
+        if not self.caught:
+            return
+        signum, saved = self.caught[0], dict(self.saved)
+        self._restore()
+        handler = saved.get(signum)
+        if callable(handler):
+            handler(signum, None)
+        elif handler == signal.SIG_DFL:
+            signal.raise_signal(signum)
+
+
 def _close_all(obs: list[Observer], writer: TlogWriter | None) -> None:
     """Close every observer and the tlog even if one of them fails."""
     errors: list[BaseException] = []
@@ -165,14 +206,18 @@ def run_scenario(
             if figures:
                 obs.append(SnapshotObserver(out_dir / SNAPSHOTS, params))
 
+        held = _HeldSignals()
+
         def on_sample(snap: Snapshot) -> None:
-            with _signals_deferred():  # an interruption lands between samples, never inside
-                for o in obs:  # an observer (a half-written row or chunk)
-                    o.on_sample(snap)
+            for o in obs:  # signals are held: none lands inside an observer
+                o.on_sample(snap)
+            held.act()  # an interruption takes effect here, between samples
 
         t0 = time.perf_counter()
         started = True
-        result = sim.run(on_sample, progress)
+        with held:
+            result = sim.run(on_sample, progress)
+            held.act()
     except BaseException as exc:
         with _signals_deferred(redeliver=False):
             _close_all(obs, writer)

@@ -138,3 +138,32 @@ def test_exception_mid_run_still_closes_every_output(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text(encoding="utf-8"))
     assert summary["interrupted"] is True and summary["interruption"] == "RuntimeError"
     assert (tmp_path / "snapshots.npz").is_file()  # `cosim plot` can still draw what was seen
+
+
+class SignalAt:
+    """An observer that sends this process a signal at a given sample time, mid-run."""
+
+    def __init__(self, t_s: float) -> None:
+        self.t_s, self.sent_at = t_s, None
+
+    def on_sample(self, snap) -> None:
+        if self.sent_at is None and snap.t_s >= self.t_s:
+            self.sent_at = snap.t_s
+            os.kill(os.getpid(), signal.SIGINT)
+
+    def close(self) -> None:
+        pass
+
+
+def test_signal_during_a_run_takes_effect_between_samples(tmp_path):
+    """A signal is only noted while the run computes (it could otherwise land inside
+    compiled code); it raises once the sample in progress is written, and every output
+    is closed."""
+    scenario = scenarios.load("paper", ["duration_s=3", "M=300", "L=20"])
+    with pytest.raises(KeyboardInterrupt):
+        run_scenario(scenario, 0, tmp_path, "cosim", observers=[SignalAt(1.0)], figures=False)
+    times = read_metrics(tmp_path / "metrics.csv")["t_s"]
+    assert times[-1] == pytest.approx(1.0)  # the sample during which it came, then no more
+    summary = json.loads((tmp_path / "summary.json").read_text(encoding="utf-8"))
+    assert summary["interrupted"] is True and summary["interruption"] == "KeyboardInterrupt"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
