@@ -215,8 +215,13 @@ def run_scenario(
 
         t0 = time.perf_counter()
         started = True
+        def on_progress(fraction: float) -> None:
+            if progress is not None:
+                progress(fraction)
+            held.act()
+
         with held:
-            result = sim.run(on_sample, progress)
+            result = sim.run(on_sample, on_progress)
             held.act()
     except BaseException as exc:
         with _signals_deferred(redeliver=False):
