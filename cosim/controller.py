@@ -86,7 +86,6 @@ class ControllerBank:
         self.beacon_seq = np.zeros(n, dtype=np.int64)
         self.heartbeats = np.zeros(n, dtype=np.int64)
         self.rx_count = np.zeros((n, n), dtype=np.int64)  # beacons received since report
-        self.law = jit.law_vector(params)
         self.sysids = sysid_of(np.arange(n)).astype(np.uint8)  # MAVLink system id per MAP
         #: evaluate the law with the compiled loop, else the numpy reference
         self.compiled = True
@@ -215,7 +214,7 @@ class ControllerBank:
             return jit.control_heard(
                 ids, self.heard_us, since_us, self.kq, self.kp, self.knu,
                 self.own_q, self.own_p, self.centers.view(np.float64).reshape(self.n, -1, 2),
-                self.law,
+                self.params.law,
             )  # fmt: skip
         return self._control_reference(ids, t_us)
 
@@ -259,7 +258,9 @@ class ControllerBank:
             return SETPOINT.finish_rows(frames)
         seq = self.setpoint_seq[ids] & 0xFF
         self.setpoint_seq[ids] += 1
-        target = jit.setpoint_targets(self.own_q, self.own_p, u, ids, T)
+        sel = slice(None) if len(ids) == self.n else ids
+        q, p = self.own_q[sel], self.own_p[sel]
+        pos, vel = q + T * p + 0.5 * T * T * u, p + T * u
         sysids = self.sysids[ids]
         fields = {
             "time_boot_ms": t_ms,
@@ -267,11 +268,11 @@ class ControllerBank:
             "target_component": AUTOPILOT_COMPID,
             "coordinate_frame": mav.MAV_FRAME_LOCAL_NED,
             "type_mask": SETPOINT_TYPE_MASK,
-            "x": target[:, 0],
-            "y": target[:, 1],
+            "x": pos.real,
+            "y": pos.imag,
             "z": -self.params.h,
-            "vx": target[:, 2],
-            "vy": target[:, 3],
+            "vx": vel.real,
+            "vy": vel.imag,
             "afx": u.real,
             "afy": u.imag,
         }

@@ -299,18 +299,22 @@ def distance_matrix(pos: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.n
 
 
 @_jit
-def strength_matrix(dist_m: np.ndarray, law: np.ndarray) -> np.ndarray:
-    """a_ij = α_{γ,1}(‖d‖_σ / ‖r‖_σ) of every distance, as `flocking.pair_strength`."""
+def _strength(x, law):
+    """a_ij = α_{γ,1}(‖x‖_σ / ‖r‖_σ) of a distance x, as `flocking.pair_strength`."""
+    if x * x > law[_R2] * _BEYOND:  # surely past r: exactly 0
+        return 0.0
     eps = law[_EPS]
+    z = (math.sqrt(1.0 + eps * (x * x)) - 1.0) / eps
+    return _bump(z / law[_R_SIGMA], law[_GAMMA])
+
+
+@_jit
+def strength_matrix(dist_m: np.ndarray, law: np.ndarray) -> np.ndarray:
+    """Link strength of every distance of a matrix."""
     out = np.empty_like(dist_m)
     for a in range(dist_m.shape[0]):
         for b in range(dist_m.shape[1]):
-            x = dist_m[a, b]
-            if x * x > law[_R2] * _BEYOND:  # surely past r: exactly 0
-                out[a, b] = 0.0
-                continue
-            z = (math.sqrt(1.0 + eps * (x * x)) - 1.0) / eps
-            out[a, b] = _bump(z / law[_R_SIGMA], law[_GAMMA])
+            out[a, b] = _strength(dist_m[a, b], law)
     return out
 
 
@@ -319,7 +323,8 @@ def strength_matrix(dist_m: np.ndarray, law: np.ndarray) -> np.ndarray:
 
 @_jit
 def store_state_rows(valid, rows, payload_len, offs, link, own_q, own_p, has_state):
-    """`store_state` reading x, y, vx, vy (offsets offs) straight from the frame bytes."""
+    """Own state from valid telemetry frames: own_q[link] = x + iy, own_p = vx + i vy,
+    the fields read straight from the frame bytes (offsets offs, float32 → float64)."""
     scratch = np.empty(1, dtype=np.uint32)
     for k in range(valid.shape[0]):
         if valid[k]:
@@ -331,32 +336,6 @@ def store_state_rows(valid, rows, payload_len, offs, link, own_q, own_p, has_sta
             own_q[i] = complex(x, y)
             own_p[i] = complex(vx, vy)
             has_state[i] = True
-
-
-@_jit
-def store_state(valid, link, x, y, vx, vy, own_q, own_p, has_state):
-    """Own state from valid telemetry frames: own_q[link] = x + iy (float32 → float64)."""
-    for k in range(valid.shape[0]):
-        if valid[k]:
-            i = link[k]
-            own_q[i] = complex(np.float64(x[k]), np.float64(y[k]))
-            own_p[i] = complex(np.float64(vx[k]), np.float64(vy[k]))
-            has_state[i] = True
-
-
-@_jit
-def setpoint_targets(own_q, own_p, u, ids, period_s):
-    """(n, 4) x, y, vx, vy the double integrator reaches after one period under u:
-    q̂ + T p̂ + ½T²u and p̂ + T u (the same operations as the complex numpy form)."""
-    half_t2 = 0.5 * period_s * period_s
-    out = np.empty((ids.shape[0], 4))
-    for k in range(ids.shape[0]):
-        q, p, a = own_q[ids[k]], own_p[ids[k]], u[k]
-        out[k, 0] = q.real + period_s * p.real + half_t2 * a.real
-        out[k, 1] = q.imag + period_s * p.imag + half_t2 * a.imag
-        out[k, 2] = p.real + period_s * a.real
-        out[k, 3] = p.imag + period_s * a.imag
-    return out
 
 
 # ----------------------------------------------------------------------------- Verlet lists
@@ -448,19 +427,14 @@ def candidate_matrix(y, q, radius_m):
 @_jit
 def dense_adjacency(q: np.ndarray, law: np.ndarray) -> np.ndarray:
     """L×L link strengths a_ij of MAPs at q, zero diagonal (`flocking.link_strength`)."""
-    n, eps = q.shape[0], law[_EPS]
+    n = q.shape[0]
     out = np.zeros((n, n))
     for i in range(n):
         for j in range(n):
-            if i == j:
-                continue
             dx, dy = q[j, 0] - q[i, 0], q[j, 1] - q[i, 1]
             sq = dx * dx + dy * dy
-            if sq > law[_R2] * _BEYOND:  # surely past r: exactly 0 (out is zeros)
-                continue
-            x = math.sqrt(sq)
-            z = (math.sqrt(1.0 + eps * (x * x)) - 1.0) / eps
-            out[i, j] = _bump(z / law[_R_SIGMA], law[_GAMMA])
+            if i != j and sq <= law[_R2] * _BEYOND:  # else exactly 0: no square root
+                out[i, j] = _strength(math.sqrt(sq), law)
     return out
 
 
@@ -477,7 +451,8 @@ def pack_setpoints(frames, offs, own_q, own_p, u, ids, ints, reals, sysids, coun
     frame's seq is its sender's counter (mod 256), then counted.
 
     ints = (time_boot_ms, target component, frame, type_mask, sender compid);
-    reals = (period T, z). Position and velocity are what `setpoint_targets` gives.
+    reals = (period T, z). Position q̂ + T p̂ + ½T²u and velocity p̂ + T u: the state the
+    double integrator reaches after one period (as `ControllerBank.setpoints`).
     """
     period_s, z = reals[0], reals[1]
     half_t2 = 0.5 * period_s * period_s

@@ -85,7 +85,6 @@ class Kernel:
         self.tracker = CoverageTracker(params)
         self.pair_tracker = PairTracker(params.r)
         self.lloyd = LloydTracker()
-        self.law = jit.law_vector(params)
         self.events: list[dict] = []
         if params.jamming:
             log.warning("the kernel has no radio: the scenario's jamming events are ignored")
@@ -111,7 +110,7 @@ class Kernel:
         if prm.wire_float32:
             q, p, centers = f32(q), f32(p), f32(centers)
         i, j = self.pair_tracker.candidates(q)
-        u = jit.control_pairs(q, p, n_users, centers, i, j, self.law)
+        u = jit.control_pairs(q, p, n_users, centers, i, j, prm.law)
         return f32(u) if prm.wire_float32 else u
 
     def run(

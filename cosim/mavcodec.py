@@ -30,7 +30,7 @@ import re
 import struct
 import sys
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -367,57 +367,28 @@ class FrameBatch:
         return FrameBatch._make(buf, offsets, width if width is not None and width >= 0 else None)
 
 
-class _FullPayload:
-    """Records of untruncated frames in a batch's buffer, viewed only when a field is read."""
-
-    __slots__ = ("_buf", "_codec", "_records", "_width")
-
-    def __init__(self, codec: BatchCodec, buf: np.ndarray, width: int) -> None:
-        self._codec, self._buf, self._width, self._records = codec, buf, width, None
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        if self._records is None:
-            dtype = self._codec._view_dtype(self._codec.payload_size, self._width)
-            self._records = np.frombuffer(self._buf, dtype)
-            self._records.flags.writeable = False  # the views alias the batch's buffer
-        return self._records[name]
-
-
-class _PaddedPayload:
-    """Zero-padded payload records of truncated frames, copied only when a field is read."""
-
-    __slots__ = ("_codec", "_frames", "_plen", "_records")
-
-    def __init__(self, codec: BatchCodec, frames: np.ndarray, plen: int) -> None:
-        self._codec, self._frames, self._plen, self._records = codec, frames, plen, None
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        if self._records is None:
-            n, codec = len(self._frames), self._codec
-            padded = np.zeros((n, codec.payload_size), dtype=np.uint8)
-            padded[:, : self._plen] = self._frames[:, HEADER_LEN : HEADER_LEN + self._plen]
-            self._records = np.frombuffer(padded, codec._payload_dtype)
-            self._records.flags.writeable = False
-        return self._records[name]
-
-
 class FieldViews(Mapping):
     """Read-only mapping field name → per-frame values, each view made on first access.
 
-    A receiver usually reads a few of a message's fields; making all the views up
-    front would cost about a microsecond per field and batch.
+    A receiver usually reads a few of a message's fields (the compiled ones none):
+    making the records and all the views up front would cost about a microsecond per
+    field and batch. `records` makes the structured records when a field is first read.
     """
 
-    __slots__ = ("_names", "_records", "_views")
+    __slots__ = ("_make_records", "_names", "_records", "_views")
 
-    def __init__(self, records: np.ndarray, names: tuple[str, ...]) -> None:
-        self._records, self._names, self._views = records, names, {}
+    def __init__(self, records: Callable[[], np.ndarray], names: tuple[str, ...]) -> None:
+        self._make_records, self._names, self._views = records, names, {}
+        self._records: np.ndarray | None = None
 
     def __getitem__(self, name: str) -> np.ndarray:
         view = self._views.get(name)
         if view is None:
             if name not in self._names:
                 raise KeyError(name)
+            if self._records is None:
+                self._records = self._make_records()
+                self._records.flags.writeable = False  # views may alias the batch's buffer
             view = self._views[name] = self._records[name]
         return view
 
@@ -768,9 +739,19 @@ class BatchCodec:
             valid = codec_jit.check_uniform(frames, self.msg_id, self.crc_extra, _BYTE_TABLE)
         else:
             valid = _xor_lookup(frames, self._table(plen)) == 0
-        if plen == self.payload_size:  # field views of the batch's own bytes, when read
-            return self._result(_FullPayload(self, buf, width), valid, frames, plen)
-        return self._result(_PaddedPayload(self, frames, plen), valid, frames, plen)
+        if plen == self.payload_size:  # views of the batch's own bytes
+
+            def records() -> np.ndarray:
+                return np.frombuffer(buf, self._view_dtype(plen, width))
+
+        else:  # truncated payloads: zero-padded copies
+
+            def records() -> np.ndarray:
+                padded = np.zeros((n, self.payload_size), dtype=np.uint8)
+                padded[:, :plen] = frames[:, HEADER_LEN : HEADER_LEN + plen]
+                return np.frombuffer(padded, self._payload_dtype)
+
+        return self._result(records, valid, frames, plen)
 
     def _parse_mixed(self, batch: FrameBatch) -> ParsedBatch:
         """Parse frames of differing lengths: copy each into a zero-padded (n, 12+P) row."""
@@ -795,14 +776,14 @@ class BatchCodec:
         crc, syndrome = self._mixed_crc(frames, plen)
         header_ok = (syndrome >> 16) & ~(_LEN_FLAG >> 16) == 0  # len was checked above
         valid = length_ok & header_ok & (received == crc)
-        rec = np.frombuffer(frames, self._full_dtype)
-        rec.flags.writeable = False
         frames.flags.writeable = False
-        return self._result(rec, valid, frames, self.payload_size)
+        return self._result(
+            lambda: np.frombuffer(frames, self._full_dtype), valid, frames, self.payload_size
+        )
 
-    def _result(self, payload, valid: np.ndarray, rows: np.ndarray, plen: int) -> ParsedBatch:
-        """Bundle field views of `payload` records with the frames' rows."""
-        fields = FieldViews(payload, self.field_names)
+    def _result(self, records, valid: np.ndarray, rows: np.ndarray, plen: int) -> ParsedBatch:
+        """Bundle the lazily made field views of `records()` with the frames' rows."""
+        fields = FieldViews(records, self.field_names)
         return ParsedBatch._make(fields, valid, rows, plen)
 
     def offsets_of(self, names: Sequence[str]) -> np.ndarray:

@@ -88,68 +88,59 @@ class _Collector:
         pass
 
 
-@contextmanager
-def _signals_deferred(redeliver: bool = True) -> Iterator[None]:
-    """Hold SIGINT/SIGTERM while outputs are closed; re-deliver one afterwards if asked."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    for s in saved:
-        signal.signal(s, lambda signum, _frame: caught.append(signum))
-    try:
-        yield
-    finally:
-        for s, handler in saved.items():
-            signal.signal(s, handler)
-        if caught and redeliver:
-            handler = saved[caught[0]]
-            if callable(handler):
-                handler(caught[0], None)
-            elif handler == signal.SIG_DFL:
-                signal.raise_signal(caught[0])
-
-
 class _HeldSignals:
-    """SIGINT/SIGTERM recorded while a run computes, acted on only at safe points.
+    """SIGINT/SIGTERM only noted while held, acted on at safe points.
 
-    A handler that raised wherever the signal landed could land inside a callback of
-    compiled (numba) code and turn the interruption into a SystemError; so the run
-    only notes the signal, and `act` — called between samples, in plain Python —
-    hands it to the previous handler (which raises KeyboardInterrupt, say).
+    Held while a run computes — a handler that raised wherever the signal landed could
+    land inside a callback of compiled (numba) code and turn the interruption into a
+    SystemError — and while outputs are written (never half a row). `act`, called in
+    plain Python (between samples, after closing), restores the previous handlers and
+    hands them a signal caught so far (KeyboardInterrupt, say).
     """
 
     def __init__(self) -> None:
         self.caught: list[int] = []
-        self.saved: dict[int, Any] = {}
+        self.previous: dict[int, Any] = {}
+        self._installed = False
 
     def __enter__(self) -> _HeldSignals:
         if threading.current_thread() is threading.main_thread():
-            self.saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-            for s in self.saved:
+            self.previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+            for s in self.previous:
                 signal.signal(s, lambda signum, _frame: self.caught.append(signum))
+            self._installed = True
         return self
 
     def __exit__(self, *_exc: object) -> None:
         self._restore()
 
     def _restore(self) -> None:
-        for s, handler in self.saved.items():
-            signal.signal(s, handler)
-        self.saved = {}
+        if self._installed:
+            for s, handler in self.previous.items():
+                signal.signal(s, handler)
+            self._installed = False
 
     def act(self) -> None:
         """Deliver a signal caught so far to the handler it was meant for."""
         if not self.caught:
             return
-        signum, saved = self.caught[0], dict(self.saved)
         self._restore()
-        handler = saved.get(signum)
+        signum = self.caught[0]
+        handler = self.previous.get(signum)
         if callable(handler):
             handler(signum, None)
         elif handler == signal.SIG_DFL:
             signal.raise_signal(signum)
+
+
+@contextmanager
+def _signals_deferred(redeliver: bool = True) -> Iterator[None]:
+    """Hold SIGINT/SIGTERM while outputs are closed; re-deliver one afterwards if asked."""
+    held = _HeldSignals()
+    with held:
+        yield
+    if redeliver:
+        held.act()
 
 
 def _close_all(obs: list[Observer], writer: TlogWriter | None) -> None:

@@ -55,14 +55,13 @@ class BumpLoss:
 
     def __init__(self, params: Params) -> None:
         self.params = params
-        self.law = jit.law_vector(params)
 
     def probability(self, dist_m: np.ndarray) -> np.ndarray:
         """a_ij of each distance (compiled; equals `flocking.pair_strength`)."""
         dist_m = np.asarray(dist_m, dtype=np.float64)
         if dist_m.ndim != 2:
             return pair_strength(dist_m, self.params)
-        return jit.strength_matrix(np.ascontiguousarray(dist_m), self.law)
+        return jit.strength_matrix(np.ascontiguousarray(dist_m), self.params.law)
 
     def deliver(self, dist_m, senders, receivers, pos, t_s, rng):
         prob = self.probability(dist_m)

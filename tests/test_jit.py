@@ -38,7 +38,7 @@ def test_control_pairs_equals_numpy_reference(law, seed):
     i, j = neighbor_pairs(q, params.r + 3.0)  # a superset, as the kernel's Verlet list
     neighbor = ((q[j] - q[i]) ** 2).sum(axis=1) <= params.r**2
     want = control_from_pairs(q, p, n_users, centers, i, j, neighbor, params)
-    got = jit.control_pairs(q, p, n_users, centers, i, j, jit.law_vector(params))
+    got = jit.control_pairs(q, p, n_users, centers, i, j, params.law)
     assert np.count_nonzero(neighbor) > 100
     np.testing.assert_array_equal(got[:, 0], want.real)
     np.testing.assert_array_equal(got[:, 1], want.imag)
@@ -143,7 +143,7 @@ def test_radio_matrices_equal_numpy(law):
     want = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
     dist = jit.distance_matrix(pos, rows, cols)
     np.testing.assert_array_equal(dist, want)
-    strength = jit.strength_matrix(dist, jit.law_vector(params))
+    strength = jit.strength_matrix(dist, params.law)
     np.testing.assert_array_equal(strength, pair_strength(want, params))
     assert 0 < np.count_nonzero(strength) < strength.size
 

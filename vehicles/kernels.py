@@ -16,7 +16,7 @@ from cosim import codec_jit
 
 _jit = nb.njit(cache=True, nogil=True)
 
-#: verdict codes of `setpoint_verdicts`, in the order the checks run (0: accepted)
+#: verdict codes of `receive_setpoint_rows`, in the order the checks run (0: accepted)
 VERDICTS = (
     "bad frame or checksum",
     "wrong target system",
@@ -24,49 +24,6 @@ VERDICTS = (
     "frame other than MAV_FRAME_LOCAL_NED",
     "force setpoint (type_mask 512)",
 )
-
-
-@_jit
-def setpoint_verdicts(valid, target_sys, target_comp, frame, type_mask, link, sysids, consts):
-    """First failed check of each setpoint frame (1-based index into VERDICTS), else 0.
-
-    consts = (autopilot component id, MAV_FRAME_LOCAL_NED, force bit).
-    """
-    compid, local_ned, force_bit = consts[0], consts[1], consts[2]
-    out = np.zeros(valid.shape[0], dtype=np.int8)
-    for k in range(valid.shape[0]):
-        if not valid[k]:
-            out[k] = 1
-        elif target_sys[k] != sysids[link[k]] and target_sys[k] != 0:
-            out[k] = 2
-        elif target_comp[k] != compid and target_comp[k] != 0:
-            out[k] = 3
-        elif frame[k] != local_ned:
-            out[k] = 4
-        elif type_mask[k] & force_bit:
-            out[k] = 5
-    return out
-
-
-@_jit
-def apply_setpoints(verdict, link, t_ms, type_mask, fields, sp_pos, sp_vel, sp_acc, use, t_target):
-    """Store the accepted setpoints (verdict 0) of vehicles `link` (a later frame wins).
-
-    fields: the parsed x, y, vx, vy, afx, afy; use: (3, L, 2) position, velocity and
-    acceleration masks, set where type_mask does not ignore the axis.
-    """
-    x, y, vx, vy, afx, afy = fields
-    for k in range(verdict.shape[0]):
-        if verdict[k] != 0:
-            continue
-        v, mask = link[k], type_mask[k]
-        sp_pos[v, 0], sp_pos[v, 1] = x[k], y[k]
-        sp_vel[v, 0], sp_vel[v, 1] = vx[k], vy[k]
-        sp_acc[v, 0], sp_acc[v, 1] = afx[k], afy[k]
-        for m in range(3):
-            use[m, v, 0] = (mask & (1 << (3 * m))) == 0
-            use[m, v, 1] = (mask & (2 << (3 * m))) == 0
-        t_target[v] = np.float64(t_ms[k]) * 1e-3
 
 
 @_jit
@@ -131,9 +88,14 @@ SETPOINT_FIELDS = (
 def receive_setpoint_rows(
     valid, rows, payload_len, offs, link, sysids, consts, sp_pos, sp_vel, sp_acc, use, t_target
 ):
-    """`setpoint_verdicts` then `apply_setpoints`, reading the fields from the frame bytes.
+    """Check every setpoint frame, then store the accepted ones (a later frame wins),
+    reading the fields straight from the frame bytes.
 
-    offs: byte offsets of SETPOINT_FIELDS. Returns the verdict of every frame.
+    Verdict per frame: 0 accepted, else the 1-based index into VERDICTS of the first
+    failed check — as `FleetEndpoint._refusal_reasons` orders them. offs: byte offsets
+    of SETPOINT_FIELDS; consts = (autopilot compid, MAV_FRAME_LOCAL_NED, force bit);
+    use: (3, L, 2) position, velocity and acceleration masks, set where type_mask does
+    not ignore the axis.
     """
     n = valid.shape[0]
     compid, local_ned, force_bit = consts[0], consts[1], consts[2]
