@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from cosim.mavcodec import BatchCodec, FrameBatch
+from cosim.mavlink.codec import BatchCodec, FrameBatch
 
 N_FRAMES = 80
 TICKS = 2500  # 25 s at 100 Hz

@@ -19,8 +19,10 @@ import platform
 import pstats
 import time
 
-from cosim.engine import CoSimulation
-from cosim.kernel import Kernel
+import cosim.app  # noqa: F401  (single-threaded BLAS, as the CLI)
+from cosim.app.warmup import warm_up
+from cosim.sim.engine import CoSimulation
+from cosim.sim.kernel import Kernel
 from scenarios import load
 
 
@@ -40,6 +42,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--profile", type=int, default=15, help="profile rows to show (0: none)")
     args = ap.parse_args()
+    warm_up()  # compiled loops loaded before any timing
     print(
         f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}"
     )

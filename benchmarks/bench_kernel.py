@@ -17,8 +17,10 @@ import math
 import platform
 import time
 
-from cosim.kernel import Kernel
-from cosim.params import Params
+import cosim.app  # noqa: F401  (single-threaded BLAS, as the CLI)
+from cosim.app.warmup import warm_up
+from cosim.core.params import Params
+from cosim.sim.kernel import Kernel
 
 
 def scaled_params(n_maps: int, duration_s: float) -> Params:
@@ -66,6 +68,7 @@ def main() -> None:
         help="also time the last 20%% of runs of STEPS steps (the formed swarm)",
     )
     args = ap.parse_args()
+    warm_up()  # compiled loops loaded before any timing
     print(
         f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}"
     )

@@ -16,7 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from cosim.runner import run_scenario
+import cosim.app  # noqa: F401  (single-threaded BLAS, as the CLI)
+from cosim.app.runner import run_scenario
 from scenarios import load
 
 
@@ -43,7 +44,7 @@ def one_run(name: str, rrd: Path | None) -> tuple[float, float]:
     scenario = load(name)
     observers = []
     if rrd is not None:
-        from cosim.record import RerunObserver
+        from cosim.observe.record import RerunObserver
 
         observers.append(Timed(RerunObserver(rrd, scenario.params, title=name)))
     t0 = time.perf_counter()

@@ -1,5 +1,5 @@
 """`python -m cosim` is the `cosim` command."""
 
-from cosim.cli import main
+from cosim.app.cli import main
 
 raise SystemExit(main())

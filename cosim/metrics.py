@@ -1,175 +1,21 @@
-"""The paper's metrics (SPEC §10): coverage, information penetration, Fiedler value."""
+"""Re-export: the metrics live in `cosim.swarm.metrics`."""
 
-from __future__ import annotations
+from cosim.core.types import Sample
+from cosim.swarm.metrics import (
+    degrees,
+    fiedler_value,
+    graph_metrics,
+    information_penetration,
+    n_components,
+    sample,
+)
 
-from dataclasses import dataclass
-
-import numpy as np
-import scipy.sparse as sp
-from scipy.linalg.lapack import dsyevr
-from scipy.sparse.csgraph import connected_components
-from scipy.sparse.linalg import eigsh
-
-from cosim import jit
-from cosim.flocking import neighbor_pairs, pair_strength
-from cosim.nearest import sq_norm
-from cosim.params import Params
-
-DENSE_EIG_MAX = 400  # above this many MAPs λ2 comes from a sparse shift-invert solve
-
-Adjacency = np.ndarray | sp.spmatrix | sp.sparray
-
-
-def degrees(A: Adjacency) -> np.ndarray:
-    """d_i = #{j : a_ij > 0}: the neighbour count the information metric uses."""
-    if isinstance(A, np.ndarray):
-        return np.count_nonzero(A > 0, axis=1)
-    return np.asarray((sp.csr_matrix(A) > 0).sum(axis=1)).ravel()
-
-
-def information_penetration(A: Adjacency, tau: float) -> float:
-    """mean_i (1 − 1/(1 + τ d_i)): the N-intertwined steady-state upper bound."""
-    d = degrees(A)
-    if len(d) == 0:
-        return 0.0
-    return float(np.mean(1.0 - 1.0 / (1.0 + tau * d)))
-
-
-def n_components(A: Adjacency) -> int:
-    """Number of connected components of the graph a_ij > 0."""
-    if A.shape[0] == 0:
-        return 0
-    return int(connected_components(sp.csr_matrix(A > 0), directed=False)[0])
-
-
-def fiedler_value(A: Adjacency) -> float:
-    """λ2 of the weighted Laplacian diag(A·1) − A; exactly 0 when disconnected (SPEC §2)."""
-    n = A.shape[0]
-    if n < 2 or n_components(A) > 1:
-        return 0.0
-    if n <= DENSE_EIG_MAX:
-        W = A.toarray() if sp.issparse(A) else np.asarray(A, dtype=float)
-        return float(np.linalg.eigvalsh(np.diag(W.sum(axis=1)) - W)[1])
-    S = sp.csr_matrix(A, dtype=float)
-    lap = sp.diags(np.asarray(S.sum(axis=1)).ravel()) - S
-    vals = eigsh(lap.tocsc(), k=2, sigma=-1e-3, which="LM", return_eigenvectors=False)
-    return float(np.sort(vals)[1])
-
-
-def coverage(served: int, m_total: int) -> float:
-    """Fraction of all MSDs that are served."""
-    return served / m_total if m_total else 0.0
-
-
-def adjacency_from_pairs(
-    q: np.ndarray, i: np.ndarray, j: np.ndarray, params: Params
-) -> np.ndarray | sp.csr_matrix:
-    """Link strengths a_ij from candidate pairs (a superset of the neighbours is fine):
-    dense for small swarms, sparse above DENSE_EIG_MAX."""
-    n = len(q)
-    w = pair_strength(np.sqrt(sq_norm(q[j] - q[i])), params)
-    keep = w > 0
-    if n <= DENSE_EIG_MAX:
-        A = np.zeros((n, n))
-        A[i[keep], j[keep]] = w[keep]
-        return A
-    return sp.csr_matrix((w[keep], (i[keep], j[keep])), shape=(n, n))
-
-
-def sparse_adjacency(q: np.ndarray, params: Params) -> np.ndarray | sp.csr_matrix:
-    """Link strengths a_ij of MAPs at q (KD-tree pairs, no L² scan)."""
-    if len(q) == 0:
-        return np.zeros((0, 0))
-    i, j = neighbor_pairs(q, params.r, sort=False)
-    return adjacency_from_pairs(q, i, j, params)
-
-
-@dataclass(frozen=True)
-class Sample:
-    """One row of metrics.csv."""
-
-    t_s: float
-    coverage: float
-    info_penetration: float
-    fiedler: float
-    alive_maps: int
-    fiedler_unweighted: float
-    components: int
-    served_msds: int
-    overloaded_maps: int
-
-    @staticmethod
-    def columns() -> list[str]:
-        """CSV header, in order (the first five are fixed by the issue)."""
-        return list(Sample.__dataclass_fields__)
-
-
-def laplacian_spectrum(A: np.ndarray) -> np.ndarray:
-    """Ascending eigenvalues of the Laplacian diag(A·1) − A of a dense adjacency."""
-    return np.linalg.eigvalsh(np.diag(A.sum(axis=1)) - A)
-
-
-def smallest_two(A: np.ndarray) -> tuple[float, float]:
-    """(λ1, λ2) of the Laplacian of a dense adjacency: LAPACK dsyevr asked for two values
-    only (a quarter faster than the whole spectrum at the paper's 80 MAPs)."""
-    lap = np.diag(A.sum(axis=1)) - A
-    values, _, found, _, info = dsyevr(lap, compute_v=0, range="I", il=1, iu=2, overwrite_a=1)
-    if info != 0 or found != 2:  # not seen: fall back to the whole spectrum
-        values = np.linalg.eigvalsh(np.diag(A.sum(axis=1)) - A)
-    return float(values[0]), float(values[1])
-
-
-#: An unweighted Laplacian eigenvalue below this is zero: for a connected graph on
-#: n ≤ DENSE_EIG_MAX nodes λ2 ≥ 4/(n·diameter) ≥ 4/n² ≈ 2.5e-5 (Mohar), while eigvalsh
-#: errs by ~n·1e-16·max degree.
-ZERO_EIG = 1e-9
-
-
-def graph_metrics(A: Adjacency) -> tuple[int, float, float]:
-    """(components, weighted λ2, unweighted λ2) with as few factorisations as possible."""
-    n = A.shape[0]
-    if n < 2:
-        return n, 0.0, 0.0
-    binary = (A > 0).astype(float)
-    if sp.issparse(A):
-        comps = n_components(binary)
-        if comps > 1:
-            return comps, 0.0, 0.0
-        return 1, fiedler_value(A), fiedler_value(binary)
-    lam2_unweighted = smallest_two(binary)[1]
-    if lam2_unweighted < ZERO_EIG:  # a second zero eigenvalue: disconnected
-        return max(2, n_components(binary)), 0.0, 0.0
-    return 1, smallest_two(np.asarray(A, dtype=float))[1], lam2_unweighted
-
-
-def sample(
-    t_s: float,
-    q_alive: np.ndarray,
-    served: int,
-    n_users: np.ndarray,
-    params: Params,
-    pairs: tuple[np.ndarray, np.ndarray] | None = None,
-) -> Sample:
-    """All metrics for the alive MAPs at q_alive and the given matching outcome.
-
-    `pairs` may pass candidate MAP pairs (any superset of the neighbours) to skip the
-    KD-tree query.
-    """
-    if len(q_alive) <= DENSE_EIG_MAX:  # every pair in one compiled pass
-        A = jit.dense_adjacency(np.ascontiguousarray(q_alive, dtype=np.float64), params.law)
-    elif pairs is None:
-        A = sparse_adjacency(q_alive, params)
-    else:
-        A = adjacency_from_pairs(q_alive, *pairs, params)
-    comps, lam2, lam2_unweighted = graph_metrics(A)
-    return Sample(
-        t_s=t_s,
-        coverage=coverage(served, params.M),
-        info_penetration=information_penetration(A, params.tau),
-        fiedler=lam2,
-        alive_maps=len(q_alive),
-        fiedler_unweighted=lam2_unweighted,
-        components=comps,
-        served_msds=served,
-        overloaded_maps=int(np.count_nonzero(n_users > params.n_max)),
-    )
+__all__ = [
+    "Sample",
+    "degrees",
+    "fiedler_value",
+    "graph_metrics",
+    "information_penetration",
+    "n_components",
+    "sample",
+]

@@ -15,16 +15,43 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cosim import jit
-from cosim.mavcodec import BatchCodec, FrameBatch, ParsedBatch
-from cosim.params import Params
-from radio import kernels
+from cosim.core.jit import jit
+from cosim.core.params import Params
+from cosim.mavlink.codec import BatchCodec, FrameBatch, ParsedBatch
 from radio.models import LossModel
 
 #: (parsed frames, sender per frame, receiver ids, delivered[frame, receiver]).
 DeliveryHandler = Callable[[ParsedBatch, np.ndarray, np.ndarray, np.ndarray], None]
 #: schedule(delay_us, callback): run callback after delay in the radio-receive phase.
 Scheduler = Callable[[int, Callable[[], None]], None]
+
+
+@jit
+def distance_matrix(pos: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """‖pos[rows[a]] − pos[cols[b]]‖ for every (a, b)."""
+    out = np.empty((rows.shape[0], cols.shape[0]))
+    for a in range(rows.shape[0]):
+        for b in range(cols.shape[0]):
+            dx = pos[rows[a], 0] - pos[cols[b], 0]
+            dy = pos[rows[a], 1] - pos[cols[b], 1]
+            out[a, b] = math.sqrt(dx * dx + dy * dy)
+    return out
+
+
+@jit
+def count_round(sent, delivered, corrupted, dropped, senders, receivers, reach, ok, bad):
+    """Add one round's outcomes (rows: senders, columns: receivers) to the link counters.
+
+    A receiver listed twice counts twice (a sender appears once per round).
+    """
+    for a in range(senders.shape[0]):
+        s = senders[a]
+        for b in range(receivers.shape[0]):
+            r = receivers[b]
+            sent[s, r] += reach[a, b]
+            delivered[s, r] += ok[a, b]
+            corrupted[s, r] += bad[a, b]
+            dropped[s, r] += reach[a, b] and not ok[a, b] and not bad[a, b]
 
 
 @dataclass
@@ -90,7 +117,7 @@ class Medium:
             return
         if len(np.unique(senders)) != len(senders):
             raise ValueError("a broadcast round carries at most one frame per sender")
-        dist = jit.distance_matrix(
+        dist = distance_matrix(
             np.ascontiguousarray(pos, dtype=np.float64),
             np.asarray(senders, dtype=np.intp),
             np.asarray(receivers, dtype=np.intp),
@@ -133,15 +160,8 @@ class Medium:
 
     def _count(self, senders, receivers, reach, delivered, corrupted) -> None:
         c = self.counters
-        if len(np.unique(receivers)) == len(receivers):
-            kernels.count_round(
-                c.sent, c.delivered, c.corrupted, c.dropped,
-                np.asarray(senders, dtype=np.intp), np.asarray(receivers, dtype=np.intp),
-                reach, delivered, corrupted,
-            )  # fmt: skip
-            return
-        ix = np.ix_(senders, receivers)
-        c.sent[ix] += reach
-        c.delivered[ix] += delivered
-        c.corrupted[ix] += corrupted
-        c.dropped[ix] += reach & ~delivered & ~corrupted
+        count_round(
+            c.sent, c.delivered, c.corrupted, c.dropped,
+            np.asarray(senders, dtype=np.intp), np.asarray(receivers, dtype=np.intp),
+            reach, delivered, corrupted,
+        )  # fmt: skip

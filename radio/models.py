@@ -12,9 +12,8 @@ from typing import Protocol
 
 import numpy as np
 
-from cosim import jit
-from cosim.flocking import pair_strength
-from cosim.params import JammingEvent, Params
+from cosim.core.params import JammingEvent, Params
+from cosim.swarm.law import pair_strength, strength_matrix
 
 
 class LossModel(Protocol):
@@ -57,11 +56,11 @@ class BumpLoss:
         self.params = params
 
     def probability(self, dist_m: np.ndarray) -> np.ndarray:
-        """a_ij of each distance (compiled; equals `flocking.pair_strength`)."""
+        """a_ij of each distance (`cosim.swarm.law`: the link strength is the PDR)."""
         dist_m = np.asarray(dist_m, dtype=np.float64)
         if dist_m.ndim != 2:
             return pair_strength(dist_m, self.params)
-        return jit.strength_matrix(np.ascontiguousarray(dist_m), self.params.law)
+        return strength_matrix(np.ascontiguousarray(dist_m), self.params.law)
 
     def deliver(self, dist_m, senders, receivers, pos, t_s, rng):
         prob = self.probability(dist_m)

@@ -16,14 +16,12 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from cosim.params import Params
+from cosim.core.errors import ScenarioError
+from cosim.core.params import Params
 
 BUILTIN_DIR = Path(__file__).resolve().parent
 META_KEYS = ("description", "extends", "seed")
-
-
-class ScenarioError(ValueError):
-    """A scenario that cannot be run; the message is one line for the user."""
+__all__ = ["Scenario", "ScenarioError", "builtin_names", "describe_keys", "load"]
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 import scenarios
-from cosim.cli import main
-from cosim.params import Params
+from cosim.app.cli import main
+from cosim.core.params import Params
 
 # one BLAS thread: much faster on a small shared machine, and the same for every run
 ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}

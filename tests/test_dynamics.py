@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from cosim.mavcodec import FrameBatch
-from cosim.params import Params
+from cosim.core.params import Params
+from cosim.mavlink.codec import FrameBatch
 from vehicles.dynamics import AutopilotDynamics, IdealDynamics, Setpoints, make_dynamics
 from vehicles.endpoint import FleetEndpoint
 

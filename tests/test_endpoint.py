@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from cosim.mavcodec import FrameBatch
-from vehicles.endpoint import FleetEndpoint, sysid_of
+from cosim.mavlink.codec import FrameBatch
+from cosim.mavlink.messages import sysid_of
+from vehicles.endpoint import FleetEndpoint
 
 # type_mask bits (a set bit means IGNORE), written out from the MAVLink definition
 PX, PY, PZ = 1, 2, 4

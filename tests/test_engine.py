@@ -14,12 +14,13 @@ import simpy
 from pymavlink.dialects.v20 import common as mav
 
 import scenarios
-from cosim.cli import main as cli_main
-from cosim.controller import DEBUG_ARRAY, NEVER_US, ControllerBank, beacon_fields, centers_fields
-from cosim.engine import CoSimulation, Phase, wake
-from cosim.kernel import Kernel
-from cosim.mavcodec import FrameBatch
-from cosim.params import Params
+from cosim.app.cli import main as cli_main
+from cosim.core.params import Params
+from cosim.mavlink.codec import FrameBatch
+from cosim.mavlink.messages import DEBUG_ARRAY
+from cosim.sim.controller import NEVER_US, ControllerBank, beacon_fields, centers_fields
+from cosim.sim.engine import CoSimulation, Phase, wake
+from cosim.sim.kernel import Kernel
 
 US = 1_000_000
 SETPOINT_ID = mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
@@ -536,7 +537,7 @@ def test_adding_a_map_does_not_change_the_msds_draws():
 
 
 def test_adding_a_map_keeps_the_other_maps_initial_state():
-    from cosim.world import initial_world
+    from cosim.sim.world import initial_world
 
     w80, w81 = initial_world(Params(L=80), 0), initial_world(Params(L=81), 0)
     np.testing.assert_array_equal(w80.q, w81.q[:80])

@@ -9,8 +9,8 @@ import pytest
 from matplotlib.image import imread
 
 import scenarios
-from cosim.cli import main
-from cosim.figures import SNAPSHOTS, render, snapshot_times
+from cosim.app.cli import main
+from cosim.observe.figures import SNAPSHOTS, render, snapshot_times
 
 T_FAIL = 1.5
 OVERRIDES = ["duration_s=3", f'failures=[{{t_s={T_FAIL}, fraction=0.2, kind="random"}}]']
@@ -85,9 +85,10 @@ def test_metrics_png_without_snapshots(run_dir, tmp_path):
 
 
 def test_link_pairs_dense_path_equals_the_pair_list():
-    from cosim.figures import link_pairs
-    from cosim.flocking import neighbor_pairs, pair_strength
-    from cosim.params import Params
+    from cosim.core.params import Params
+    from cosim.observe.views import link_pairs
+    from cosim.swarm.grid import neighbor_pairs
+    from cosim.swarm.law import pair_strength
 
     prm = Params()
     rng = np.random.default_rng(2)

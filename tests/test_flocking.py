@@ -9,19 +9,25 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from cosim.flocking import (
-    PairTracker,
+from cosim.core.params import Params
+from cosim.swarm.grid import PairTracker, neighbor_pairs
+from cosim.swarm.law import (
     bump,
     control_input,
     link_strength,
-    neighbor_pairs,
-    pair_accel,
     pair_force,
+    pair_term,
     phi,
     sigma_norm,
     zoh_step,
 )
-from cosim.params import Params
+
+
+def pair_accel(dq, dp, n_users, prm: Params) -> np.ndarray:
+    """The production per-pair term (`law.pair_term`) over arrays of pairs."""
+    return np.array(
+        [pair_term(*dq[k], *dp[k], float(n_users[k]), prm.law) for k in range(len(dq))]
+    )
 
 PARAMS = Params()
 REPULSIVE = Params(pair_force="repulsive")

@@ -16,10 +16,10 @@ import rerun_cli
 from pymavlink.dialects.v20 import common as mav
 
 import scenarios
-from cosim.output import read_metrics
-from cosim.record import RerunObserver, read_rrd
-from cosim.runner import run_scenario
-from cosim.tlog import read_tlog
+from cosim.app.runner import run_scenario
+from cosim.mavlink.tlog import read_tlog
+from cosim.observe.output import read_metrics
+from cosim.observe.record import RerunObserver, read_rrd
 
 RERUN = str(Path(rerun_cli.__file__).parent / "rerun")
 ROOT = Path(__file__).resolve().parents[1]

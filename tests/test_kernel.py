@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import scenarios
-from cosim.kernel import Kernel, RunResult
-from cosim.params import FailureEvent, Params
-from cosim.world import initial_world, world_mobility
+from cosim.core.params import FailureEvent, Params
+from cosim.sim.kernel import Kernel, RunResult
+from cosim.sim.world import initial_world, world_mobility
 
 
 def _nx_lambda2(W: np.ndarray) -> float:

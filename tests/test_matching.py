@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from cosim.matching import CoverageTracker, assign, match
-from cosim.params import Params
+from cosim.core.params import Params
+from cosim.swarm.matching import CoverageTracker, assign, match
 
 PLANAR = Params()
 CAPACITATED = Params(matching="capacitated")

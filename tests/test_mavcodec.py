@@ -1,4 +1,8 @@
-"""BatchCodec against pymavlink (the oracle): byte-identical packing, equal parsing, robustness."""
+"""BatchCodec against pymavlink (the oracle): byte-identical packing, equal parsing, robustness.
+
+Its compiled passes are also held to the GF(2) table method (`reference.codec.TableCodec`),
+frame for frame: bytes, validity, rows and field values.
+"""
 
 from __future__ import annotations
 
@@ -12,14 +16,10 @@ from fastcrc import crc16
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mav
+from reference.codec import TableCodec, TableParse, crc16_mcrf4xx
 
-from cosim.mavcodec import (
-    BatchCodec,
-    FrameBatch,
-    crc16_mcrf4xx,
-    frame_msgids,
-    uniform_width,
-)
+from cosim.mavlink.codec import BatchCodec, FrameBatch, ParsedBatch, frame_msgids, uniform_width
+from cosim.mavlink.wire import CRC_LEN, HEADER_LEN
 
 SETPOINT = mav.MAVLink_set_position_target_local_ned_message
 LOCAL_POS = mav.MAVLink_local_position_ned_message
@@ -27,6 +27,7 @@ HEARTBEAT = mav.MAVLink_heartbeat_message
 DEBUG_ARRAY = mav.MAVLink_debug_float_array_message
 MESSAGES = [SETPOINT, LOCAL_POS, HEARTBEAT, DEBUG_ARRAY]
 CODECS = {m: BatchCodec(m) for m in MESSAGES}
+TABLE_CODECS = {m: TableCodec(m) for m in MESSAGES}
 
 INT_RANGES = {
     "uint8_t": (0, 2**8 - 1), "int8_t": (-(2**7), 2**7 - 1),
@@ -449,13 +450,20 @@ def test_every_short_frame_is_invalid() -> None:
         ]
 
 
-def test_parse_garbage_never_raises() -> None:
-    """Random bytes cut into random frames: all invalid, no exception."""
-    rng = np.random.default_rng(7)
-    for _ in range(50):
+def _garbage(seed: int, count: int = 50) -> list[FrameBatch]:
+    """Random bytes cut into random frames (of random, mostly differing, lengths)."""
+    rng = np.random.default_rng(seed)
+    batches = []
+    for _ in range(count):
         buf = rng.integers(0, 256, rng.integers(0, 400), dtype=np.uint8)
         cuts = np.sort(rng.integers(0, len(buf) + 1, rng.integers(0, 6)))
-        batch = FrameBatch(buf, np.concatenate([[0], cuts, [len(buf)]]))
+        batches.append(FrameBatch(buf, np.concatenate([[0], cuts, [len(buf)]])))
+    return batches
+
+
+def test_parse_garbage_never_raises() -> None:
+    """Random bytes cut into random frames: all invalid, no exception."""
+    for batch in _garbage(7):
         for codec in CODECS.values():
             assert not codec.parse(batch).valid.any()
 
@@ -587,11 +595,16 @@ def test_uniform_width_hint_survives_select_and_concat() -> None:
     assert codec.parse(same).valid.all() and codec.parse(same).sysid.tolist() == [1, 2, 3, 3]
 
 
-def _table_codec(msg_class: type) -> BatchCodec:
-    """A codec on the numpy table paths (the compiled passes' reference)."""
-    codec = BatchCodec(msg_class)
-    codec.compiled = False
-    return codec
+def _assert_same_parse(got: ParsedBatch, want: TableParse) -> None:
+    """The codec's parse equals the table parse: validity, rows and field bits."""
+    assert got.valid.tolist() == want.valid.tolist()
+    assert got.payload_len == want.payload_len
+    assert got.rows.shape == want.rows.shape and np.array_equal(got.rows, want.rows)
+    assert list(got.fields) == list(want.fields)
+    for name, values in want.fields.items():
+        value = np.ascontiguousarray(got.fields[name])
+        assert value.dtype == values.dtype and value.shape == values.shape, name
+        assert value.tobytes() == np.ascontiguousarray(values).tobytes(), name  # NaN bits too
 
 
 @RELAXED
@@ -600,7 +613,7 @@ def test_compiled_passes_equal_the_table_paths(data: st.DataObject) -> None:
     """Packing and checking in compiled loops gives the table paths' bytes and verdicts."""
     msg_class = data.draw(st.sampled_from(MESSAGES))
     case = data.draw(cases(msg_class, max_frames=10))
-    table = _table_codec(msg_class)
+    table = TABLE_CODECS[msg_class]
     ids = {"sysid": np.array(case.sysid), "compid": np.array(case.compid), "seq": case.seq[0]}
     with np.errstate(invalid="ignore"):  # casting a signalling NaN to float32 warns
         fast = CODECS[msg_class].pack(_codec_fields(case), **ids)
@@ -613,6 +626,63 @@ def test_compiled_passes_equal_the_table_paths(data: st.DataObject) -> None:
     corrupted = FrameBatch(buf, fast.offsets)
     got, want = CODECS[msg_class].parse(corrupted), table.parse(corrupted)
     assert got.valid.tolist() == want.valid.tolist()
+    _assert_same_parse(got, want)
+
+
+@st.composite
+def _damaged(draw: st.DrawFn, frame: bytes, crc_extra: int) -> bytes:
+    """`frame` with one defect: a flipped bit, cut short, junk appended (possibly longer
+    than a row), another len byte, or re-framed to a shorter payload with a good CRC."""
+    kind = draw(st.sampled_from(["flip", "cut", "pad", "len", "reframe"]))
+    out = bytearray(frame)
+    if kind == "flip":
+        out[draw(st.integers(0, len(out) - 1))] ^= 1 << draw(st.integers(0, 7))
+    elif kind == "cut":
+        del out[draw(st.integers(0, len(out) - 1)) :]
+    elif kind == "pad":
+        out += draw(st.binary(min_size=1, max_size=300))
+    elif kind == "len":
+        out[1] = draw(st.integers(0, 255))
+    else:  # a valid frame whose payload is not truncated as a sender would
+        plen = draw(st.integers(0, len(out) - HEADER_LEN - CRC_LEN))
+        out = out[: HEADER_LEN + plen] + bytes(CRC_LEN)
+        out[1] = plen
+        return _with_crc(out, crc_extra)
+    return bytes(out)
+
+
+@st.composite
+def mixed_batches(draw: st.DrawFn) -> tuple[type, FrameBatch]:
+    """Frames of differing lengths: packed ones (other message types among them), some
+    damaged, in any order."""
+    msg_class, batch = draw(packed_batches())
+    frames = batch.frames()
+    if draw(st.booleans()):
+        other = draw(st.sampled_from(MESSAGES))
+        frames += _pack(draw(cases(other, max_frames=3))).frames()
+    for i in draw(st.lists(st.integers(0, len(frames) - 1), max_size=4, unique=True)):
+        frames[i] = draw(_damaged(frames[i], msg_class.crc_extra))
+    frames = [frames[i] for i in draw(st.permutations(range(len(frames))))]
+    if len(set(map(len, frames))) == 1:
+        frames.append(frames[0][:-1])  # one more length: never the equal-length path
+    return msg_class, FrameBatch.from_frames(frames)
+
+
+@RELAXED
+@given(mixed=mixed_batches())
+def test_mixed_length_parse_equals_the_table_parse(mixed: tuple[type, FrameBatch]) -> None:
+    """Frames of differing lengths, damaged or not: the compiled check gives the table
+    method's verdicts, and both give the same zero-padded rows and field values."""
+    msg_class, batch = mixed
+    assert uniform_width(batch) == -1
+    _assert_same_parse(CODECS[msg_class].parse(batch), TABLE_CODECS[msg_class].parse(batch))
+
+
+def test_garbage_parses_as_the_table_parse() -> None:
+    """Random bytes cut into random frames parse to the table method's rows and verdicts."""
+    for batch in _garbage(11, count=100):
+        for msg_class, codec in CODECS.items():
+            _assert_same_parse(codec.parse(batch), TABLE_CODECS[msg_class].parse(batch))
 
 
 def test_select_of_mixed_lengths_by_index_and_mask() -> None:

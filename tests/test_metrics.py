@@ -11,15 +11,15 @@ import scipy.sparse as sp
 from hypothesis import given
 from hypothesis import strategies as st
 
-from cosim.flocking import link_strength
-from cosim.metrics import (
+from cosim.core.params import Params
+from cosim.swarm.law import link_strength
+from cosim.swarm.metrics import (
     fiedler_value,
     graph_metrics,
     information_penetration,
     n_components,
     sample,
 )
-from cosim.params import Params
 
 
 def _adj(G: nx.Graph, n: int) -> np.ndarray:

@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from cosim.params import FailureEvent, JammingEvent, Params
+from cosim.core.params import FailureEvent, JammingEvent, Params
 
 
 def test_defaults_are_table_one():

@@ -12,9 +12,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 from scipy.stats import binomtest
 
-from cosim.controller import DEBUG_ARRAY
-from cosim.mavcodec import FrameBatch
-from cosim.params import JammingEvent, Params
+from cosim.core.params import JammingEvent, Params
+from cosim.mavlink.codec import FrameBatch
+from cosim.mavlink.messages import DEBUG_ARRAY
 from radio.medium import LinkCounters, Medium
 from radio.models import (
     BumpLoss,

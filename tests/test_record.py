@@ -11,11 +11,10 @@ import pytest
 import rerun_cli
 
 import scenarios
-from cosim.figures import served_mask
-from cosim.matching import CoverageTracker, match
-from cosim.output import read_metrics
-from cosim.params import Params
-from cosim.record import (
+from cosim.app.runner import run_scenario
+from cosim.core.params import Params
+from cosim.observe.output import read_metrics
+from cosim.observe.record import (
     MAP_ALIVE,
     MAP_FAILED,
     MAP_OVER_CAPACITY,
@@ -26,7 +25,8 @@ from cosim.record import (
     ramp,
     read_rrd,
 )
-from cosim.runner import run_scenario
+from cosim.observe.views import served_mask
+from cosim.swarm.matching import CoverageTracker, match
 
 T_FAIL = 1.5
 OVERRIDES = ["duration_s=3", f'failures=[{{t_s={T_FAIL}, fraction=0.2, kind="random"}}]']

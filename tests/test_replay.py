@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 import scenarios
-from cosim.cli import main
-from cosim.output import read_metrics
-from cosim.record import MAP_FAILED, MAP_OVER_CAPACITY, read_rrd
-from cosim.replay import ReplayError, replay, scan
-from cosim.runner import run_scenario
+from cosim.app.cli import main
+from cosim.app.runner import run_scenario
+from cosim.observe.output import read_metrics
+from cosim.observe.record import MAP_FAILED, MAP_OVER_CAPACITY, read_rrd
+from cosim.observe.replay import ReplayError, replay, scan
 
 T_FAIL = 1.5
 OVERRIDES = ["duration_s=3", f'failures=[{{t_s={T_FAIL}, fraction=0.2, kind="random"}}]']
@@ -76,9 +76,9 @@ def test_replay_has_the_runs_sample_grid(replayed):
 def test_rx_reports_in_the_tlog_count_every_delivered_beacon(tmp_path):
     """Beacons heard per RXCOUNT report sum to the medium's delivered count, link by link,
     and the replay's per-link delivery lies in [0, 1]."""
-    from cosim.engine import CoSimulation
-    from cosim.replay import frames, replay_params, scan, telemetry_timeline
-    from cosim.tlog import TlogWriter
+    from cosim.mavlink.tlog import TlogWriter
+    from cosim.observe.replay import frames, replay_params, scan, telemetry_timeline
+    from cosim.sim.engine import CoSimulation
     from scenarios import load
 
     writer = TlogWriter(tmp_path / "run.tlog")

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import scenarios
-from cosim.kernel import Kernel
-from cosim.params import Params
+from cosim.core.params import Params
+from cosim.sim.kernel import Kernel
 from scenarios import ScenarioError, load
 
 REQUIRED = {

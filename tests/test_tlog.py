@@ -12,10 +12,10 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
 import scenarios
-from cosim.cli import main as cli_main
-from cosim.engine import CoSimulation
-from cosim.mavcodec import FrameBatch
-from cosim.tlog import TlogWriter, read_tlog, tlog_records
+from cosim.app.cli import main as cli_main
+from cosim.mavlink.codec import FrameBatch
+from cosim.mavlink.tlog import TlogWriter, read_tlog, tlog_records
+from cosim.sim.engine import CoSimulation
 
 
 def read_mavutil(path: Path) -> list:

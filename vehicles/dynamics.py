@@ -8,13 +8,14 @@ models are planar (x north, y east), z setpoints are accepted and ignored.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from cosim.params import Params
-from vehicles import kernels
+from cosim.core.jit import jit
+from cosim.core.params import Params
 
 
 @dataclass
@@ -72,14 +73,25 @@ class IdealDynamics:
         p[idx] = np.where(pos_mode, 0.0, new_p)
 
 
+class AutopilotConfig(NamedTuple):
+    """The autopilot's gains and limits, as the compiled step takes them."""
+
+    kp: float  # position gain [1/s²]
+    kv: float  # velocity gain [1/s]
+    blend: float  # first-order response per step: 1 − exp(−dt/τ) (1 when τ = 0)
+    max_accel: float  # horizontal acceleration limit [m/s²]
+    max_speed: float  # horizontal speed limit [m/s]
+
+
 class AutopilotDynamics:
     """Setpoint tracking like a multicopter's position controller.
 
     a_cmd = a_ff + kp (x_ref − q) + kv (v_ref − p), with (x_ref, v_ref) the setpoint
     extrapolated to now; the command is limited in norm, reached through a first-order
     response of time constant τ, disturbed by optional white gusts (one generator per
-    vehicle), and the speed is limited. Velocity is damped toward 0 when only a
-    position is commanded.
+    vehicle, std `gust_std_mps2` per axis), and the speed is limited. Velocity is damped
+    toward 0 when only a position is commanded. The step is one compiled pass
+    (`autopilot_step`); `tests/reference/vehicles.py` holds its numpy reference.
     """
 
     def __init__(self, params: Params, n: int, gust_rngs: list[np.random.Generator]) -> None:
@@ -91,76 +103,86 @@ class AutopilotDynamics:
         self.gust_std = params.gust_std_mps2
         self.gust_rngs = gust_rngs
         self.accel = np.zeros((n, 2))
-        #: step with the compiled loop (`kernels.autopilot_step`), else the numpy reference
-        self.compiled = True
 
-    def _command(self, q, p, sp: Setpoints, idx: np.ndarray, t_s: float) -> np.ndarray:
-        """Limited acceleration command of the vehicles in idx."""
-        tau = (t_s - sp.t_target_s[idx])[:, None]
-        use_acc, use_vel, use_pos = sp.use_acc[idx], sp.use_vel[idx], sp.use_pos[idx]
-        acc, vel, pos = sp.acc[idx], sp.vel[idx], sp.pos[idx]
-        if use_acc.all() and use_vel.all() and use_pos.all():  # the controller's setpoints
-            x_ref = pos + (vel + 0.5 * acc * tau) * tau
-            cmd = acc + self.kp * (x_ref - q[idx]) + self.kv * (vel + acc * tau - p[idx])
-            return _limit_norm(cmd, self.max_accel)
-        ff = np.where(use_acc, acc, 0.0)
-        v_ref = vel + ff * tau
-        x_ref = pos + np.where(use_vel, vel * tau, 0.0) + 0.5 * ff * tau * tau
-        cmd = ff + np.where(use_pos, self.kp * (x_ref - q[idx]), 0.0)
-        damp_to = np.where(use_vel, v_ref, 0.0)
-        cmd += np.where(use_vel | use_pos, self.kv * (damp_to - p[idx]), 0.0)
-        return _limit_norm(cmd, self.max_accel)
+    def config(self, dt_s: float) -> AutopilotConfig:
+        """Gains and limits for steps of dt_s."""
+        blend = 1.0 if self.tau_s == 0 else 1.0 - np.exp(-dt_s / self.tau_s)
+        return AutopilotConfig(
+            float(self.kp), float(self.kv), float(blend), float(self.max_accel),
+            float(self.max_speed),
+        )  # fmt: skip
+
+    def gusts(self, idx: np.ndarray) -> np.ndarray:
+        """This step's gust accelerations of vehicles idx, each from its own generator."""
+        if self.gust_std <= 0:
+            return _NO_GUST
+        return self.gust_std * np.stack([self.gust_rngs[i].standard_normal(2) for i in idx])
 
     def step(
         self, q: np.ndarray, p: np.ndarray, sp: Setpoints, idx: np.ndarray, t_s: float, dt_s: float
     ) -> None:
-        blend = 1.0 if self.tau_s == 0 else 1.0 - np.exp(-dt_s / self.tau_s)
-        if self.compiled:
-            self._step_compiled(q, p, sp, idx, t_s, dt_s, blend)
-            return
-        idx = _rows(idx, len(q))
-        cmd = self._command(q, p, sp, idx, t_s)
-        a = self.accel[idx] + blend * (cmd - self.accel[idx])
-        self.accel[idx] = a
-        if self.gust_std > 0:
-            ids = np.arange(len(q))[idx]
-            a = a + self.gust_std * np.stack([self.gust_rngs[i].standard_normal(2) for i in ids])
-        new_p = _limit_norm(p[idx] + dt_s * a, self.max_speed)
-        q[idx] = q[idx] + 0.5 * dt_s * (p[idx] + new_p)
-        p[idx] = new_p
-
-
-    def _step_compiled(self, q, p, sp: Setpoints, idx, t_s: float, dt_s: float, blend: float):
-        """`step` in one compiled pass (same operations, same order)."""
         idx = np.asarray(idx, dtype=np.intp)
-        gust = _NO_GUST
-        if self.gust_std > 0:
-            ids = np.arange(len(q))[idx]
-            gust = self.gust_std * np.stack([self.gust_rngs[i].standard_normal(2) for i in ids])
-        cfg = (t_s, dt_s, self.kp, self.kv, blend, self.max_accel, self.max_speed)
-        kernels.autopilot_step(
-            q, p, sp.pos, sp.vel, sp.acc, sp.use, sp.t_target_s, self.accel, idx, gust,
-            np.array(cfg, dtype=np.float64),
+        autopilot_step(
+            q, p, sp.pos, sp.vel, sp.acc, sp.use, sp.t_target_s, self.accel, idx,
+            self.gusts(idx), self.config(dt_s), float(t_s), float(dt_s),
         )  # fmt: skip
 
 
 _NO_GUST = np.zeros((0, 2))
 
 
+@jit
+def limit_norm(x, y, limit):
+    """(x, y) scaled back onto norm `limit` if longer."""
+    norm = math.sqrt(x * x + y * y)
+    if norm > limit:
+        s = limit / norm
+        return x * s, y * s
+    return x, y
+
+
+@jit
+def autopilot_step(q, p, sp_pos, sp_vel, sp_acc, use, t_target, accel, idx, gust, cfg, t_s, dt_s):
+    """One step of the vehicles idx from t_s − dt_s to t_s (`AutopilotDynamics` doc);
+    gust: (len(idx), 2) white accelerations, or empty; cfg: an `AutopilotConfig`."""
+    kp, kv, blend = cfg.kp, cfg.kv, cfg.blend
+    max_accel, max_speed = cfg.max_accel, cfg.max_speed
+    full = True  # every axis of every vehicle uses all three: the controller's setpoints
+    for v in idx:
+        for ax in range(2):
+            full = full and use[0, v, ax] and use[1, v, ax] and use[2, v, ax]
+    cmd = np.empty(2)
+    for k in range(idx.shape[0]):
+        v = idx[k]
+        tau = t_s - t_target[v]
+        for ax in range(2):
+            acc, vel, pos = sp_acc[v, ax], sp_vel[v, ax], sp_pos[v, ax]
+            if full:
+                x_ref = pos + (vel + 0.5 * acc * tau) * tau
+                cmd[ax] = acc + kp * (x_ref - q[v, ax]) + kv * (vel + acc * tau - p[v, ax])
+                continue
+            use_pos, use_vel, use_acc = use[0, v, ax], use[1, v, ax], use[2, v, ax]
+            ff = acc if use_acc else 0.0
+            v_ref = vel + ff * tau
+            x_ref = pos + (vel * tau if use_vel else 0.0) + 0.5 * ff * tau * tau
+            c = ff + (kp * (x_ref - q[v, ax]) if use_pos else 0.0)
+            damp_to = v_ref if use_vel else 0.0
+            cmd[ax] = c + (kv * (damp_to - p[v, ax]) if use_vel or use_pos else 0.0)
+        cx, cy = limit_norm(cmd[0], cmd[1], max_accel)
+        ax_ = accel[v, 0] + blend * (cx - accel[v, 0])
+        ay_ = accel[v, 1] + blend * (cy - accel[v, 1])
+        accel[v, 0], accel[v, 1] = ax_, ay_
+        if gust.shape[0]:
+            ax_, ay_ = ax_ + gust[k, 0], ay_ + gust[k, 1]
+        px, py = limit_norm(p[v, 0] + dt_s * ax_, p[v, 1] + dt_s * ay_, max_speed)
+        q[v, 0] = q[v, 0] + 0.5 * dt_s * (p[v, 0] + px)
+        q[v, 1] = q[v, 1] + 0.5 * dt_s * (p[v, 1] + py)
+        p[v, 0], p[v, 1] = px, py
+
+
 def _rows(idx: np.ndarray, n: int) -> np.ndarray | slice:
     """`idx` as a slice when it selects every vehicle in order (views, not copies)."""
     return slice(None) if len(idx) == n else idx
-
-
-def _limit_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    """Scale rows of v whose norm exceeds limit back onto it."""
-    norm = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
-    over = norm > limit
-    if not over.any():
-        return v
-    out = v.copy()
-    out[over] *= (limit / norm[over])[:, None]
-    return out
 
 
 def make_dynamics(params: Params, n: int, gust_rngs: list[np.random.Generator]) -> Dynamics:

@@ -6,78 +6,125 @@ honouring type_mask (a set bit means ignore: 1/2/4 position, 8/16/32 velocity,
 64/128/256 acceleration), refuses force setpoints (512) and other frames with a
 counted, logged refusal, and emits HEARTBEAT and LOCAL_POSITION_NED. Frames arrive
 and leave as `FrameBatch`es through an injected transport; the codec is the batched
-one, byte-identical to pymavlink. No controller logic lives here.
+one, byte-identical to pymavlink. Setpoints are checked and stored, and telemetry is
+packed, by compiled loops straight from and into the frame bytes. No controller logic
+lives here.
 """
 
 from __future__ import annotations
 
 import logging
 from collections import Counter
+from typing import NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from cosim.mavcodec import BatchCodec, FrameBatch, frame_msgids, uniform_width
-from vehicles import kernels
+from cosim.core.jit import jit
+from cosim.mavlink import wire
+from cosim.mavlink.codec import FrameBatch, check_uint32, split_by_msgid
+from cosim.mavlink.messages import (
+    AUTOPILOT_COMPID,
+    FORCE_BIT,
+    HEARTBEAT,
+    LOCAL_POSITION,
+    LOCAL_POSITION_AT,
+    SETPOINT,
+    SETPOINT_AT,
+    VEHICLE_HEARTBEAT,
+    sysid_of,
+)
 from vehicles.dynamics import Setpoints
 
 log = logging.getLogger(__name__)
 
-AUTOPILOT_COMPID = 1
-FORCE_BIT = 512
-_POS_BITS = np.array([1, 2], dtype=np.uint16)  # type_mask bits of x, y (set = ignore)
-_VEL_BITS = np.array([8, 16], dtype=np.uint16)
-_ACC_BITS = np.array([64, 128], dtype=np.uint16)
 MAX_LOGGED_REFUSALS = 5
-_CHECK_CONSTS = np.array([AUTOPILOT_COMPID, mav.MAV_FRAME_LOCAL_NED, FORCE_BIT], dtype=np.int64)
-
-SETPOINT = BatchCodec(mav.MAVLink_set_position_target_local_ned_message)
-LOCAL_POSITION = BatchCodec(mav.MAVLink_local_position_ned_message)
-HEARTBEAT = BatchCodec(mav.MAVLink_heartbeat_message)
-_SETPOINT_OFFSETS = SETPOINT.offsets_of(kernels.SETPOINT_FIELDS)
-_TELEMETRY_OFFSETS = LOCAL_POSITION.offsets_of(kernels.LOCAL_POSITION_FIELDS)
-
-#: HEARTBEAT of a flying, guided quadrotor with a generic autopilot.
-HEARTBEAT_FIELDS = {
-    "type": mav.MAV_TYPE_QUADROTOR,
-    "autopilot": mav.MAV_AUTOPILOT_GENERIC,
-    "base_mode": mav.MAV_MODE_FLAG_GUIDED_ENABLED | mav.MAV_MODE_FLAG_SAFETY_ARMED,
-    "custom_mode": 0,
-    "system_status": mav.MAV_STATE_ACTIVE,
-    "mavlink_version": 3,
-}
+#: refusal reasons of `receive_setpoint_rows`, in the order the checks run (verdict k + 1)
+VERDICTS = (
+    "bad frame or checksum",
+    "wrong target system",
+    "wrong target component",
+    "frame other than MAV_FRAME_LOCAL_NED",
+    "force setpoint (type_mask 512)",
+)
 
 
-def split_by_msgid(batch: FrameBatch) -> list[tuple[int, np.ndarray | None]]:
-    """(msgid, rows) groups of a batch in msgid order; rows is None for a one-type batch.
+class SetpointRules(NamedTuple):
+    """What a vehicle accepts: its component id, the one frame, the refused type_mask bit."""
 
-    The common case — frames of one length and one type, as a sender batches them —
-    is recognised on a strided view of the msgid bytes, without a per-frame decode
-    (the parser still checks every frame's magic, length, msgid and CRC).
+    compid: int
+    frame: int
+    force_bit: int
+
+
+RULES = SetpointRules(AUTOPILOT_COMPID, mav.MAV_FRAME_LOCAL_NED, FORCE_BIT)
+
+
+@jit
+def receive_setpoint_rows(
+    valid, rows, payload_len, at, link, sysids, rules, sp_pos, sp_vel, sp_acc, use, t_target
+):
+    """Check every setpoint frame, then store the accepted ones (a later frame wins),
+    reading the fields straight from the frame bytes.
+
+    Verdict per frame: 0 accepted, else the 1-based index into VERDICTS of the first
+    failed check, in the order VERDICTS lists them. at: the `SetpointLayout`; rules: the
+    `SetpointRules`; use: (3, L, 2) position, velocity and acceleration masks, set where
+    type_mask does not ignore the axis.
     """
-    n = len(batch)
-    if n == 0:
-        return []
-    width = uniform_width(batch)  # cached: the parser reuses it
-    if width >= 12:
-        start = int(batch.offsets[0])
-        head = batch.buf[start : start + n * width].reshape(n, width)[:, 7:10].tobytes()
-        if head == head[:3] * n:  # every frame's 3 msgid bytes equal the first's
-            return [(int.from_bytes(head[:3], "little"), None)]
-    ids = frame_msgids(batch)
-    return [(int(m), np.flatnonzero(ids == m)) for m in np.unique(ids)]
+    n = valid.shape[0]
+    compid, local_ned, force_bit = rules.compid, rules.frame, rules.force_bit
+    verdict = np.zeros(n, dtype=np.int8)
+    scratch = np.empty(1, dtype=np.uint32)
+    for k in range(n):
+        target_sys = wire.read_u8(rows, k, payload_len, at.target_system)
+        target_comp = wire.read_u8(rows, k, payload_len, at.target_component)
+        mask = wire.read_uint(rows, k, payload_len, at.type_mask, 2)
+        if not valid[k]:
+            verdict[k] = 1
+        elif target_sys != sysids[link[k]] and target_sys != 0:
+            verdict[k] = 2
+        elif target_comp != compid and target_comp != 0:
+            verdict[k] = 3
+        elif wire.read_u8(rows, k, payload_len, at.coordinate_frame) != local_ned:
+            verdict[k] = 4
+        elif mask & force_bit:
+            verdict[k] = 5
+    for k in range(n):
+        if verdict[k] != 0:
+            continue
+        v = link[k]
+        mask = wire.read_uint(rows, k, payload_len, at.type_mask, 2)
+        sp_pos[v, 0] = wire.read_f32(rows, k, payload_len, at.x, scratch)
+        sp_pos[v, 1] = wire.read_f32(rows, k, payload_len, at.y, scratch)
+        sp_vel[v, 0] = wire.read_f32(rows, k, payload_len, at.vx, scratch)
+        sp_vel[v, 1] = wire.read_f32(rows, k, payload_len, at.vy, scratch)
+        sp_acc[v, 0] = wire.read_f32(rows, k, payload_len, at.afx, scratch)
+        sp_acc[v, 1] = wire.read_f32(rows, k, payload_len, at.afy, scratch)
+        for m in range(3):
+            use[m, v, 0] = (mask & (1 << (3 * m))) == 0
+            use[m, v, 1] = (mask & (2 << (3 * m))) == 0
+        t_ms = wire.read_uint(rows, k, payload_len, at.time_boot_ms, 4)
+        t_target[v] = np.float64(t_ms) * 1e-3
+    return verdict
 
 
-def check_uint32(name: str, value: int) -> None:
-    """Raise like the codec's cast does for a value a uint32 field cannot hold."""
-    if not 0 <= value <= 0xFFFF_FFFF:
-        raise OverflowError(f"{name} = {value} does not fit a uint32 field")
-
-
-def sysid_of(index: np.ndarray | int) -> np.ndarray | int:
-    """MAVLink system id of vehicle `index`: 1–254 (ids repeat beyond 254 vehicles;
-    each vehicle link is point-to-point, so only tlog readers must care)."""
-    return np.asarray(index) % 254 + 1
+@jit
+def pack_local_position(frames, at, q, p, idx, t_ms, z, sysids, counter, compid):
+    """Write LOCAL_POSITION_NED fields (vz = 0) and ids of vehicles idx into template
+    frames (at: the `LocalPositionLayout`); each frame's seq is its vehicle's counter
+    (mod 256), then counted."""
+    scratch = np.empty(1, dtype=np.float32)
+    for k in range(idx.shape[0]):
+        v = idx[k]
+        wire.write_uint(frames, k, at.time_boot_ms, 4, t_ms)
+        wire.write_f32(frames, k, at.x, q[v, 0], scratch)
+        wire.write_f32(frames, k, at.y, q[v, 1], scratch)
+        wire.write_f32(frames, k, at.z, z, scratch)
+        wire.write_f32(frames, k, at.vx, p[v, 0], scratch)
+        wire.write_f32(frames, k, at.vy, p[v, 1], scratch)
+        wire.write_ids(frames, k, counter[v], np.int64(sysids[v]), compid)
+        counter[v] += 1
 
 
 class FleetEndpoint:
@@ -91,8 +138,6 @@ class FleetEndpoint:
         self.tx_seq = np.zeros(n, dtype=np.int64)
         self.counters: Counter[str] = Counter()
         self.refusals: list[dict] = []  # every refusal, drained into the run's events
-        #: check and store setpoints in compiled loops, else the numpy reference
-        self.compiled = True
 
     def receive(self, batch: FrameBatch, link: np.ndarray, t_s: float) -> None:
         """Frames from the companions: setpoints are applied, heartbeats counted, the rest
@@ -107,55 +152,24 @@ class FleetEndpoint:
                 self._refuse(f"unsupported message id {msgid}", sub_link, t_s)
 
     def receive_setpoints(self, batch: FrameBatch, link: np.ndarray, t_s: float) -> np.ndarray:
-        """Apply the valid setpoints that arrived on the links `link`; returns accepted mask."""
+        """Apply the valid setpoints that arrived on the links `link` (a later frame for the
+        same vehicle wins); refuse the rest, by reason; returns the accepted mask."""
         parsed = SETPOINT.parse(batch)
-        f = parsed.fields
         self.counters["setpoint_frames"] += len(batch)
-        if self.compiled:
-            return self._receive_compiled(parsed, np.asarray(link, dtype=np.intp), t_s)
-        reasons = self._refusal_reasons(parsed, link)
-        refused = np.zeros(len(batch), dtype=bool)
-        for reason, bad in reasons.items():
-            new = bad & ~refused
-            if new.any():
-                self._refuse(reason, link[new], t_s)
-            refused |= bad
-        ok = ~refused
-        self._apply(f, link[ok], ok)
-        self.counters["setpoints_accepted"] += int(np.count_nonzero(ok))
-        return ok
-
-    def _receive_compiled(self, parsed, link: np.ndarray, t_s: float) -> np.ndarray:
-        """Checks and stores of `receive_setpoints` in one compiled pass over the frame
-        bytes (same outcome as the numpy reference)."""
+        link = np.asarray(link, dtype=np.intp)
         sp = self.setpoints
-        verdict = kernels.receive_setpoint_rows(
-            parsed.valid, parsed.rows, parsed.payload_len, _SETPOINT_OFFSETS, link,
-            self.sysids, _CHECK_CONSTS, sp.pos, sp.vel, sp.acc, sp.use, sp.t_target_s,
+        verdict = receive_setpoint_rows(
+            parsed.valid, parsed.rows, parsed.payload_len, SETPOINT_AT, link,
+            self.sysids, RULES, sp.pos, sp.vel, sp.acc, sp.use, sp.t_target_s,
         )  # fmt: skip
         accepted = len(verdict) - int(np.count_nonzero(verdict))
         if accepted < len(verdict):
-            for code, reason in enumerate(kernels.VERDICTS, start=1):
+            for code, reason in enumerate(VERDICTS, start=1):
                 bad = verdict == code
                 if bad.any():
                     self._refuse(reason, link[bad], t_s)
         self.counters["setpoints_accepted"] += accepted
         return verdict == 0
-
-    def _refusal_reasons(self, parsed, link: np.ndarray) -> dict[str, np.ndarray]:
-        """Why each frame is refused, by reason (checked in this order); {} if none is."""
-        f = parsed.fields
-        target_sys, target_comp = f["target_system"], f["target_component"]
-        checks = {
-            "bad frame or checksum": ~parsed.valid,
-            "wrong target system": (target_sys != self.sysids[link]) & (target_sys != 0),
-            "wrong target component": (target_comp != AUTOPILOT_COMPID) & (target_comp != 0),
-            "frame other than MAV_FRAME_LOCAL_NED": f["coordinate_frame"]
-            != mav.MAV_FRAME_LOCAL_NED,
-            "force setpoint (type_mask 512)": (f["type_mask"] & FORCE_BIT) != 0,
-        }
-        any_bad = np.logical_or.reduce(list(checks.values()))
-        return checks if any_bad.any() else {}
 
     def _refuse(self, reason: str, vehicles: np.ndarray, t_s: float) -> None:
         """Count a refusal and log the first few of them."""
@@ -169,26 +183,6 @@ class FleetEndpoint:
             {"t_s": t_s, "kind": "refused", "reason": reason, "vehicles": vehicles.tolist()}
         )
 
-    def _apply(self, f: dict[str, np.ndarray], vehicles, ok: np.ndarray) -> None:
-        """Store accepted setpoints (frame x north, y east → model x, y)."""
-        if not ok.all():
-            f = {k: v[ok] for k, v in f.items()}
-        if len(vehicles) == self.n and (vehicles == np.arange(self.n)).all():
-            vehicles = slice(None)  # the common case: every vehicle, assigned as views
-        sp = self.setpoints
-        for dst, (kx, ky) in (
-            (sp.pos, ("x", "y")),
-            (sp.vel, ("vx", "vy")),
-            (sp.acc, ("afx", "afy")),
-        ):
-            dst[vehicles, 0] = f[kx]
-            dst[vehicles, 1] = f[ky]
-        mask = f["type_mask"][:, None]
-        sp.use_pos[vehicles] = (mask & _POS_BITS) == 0
-        sp.use_vel[vehicles] = (mask & _VEL_BITS) == 0
-        sp.use_acc[vehicles] = (mask & _ACC_BITS) == 0
-        sp.t_target_s[vehicles] = f["time_boot_ms"] * 1e-3
-
     def _next_seq(self, idx: np.ndarray) -> np.ndarray:
         seq = self.tx_seq[idx] & 0xFF
         self.tx_seq[idx] += 1
@@ -197,31 +191,19 @@ class FleetEndpoint:
     def telemetry(self, q: np.ndarray, p: np.ndarray, idx: np.ndarray, t_ms: int) -> FrameBatch:
         """LOCAL_POSITION_NED of vehicles idx (z = −h, vz = 0)."""
         self.counters["telemetry_frames"] += len(idx)
-        if self.compiled:
-            check_uint32("time_boot_ms", t_ms)
-            frames = LOCAL_POSITION.template_rows(len(idx))
-            kernels.pack_local_position(
-                frames, _TELEMETRY_OFFSETS, q, p, np.asarray(idx, dtype=np.intp), int(t_ms),
-                -float(self.altitude_m), self.sysids, self.tx_seq, AUTOPILOT_COMPID,
-            )  # fmt: skip
-            return LOCAL_POSITION.finish_rows(frames)
-        fields = {
-            "time_boot_ms": t_ms,
-            "x": q[idx, 0],
-            "y": q[idx, 1],
-            "z": -self.altitude_m,
-            "vx": p[idx, 0],
-            "vy": p[idx, 1],
-        }
-        return LOCAL_POSITION.pack(
-            fields, sysid=self.sysids[idx], compid=AUTOPILOT_COMPID, seq=self._next_seq(idx)
-        )
+        check_uint32("time_boot_ms", t_ms)
+        frames = LOCAL_POSITION.template_rows(len(idx))
+        pack_local_position(
+            frames, LOCAL_POSITION_AT, q, p, np.asarray(idx, dtype=np.intp), int(t_ms),
+            -float(self.altitude_m), self.sysids, self.tx_seq, AUTOPILOT_COMPID,
+        )  # fmt: skip
+        return LOCAL_POSITION.finish_rows(frames)
 
     def heartbeat(self, idx: np.ndarray) -> FrameBatch:
         """HEARTBEAT of vehicles idx."""
         self.counters["heartbeat_frames"] += len(idx)
         return HEARTBEAT.pack(
-            HEARTBEAT_FIELDS,
+            VEHICLE_HEARTBEAT,
             sysid=self.sysids[idx],
             compid=AUTOPILOT_COMPID,
             seq=self._next_seq(idx),

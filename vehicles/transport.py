@@ -13,7 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from cosim.mavcodec import FrameBatch
+from cosim.mavlink.codec import FrameBatch
 
 #: The far end: receives (frames, link of each frame).
 Receiver = Callable[[FrameBatch, np.ndarray], None]

@@ -1,0 +1,280 @@
+"""The `cosim` command line: run scenarios, replay tlogs, plot runs, list scenarios and keys.
+
+Exit codes: 0 done, 1 internal error, 2 bad input (scenario, flag, value or file),
+130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM. Bad input is one line on stderr,
+never a traceback. An interrupted run keeps every output written so far, closed and
+valid (.rrd with its footer, metrics.csv, tlog, a summary.json marked "interrupted").
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import time
+from pathlib import Path
+
+from cosim.app.runner import MODES, run_scenario
+from cosim.core.errors import ScenarioError
+from scenarios import builtin_names, describe_keys, load
+
+log = logging.getLogger("cosim")
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so every `finally` closes its outputs."""
+
+    reason = "SIGTERM"
+
+
+def _raise_terminated(_signum: int, _frame: object) -> None:
+    raise Terminated()
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors in one line with exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"cosim: error: {message} (see cosim --help)\n")
+        raise SystemExit(EXIT_USAGE)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    p = _Parser(prog="cosim", description=__doc__.splitlines()[0])
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    run = sub.add_parser("run", help="run a scenario and write its outputs")
+    run.add_argument("scenario", help="a scenario file (.toml) or a built-in name")
+    run.add_argument("--seed", type=int, default=None, help="run seed (default: scenario's or 0)")
+    run.add_argument("--out", type=Path, default=None, help="output directory (default: out/NAME)")
+    run.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key (value in TOML syntax); repeatable",
+    )
+    run.add_argument(
+        "--mode",
+        choices=sorted(MODES),
+        default="cosim",
+        help="cosim: MAVLink vehicles, radio and controllers on one simpy clock (default); "
+        "kernel: the paper's bare synchronous loop",
+    )
+    run.add_argument(
+        "--tlog", type=Path, default=None, help="record every MAVLink frame to this tlog (cosim)"
+    )
+    run.add_argument(
+        "--rrd", type=Path, default=None, help="write a rerun recording (.rrd) of the run"
+    )
+    run.add_argument("--spawn", action="store_true", help="show the run live in a rerun viewer")
+    run.add_argument(
+        "--rings", action="store_true", help="rerun: draw each MAP's coverage ring of radius r"
+    )
+    run.add_argument(
+        "--no-figures",
+        dest="figures",
+        action="store_false",
+        help="skip metrics.png / snapshots.png in the output directory",
+    )
+    run.add_argument("--quiet", action="store_true", help="no progress, no summary")
+    rep = sub.add_parser(
+        "replay", help="rebuild the MAP topology timeline of a tlog as a rerun recording"
+    )
+    rep.add_argument("tlog", type=Path, help="a MAVLink telemetry log (.tlog)")
+    rep.add_argument("--rrd", type=Path, default=None, help="write the recording to this file")
+    rep.add_argument("--spawn", action="store_true", help="show it in a rerun viewer")
+    rep.add_argument(
+        "--sample-period",
+        type=float,
+        default=0.1,
+        metavar="S",
+        help="sim_time grid of the recording [s] (default 0.1)",
+    )
+    rep.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="parameter for links (r, d, eps, gamma, n_max, h…); repeatable",
+    )
+    plot = sub.add_parser("plot", help="(re)draw metrics.png and snapshots.png of a run directory")
+    plot.add_argument("dir", type=Path, help="a run's output directory")
+    sub.add_parser("scenarios", help="list the built-in scenarios")
+    sub.add_parser("keys", help="list every scenario key with its default and unit")
+    return p
+
+
+class Progress:
+    """A one-line progress bar on a terminal's stderr; silent elsewhere."""
+
+    def __init__(self, label: str, enabled: bool) -> None:
+        self.label = label
+        self.enabled = enabled and sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+
+    def __call__(self, fraction: float) -> None:
+        if not self.enabled:
+            return
+        bar = "#" * int(30 * fraction)
+        elapsed = time.perf_counter() - self.t0
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * fraction:5.1f}% {elapsed:6.1f}s")
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\r" + " " * 70 + "\r")
+
+
+def _cmd_scenarios() -> int:
+    for name in builtin_names():
+        sys.stdout.write(f"{name:22s} {load(name).description}\n")
+    return EXIT_OK
+
+
+def _cmd_keys() -> int:
+    sys.stdout.write("\n".join(describe_keys()) + "\n")
+    return EXIT_OK
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    scenario = load(args.scenario, args.overrides)
+    seed = args.seed if args.seed is not None else (scenario.seed or 0)
+    if seed < 0:
+        raise ScenarioError(f"--seed {seed}: must be ≥ 0")
+    if args.rrd is not None and args.rrd.is_dir():
+        raise ScenarioError(f"--rrd {args.rrd}: is a directory; give a file name")
+    out = args.out if args.out is not None else Path("out") / scenario.name
+    observers = []
+    if args.rrd is not None or args.spawn:
+        from cosim.observe.record import RecordingError, RerunObserver  # rerun only when asked for
+
+        title = f"{scenario.name} · seed {seed} · {args.mode}"
+        try:
+            observers.append(
+                RerunObserver(
+                    args.rrd,
+                    scenario.params,
+                    spawn=args.spawn,
+                    cosim=args.mode == "cosim",
+                    rings=args.rings,
+                    title=title,
+                )
+            )
+        except RecordingError as exc:
+            raise ScenarioError(str(exc)) from None
+    progress = Progress(f"{scenario.name} seed {seed}", not args.quiet)
+    try:
+        summary = run_scenario(
+            scenario,
+            seed,
+            out,
+            args.mode,
+            observers=observers,
+            progress=progress,
+            tlog=args.tlog,
+            figures=args.figures,
+        )
+    finally:
+        progress.done()
+        for o in observers:  # already closed by run_scenario unless it never started
+            o.close()
+    if not args.quiet:
+        _print_summary(summary, out)
+        if args.rrd is not None:
+            sys.stdout.write(f"  rerun recording: {args.rrd}\n")
+    return EXIT_OK
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from cosim.observe.record import RecordingError
+    from cosim.observe.replay import ReplayError, replay
+
+    if args.rrd is None and not args.spawn:
+        raise ScenarioError("replay: give --rrd OUT.rrd, --spawn or both")
+    if not args.sample_period > 0:
+        raise ScenarioError(f"--sample-period {args.sample_period}: must be > 0")
+    try:
+        stats = replay(args.tlog, args.rrd, args.spawn, args.sample_period, args.overrides)
+    except (ReplayError, RecordingError) as exc:
+        raise ScenarioError(str(exc)) from None
+    sys.stdout.write(
+        f"{args.tlog}: {stats['maps']} MAPs, {stats['samples']} samples over "
+        f"{stats['duration_s']:.1f} s" + (f"; recording in {args.rrd}" if args.rrd else "") + "\n"
+    )
+    return EXIT_OK
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from cosim.observe.figures import FigureError, render
+
+    if not args.dir.is_dir():
+        raise ScenarioError(f"plot: {args.dir}: no such directory")
+    try:
+        paths = render(args.dir)
+    except FigureError as exc:
+        raise ScenarioError(str(exc)) from None
+    sys.stdout.write("wrote " + ", ".join(str(p) for p in paths) + "\n")
+    return EXIT_OK
+
+
+def _print_summary(summary: dict, out: Path) -> None:
+    f = summary["final"]
+    sys.stdout.write(
+        f"{summary['scenario']} (seed {summary['seed']}, {summary['mode']}): "
+        f"t = {f['t_s']:g} s, coverage {f['coverage']:.3f}, "
+        f"information penetration {f['info_penetration']:.3f}, "
+        f"Fiedler {f['fiedler']:.4f}, alive MAPs {f['alive_maps']}, "
+        f"{f['components']} component(s)\n"
+        f"  {summary['steps']} steps in {summary['wall_time_s']:.2f} s "
+        f"({summary['steps_per_s']:.0f} steps/s, {summary['realtime_factor']:.1f}x real time; "
+        f"{summary['load_s']:.1f} s loading compiled code before); outputs in {out}/\n"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `cosim` and `python -m cosim`."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING,
+        format="cosim: %(levelname)s: %(message)s",
+    )
+    previous = _install_sigterm()
+    try:
+        if args.command == "scenarios":
+            return _cmd_scenarios()
+        if args.command == "keys":
+            return _cmd_keys()
+        return COMMANDS[args.command](args)
+    except ScenarioError as exc:
+        sys.stderr.write(f"cosim: error: {exc}\n")
+        return EXIT_USAGE
+    except Terminated:
+        sys.stderr.write("cosim: terminated (SIGTERM); outputs written so far are kept\n")
+        return EXIT_TERMINATED
+    except KeyboardInterrupt:
+        sys.stderr.write("cosim: interrupted; outputs written so far are kept\n")
+        return EXIT_INTERRUPTED
+    except OSError as exc:
+        sys.stderr.write(f"cosim: error: {exc}\n")
+        return EXIT_ERROR
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _install_sigterm():
+    """Make SIGTERM raise `Terminated` (main thread only); returns the previous handler."""
+    try:
+        return signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:  # not the main thread (e.g. called from a test worker)
+        return None
+
+
+COMMANDS = {"run": _cmd_run, "replay": _cmd_replay, "plot": _cmd_plot}

@@ -1,0 +1,99 @@
+"""Compile every hot loop once (setup), or load it from numba's cache (each run).
+
+    python -m cosim.app.warmup      # what scripts/setup.sh runs after installing
+
+A tiny kernel run and a tiny co-simulation pass every compiled loop with the argument
+types a real run uses, plus one call of each public law function; numba then either
+compiles and caches the machine code (first time, about 20 s on a 2-core machine) or
+loads it (about 0.4 s). `cosim run` calls `warm_up` before it starts the clock, so a
+run's real-time factor counts simulation only and `summary.json` reports `load_s`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from functools import cache
+
+import numpy as np
+
+from cosim.core import jit
+from cosim.core.params import FailureEvent, JammingEvent, Params
+from cosim.sim.engine import CoSimulation
+from cosim.sim.kernel import Kernel
+from cosim.swarm import law
+
+log = logging.getLogger(__name__)
+
+#: a world small enough to run in milliseconds, touching every compiled path
+TINY = Params(
+    M=60,
+    L=8,
+    duration_s=0.3,
+    init_pos_box_m=(-20.0, 20.0),
+    msd_means_m=((0.0, 0.0),),
+    msd_vars_m2=((50.0, 50.0),),
+    group_goals_m=((5.0, 5.0),),
+    failures=(FailureEvent(t_s=0.2, fraction=0.25),),
+    jamming=(JammingEvent(t_start_s=0.1, t_end_s=0.2),),
+    gust_std_mps2=0.1,
+    bit_error_rate=1e-4,
+)
+
+
+def _public_law() -> None:
+    """One call of each array function users call on their own arrays."""
+    x = np.linspace(0.0, 30.0, 4)
+    law.sigma_norm(x, TINY.eps)
+    law.bump(x / 30.0, TINY.gamma)
+    law.phi(x, TINY.a, TINY.b)
+    law.pair_force(x, TINY)
+    law.load_term(x, TINY)
+    law.pair_strength(x, TINY)
+    q = np.c_[x, x]
+    law.link_strength(q, TINY)
+    law.control_input(q, q, x, q[:2], TINY)
+
+
+@cache
+def _exercise() -> None:
+    Kernel(TINY.model_copy(update={"jamming": ()}), 0).run()  # the kernel has no radio
+    CoSimulation(TINY, 0, taps=[lambda *_: None]).run()
+    CoSimulation(TINY.model_copy(update={"radio_model": "gilbert-elliott"}), 0).run()
+    _public_law()
+
+
+def warm_up() -> float:
+    """Compile or load every compiled loop (once per process); the seconds it took."""
+    t0 = time.perf_counter()
+    if not jit.cache_ready():
+        log.warning(
+            "compiling the simulator's hot loops once (about 20 s here; "
+            "scripts/setup.sh does this at install); later runs load them from numba's cache"
+        )
+    _exercise()
+    return time.perf_counter() - t0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m cosim.app.warmup`: fill numba's cache, say what it did."""
+    ap = argparse.ArgumentParser(
+        prog="python -m cosim.app.warmup", description=__doc__.splitlines()[0]
+    )
+    ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="cosim: %(message)s")
+    log.setLevel(logging.INFO)
+    ready = jit.cache_ready()
+    seconds = warm_up()
+    missing = [fn.py_func.__qualname__ for fn in jit.declared() if not jit.cache_files(fn)]
+    verb = "loaded" if ready else "compiled and cached"
+    log.info("%s %d compiled loops in %.1f s", verb, len(jit.declared()), seconds)
+    if missing:
+        sys.stderr.write(f"cosim: warning: not cached: {', '.join(missing)}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""The floor every other part stands on: parameters, seeding, time units, shared types."""

@@ -1,0 +1,265 @@
+"""Typed, validated run parameters: the paper's Table I as defaults (SPEC §8), in one place."""
+
+from __future__ import annotations
+
+import math
+from functools import cached_property
+from typing import Literal, NamedTuple
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Point = tuple[float, float]
+Cov = tuple[float, float]
+
+
+def _bad(key: str, value: object, allowed: str) -> str:
+    """The one-line message of a cross-field check: key, value and what is allowed."""
+    return f"key {key!r}: value {value!r} is not allowed: {allowed}"
+
+
+class LawConstants(NamedTuple):
+    """The control law's constants (SPEC §1–5), as the compiled loops take them: by name."""
+
+    eps: float  # σ-norm ε [1/m]
+    r_sigma: float  # ‖r‖_σ
+    d_sigma: float  # ‖d‖_σ
+    gamma: float  # bump plateau γ
+    a: float  # sigmoid a, also the load gain [m/s²]
+    b: float  # sigmoid b [m/s²]
+    n_max: float  # N_max
+    nmax_sigma: float  # ‖N_max‖_σ
+    repulsive: bool  # Ψ clipped at 0 (pair_force = "repulsive")
+    r2: float  # r² [m²]
+    c1: float  # navigation position gain [1/s²]
+    c2: float  # navigation velocity gain [1/s]
+
+
+class FailureEvent(BaseModel):
+    """MAPs that fail permanently at `t_s` (SPEC §9)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    t_s: float = Field(10.0, ge=0.0, description="failure time [s]")
+    fraction: float = Field(
+        0.2, ge=0.0, lt=1.0, description="fraction of the alive MAPs that fail [1]"
+    )
+    kind: Literal["random", "targeted"] = Field(
+        "random", description="random: uniform choice; targeted: highest degree first"
+    )
+
+
+class JammingEvent(BaseModel):
+    """A disk in which all D2D delivery fails between `t_start_s` and `t_end_s`."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    center_m: Point = Field((0.0, 0.0), description="disk centre (x, y) [m]")
+    radius_m: float = Field(30.0, gt=0.0, description="disk radius [m]")
+    t_start_s: float = Field(10.0, ge=0.0, description="jamming start [s]")
+    t_end_s: float = Field(15.0, ge=0.0, description="jamming end [s]")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> JammingEvent:
+        if self.t_end_s < self.t_start_s:
+            raise ValueError(
+                _bad("t_end_s", self.t_end_s, f"must be ≥ t_start_s = {self.t_start_s}")
+            )
+        return self
+
+
+class Params(BaseModel):
+    """Every parameter of a run; defaults are the paper's Table I and Section V."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    # --- the paper's Table I -------------------------------------------------
+    M: int = Field(2000, ge=1, description="number of MSDs (ground devices) [1]")
+    L: int = Field(80, ge=1, description="number of MAPs (UAV access points) [1]")
+    r: float = Field(24.0, gt=0.0, description="communication / coverage range [m]")
+    d: float = Field(20.0, gt=0.0, description="desired inter-MAP distance, < r [m]")
+    eps: float = Field(0.1, gt=0.0, description="σ-norm parameter ε [1/m]")
+    n_max: int = Field(80, ge=1, description="MSDs one MAP can serve, N_max [1]")
+    h: float = Field(20.0, ge=0.0, description="MAP altitude [m]")
+    k: int = Field(3, ge=1, description="number of cluster centres K [1]")
+    a: float = Field(5.0, gt=0.0, description="sigmoid φ parameter a, also load gain [m/s²]")
+    b: float = Field(5.0, gt=0.0, description="sigmoid φ parameter b [m/s²]")
+    c1: float = Field(0.2, ge=0.0, description="navigation position gain [1/s²]")
+    c2: float = Field(0.1, ge=0.0, description="navigation velocity gain [1/s]")
+    s: float = Field(0.2, ge=0.0, description="MSD random-walk step size per step [m]")
+    tau: float = Field(1.0, gt=0.0, description="information spreading rate τ [1]")
+    ts: float = Field(0.01, gt=0.0, description="control / integration step T_s [s]")
+    gamma: float = Field(0.2, ge=0.0, le=1.0, description="bump function plateau γ [1]")
+    duration_s: float = Field(25.0, gt=0.0, description="simulated duration [s]")
+
+    # --- decisions where the paper is ambiguous (SPEC) -----------------------
+    pair_force: Literal["repulsive", "lattice"] = Field(
+        "repulsive", description="Ψ reading: repulsive-only (text) or lattice (formula)"
+    )
+    matching: Literal["nearest", "capacitated"] = Field(
+        "nearest", description="MSD-MAP matching rule (SPEC §3)"
+    )
+    coverage_distance: Literal["planar", "slant"] = Field(
+        "planar", description="distance used for coverage (SPEC §3)"
+    )
+
+    # --- scenario: MSD population, mobility, initial MAP state ---------------
+    msd_means_m: tuple[Point, ...] = Field(
+        ((50.0, 20.0), (0.0, -50.0), (-40.0, 40.0)),
+        description="Gaussian-mixture means of the MSD population [m]",
+    )
+    msd_vars_m2: tuple[Cov, ...] = Field(
+        ((200.0, 100.0), (500.0, 200.0), (150.0, 300.0)),
+        description="diagonal covariances (var_x, var_y) of the mixture components [m²]",
+    )
+    mobility: Literal["random-walk", "static", "group-drift"] = Field(
+        "random-walk", description="MSD mobility model (SPEC §7)"
+    )
+    group_goals_m: tuple[Point, ...] = Field(
+        ((80.0, 60.0), (20.0, -90.0), (-90.0, 10.0)),
+        description="group-drift goal point of each mixture component [m]",
+    )
+    group_speed_mps: float = Field(1.0, ge=0.0, description="group-drift speed [m/s]")
+    init_pos_box_m: tuple[float, float] = Field(
+        (-100.0, 100.0), description="initial MAP positions uniform on this square [m]"
+    )
+    init_vel_box_mps: tuple[float, float] = Field(
+        (-2.0, -1.0), description="initial MAP velocities uniform on this square [m/s]"
+    )
+    kmeans_iters: int = Field(1, ge=1, description="Lloyd iterations per centre update [1]")
+
+    # --- events and observation ----------------------------------------------
+    failures: tuple[FailureEvent, ...] = Field((), description="MAP failure events")
+    jamming: tuple[JammingEvent, ...] = Field((), description="radio jamming events")
+    sample_period_s: float = Field(0.1, gt=0.0, description="metrics sampling period [s]")
+    window_s: float = Field(5.0, gt=0.0, description="resilience averaging window [s]")
+    wire_float32: bool = Field(
+        False, description="kernel rounds every MAVLink-carried quantity to float32"
+    )
+
+    # --- co-simulation (vehicles, radio, ground station) ---------------------
+    vehicle_model: Literal["ideal", "autopilot"] = Field(
+        "autopilot", description="vehicle dynamics model"
+    )
+    radio_model: Literal["bump", "ideal", "range", "gilbert-elliott"] = Field(
+        "bump", description="D2D loss model between MAPs"
+    )
+    telemetry_hz: float = Field(100.0, gt=0.0, description="LOCAL_POSITION_NED rate [Hz]")
+    beacon_period_s: float = Field(0.1, gt=0.0, description="MAP beacon period [s]")
+    centroid_period_s: float = Field(0.1, gt=0.0, description="ground-station centre period [s]")
+    neighbor_timeout_s: float = Field(0.5, gt=0.0, description="neighbour entry lifetime [s]")
+    latency_s: float = Field(0.002, ge=0.0, description="fixed D2D latency [s]")
+    bitrate_bps: float = Field(
+        1.0e6, gt=0.0, description="D2D bitrate for airtime; inf for no airtime [bit/s]"
+    )
+    control_period_s: float | None = Field(
+        None, gt=0.0, description="controller tick and setpoint period; default ts [s]"
+    )
+    bit_error_rate: float = Field(
+        0.0, ge=0.0, lt=1.0, description="independent bit flips on delivered D2D frames [1]"
+    )
+    ge_p_good_bad: float = Field(
+        0.05, ge=0.0, le=1.0, description="Gilbert-Elliott: P(good → bad) per packet [1]"
+    )
+    ge_p_bad_good: float = Field(
+        0.3, ge=0.0, le=1.0, description="Gilbert-Elliott: P(bad → good) per packet [1]"
+    )
+    ge_bad_pdr: float = Field(
+        0.0, ge=0.0, le=1.0, description="Gilbert-Elliott: delivery probability when bad [1]"
+    )
+    ground_link: Literal["ideal", "lossy"] = Field(
+        "ideal", description="ground station → MAPs link for the cluster centres"
+    )
+    ground_pdr: float = Field(
+        0.9, ge=0.0, le=1.0, description="delivery probability of the lossy ground link [1]"
+    )
+    autopilot_kp: float = Field(4.0, ge=0.0, description="autopilot position gain [1/s²]")
+    autopilot_kv: float = Field(4.0, ge=0.0, description="autopilot velocity gain [1/s]")
+    autopilot_tau_s: float = Field(
+        0.05, ge=0.0, description="autopilot first-order acceleration response time [s]"
+    )
+    max_speed_mps: float = Field(20.0, gt=0.0, description="autopilot horizontal speed limit [m/s]")
+    max_accel_mps2: float = Field(
+        15.0, gt=0.0, description="autopilot horizontal acceleration limit [m/s²]"
+    )
+    gust_std_mps2: float = Field(
+        0.0, ge=0.0, description="autopilot gust noise (white acceleration) std [m/s²]"
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Params:
+        if self.d >= self.r:
+            raise ValueError(_bad("d", self.d, f"must be < r = {self.r}"))
+        if len(self.msd_vars_m2) != len(self.msd_means_m):
+            raise ValueError(
+                _bad("msd_vars_m2", self.msd_vars_m2, "needs one entry per msd_means_m entry")
+            )
+        if len(self.group_goals_m) != len(self.msd_means_m):
+            raise ValueError(
+                _bad("group_goals_m", self.group_goals_m, "needs one entry per msd_means_m entry")
+            )
+        if any(v <= 0 for cov in self.msd_vars_m2 for v in cov):
+            raise ValueError(_bad("msd_vars_m2", self.msd_vars_m2, "variances must be > 0"))
+        for name in ("init_pos_box_m", "init_vel_box_mps"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(_bad(name, (lo, hi), "must be (low, high) with low ≤ high"))
+        periods = {
+            "ts": self.ts,
+            "sample_period_s": self.sample_period_s,
+            "beacon_period_s": self.beacon_period_s,
+            "centroid_period_s": self.centroid_period_s,
+            "telemetry_hz": 1.0 / self.telemetry_hz,
+            "control_period_s": self.control_s,
+        }
+        for name, period in periods.items():  # the co-simulation clock ticks in µs
+            if round(period * 1e6) < 1:
+                value = getattr(self, name)
+                raise ValueError(_bad(name, value, "gives a period below 1 µs, the clock's tick"))
+        steps = self.duration_s / self.ts
+        if not math.isfinite(steps) or steps > 1e8:
+            raise ValueError(
+                _bad("duration_s", self.duration_s, f"gives {steps:g} steps of ts; at most 1e8")
+            )
+        return self
+
+    @cached_property
+    def sigma_consts(self) -> tuple[float, float, float]:
+        """(‖r‖_σ, ‖d‖_σ, ‖N_max‖_σ): the σ-norms the control law divides by."""
+        e = self.eps
+        return tuple(
+            float((math.sqrt(1.0 + e * x * x) - 1.0) / e) for x in (self.r, self.d, self.n_max)
+        )
+
+    @cached_property
+    def law(self) -> LawConstants:
+        """The control law's constants, named, as the compiled loops take them."""
+        r_sigma, d_sigma, nmax_sigma = self.sigma_consts
+        return LawConstants(
+            eps=float(self.eps),
+            r_sigma=r_sigma,
+            d_sigma=d_sigma,
+            gamma=float(self.gamma),
+            a=float(self.a),
+            b=float(self.b),
+            n_max=float(self.n_max),
+            nmax_sigma=nmax_sigma,
+            repulsive=self.pair_force == "repulsive",
+            r2=float(self.r * self.r),
+            c1=float(self.c1),
+            c2=float(self.c2),
+        )
+
+    @property
+    def control_s(self) -> float:
+        """Controller tick period (defaults to the integration step)."""
+        return self.control_period_s if self.control_period_s is not None else self.ts
+
+    @property
+    def n_steps(self) -> int:
+        """Number of integration steps of the run."""
+        return round(self.duration_s / self.ts)
+
+    @property
+    def sample_every(self) -> int:
+        """Steps between two metric samples (at least 1)."""
+        return max(1, round(self.sample_period_s / self.ts))

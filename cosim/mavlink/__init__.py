@@ -1,0 +1,1 @@
+"""MAVLink: the batched codec and its compiled passes, message vocabulary, tlogs."""

@@ -1,0 +1,1 @@
+"""Observers: metrics.csv and summary.json, figures, rerun recordings, tlog replay."""

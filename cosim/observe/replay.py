@@ -1,0 +1,522 @@
+"""`cosim replay FILE.tlog`: the MAP topology timeline of a tlog, as a rerun recording.
+
+Only the tlog is read, so it works for a simulator run and for real vehicles alike:
+
+* MAP positions: LOCAL_POSITION_NED of each system (component 1 if present), the last
+  one at or before each sample time; altitude from −z. MAP id = sysid − 1 (the
+  simulator's numbering; ids repeat beyond 254 vehicles).
+* A MAP whose telemetry has been silent for `LOST_PERIODS` of its own median period
+  (at least `LOST_MIN_S`) is shown as failed at its last place, and comes back if it
+  speaks again.
+* Links: a_ij from the distance between the MAPs (`cosim.flocking.pair_strength` with
+  the Table I parameters, or `--set r=…`), as in the run.
+* Delivery: each beacon is on the air once; who heard it comes from the receivers'
+  RXCOUNT reports (DEBUG_FLOAT_ARRAY, once a second: beacons heard per sender), which
+  our runs write into every tlog. Per link: heard / sent over each end's latest report
+  window (`LinkDelivery`). A tlog without them (real vehicles) shows the beacons each
+  MAP sent per second instead. Also shown: the user count each beacon carries (over
+  capacity when > N_max).
+* Cluster centres: the ground station's CENTERS frames.
+
+Timestamps are the tlog's own (simulated time for our runs); a log stamped in Unix
+time is shifted to start at 0.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from cosim.core.params import Params
+from cosim.mavlink.codec import BatchCodec, FrameBatch
+from cosim.mavlink.messages import (
+    AUTOPILOT_COMPID,
+    BEACON_NAME,
+    CENTERS_NAME,
+    DEBUG_ARRAY,
+    LOCAL_POSITION,
+    RX_NAME,
+    sysid_of,
+)
+from cosim.mavlink.wire import HEADER_LEN, MAGIC_V1, MAGIC_V2, SIGNATURE_LEN
+from cosim.observe.record import MAP_ALIVE, MAP_FAILED, MAP_OVER_CAPACITY, Frame, TopologyRecorder
+from cosim.observe.views import link_pairs
+from cosim.swarm.metrics import graph_metrics, information_penetration, sparse_adjacency
+
+log = logging.getLogger(__name__)
+
+STAMP = struct.Struct(">Q")
+LOST_PERIODS = 5.0
+LOST_MIN_S = 0.05
+KEY_SHIFT = np.int64(1) << np.int64(42)  # (group, µs) sort keys: times below ~50 days
+WALL_CLOCK_US = 1 << 41  # a log whose first stamp is later than this is in Unix time
+LEGEND = """\
+**MAPs** from their LOCAL_POSITION_NED telemetry (id = sysid − 1, altitude −z): green alive ·
+yellow over capacity (user count in its beacons > N_max) · grey silent (failed or lost), left
+where it was last heard. **Links**: pairs with a_ij > 0 from the distance between MAPs.
+**Magenta** c0…: the ground station's cluster centres. A tlog has no MSDs and no receiver-side
+radio records: hover a MAP for its users and the beacons it sent per second.
+"""
+SERIES = ("info_penetration", "fiedler", "alive_maps", "components", "beacons_per_s")
+
+
+
+class ReplayError(ValueError):
+    """A tlog that cannot be replayed; the message is one line for the user."""
+
+
+# ---------------------------------------------------------------- reading the tlog
+
+
+@dataclass
+class Records:
+    """Where every whole record of a tlog is: stamp, frame start and length, header ids."""
+
+    data: np.ndarray  # the file as uint8
+    t_us: np.ndarray
+    start: np.ndarray
+    length: np.ndarray
+
+    def header(self, v2_offset: int, v1_offset: int) -> np.ndarray:
+        """One header byte of every frame (offsets differ between MAVLink 2 and 1)."""
+        v2 = self.data[self.start] == MAGIC_V2
+        return np.where(v2, self.data[self.start + v2_offset], self.data[self.start + v1_offset])
+
+    def msgid(self) -> np.ndarray:
+        d, s = self.data, self.start
+        v2 = d[s] == MAGIC_V2
+        ext = (
+            d[s + 7].astype(np.int64)
+            | (d[s + 8].astype(np.int64) << 8)
+            | (d[s + 9].astype(np.int64) << 16)
+        )
+        return np.where(v2, ext, d[s + 5].astype(np.int64))
+
+    def batch(self, rows: np.ndarray) -> FrameBatch:
+        """The frames of `rows` as one batch for the vectorised codec."""
+        starts, lengths = self.start[rows], self.length[rows]
+        offsets = np.r_[0, np.cumsum(lengths)]
+        idx = np.repeat(starts - offsets[:-1], lengths) + np.arange(offsets[-1])
+        return FrameBatch(self.data[idx], offsets)
+
+
+def scan(path: Path) -> Records:
+    """Walk the records of a tlog (8-byte big-endian µs stamp + one MAVLink frame)."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ReplayError(f"{path}: cannot be read: {exc.strerror or exc}") from None
+    n, pos = len(raw), 0
+    t_us, starts, lengths = [], [], []
+    unpack = STAMP.unpack_from
+    while pos + 8 + 8 <= n:
+        start = pos + 8
+        magic = raw[start]
+        if magic == MAGIC_V2:
+            size = HEADER_LEN + 2 + raw[start + 1] + (SIGNATURE_LEN if raw[start + 2] & 1 else 0)
+        elif magic == MAGIC_V1:
+            size = 8 + raw[start + 1]
+        else:
+            break
+        if start + size > n:
+            break
+        t_us.append(unpack(raw, pos)[0])
+        starts.append(start)
+        lengths.append(size)
+        pos = start + size
+    if not starts:
+        raise ReplayError(f"{path}: not a tlog (no MAVLink frame after an 8-byte timestamp)")
+    if pos < n:
+        log.warning(
+            "%s: stopped at byte %d of %d (not a whole MAVLink record); "
+            "replaying the %d records before it",
+            path,
+            pos,
+            n,
+            len(starts),
+        )
+    return Records(
+        np.frombuffer(raw, dtype=np.uint8),
+        np.array(t_us, dtype=np.int64),
+        np.array(starts, dtype=np.int64),
+        np.array(lengths, dtype=np.int64),
+    )
+
+
+def _parse_v1(rec: Records, rows: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Fields of MAVLink 1 frames, one by one with pymavlink (rare: real-vehicle logs)."""
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+    out: dict[str, list] = {k: [] for k in (*names, "row", "sysid", "compid")}
+    for r in rows.tolist():
+        frame = rec.data[rec.start[r] : rec.start[r] + rec.length[r]].tobytes()
+        try:
+            msgs = parser.parse_buffer(frame) or []
+        except mav.MAVError:
+            continue
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                continue
+            for k in names:
+                out[k].append(getattr(m, k))
+            out["row"].append(r)
+            out["sysid"].append(m.get_srcSystem())
+            out["compid"].append(m.get_srcComponent())
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def _parse(
+    rec: Records, msgid: np.ndarray, codec: BatchCodec, wanted: int, names: tuple[str, ...]
+) -> dict[str, np.ndarray]:
+    """Valid frames of one message: the named fields plus t_us, sysid and compid."""
+    rows = np.flatnonzero(msgid == wanted)
+    v2 = rec.data[rec.start[rows]] == MAGIC_V2
+    parts = []
+    if v2.any():
+        r2 = rows[v2]
+        parsed = codec.parse(rec.batch(r2))
+        ok = parsed.valid
+        part = {k: np.asarray(parsed.fields[k])[ok] for k in names}
+        part.update(
+            row=r2[ok], sysid=np.asarray(parsed.sysid)[ok], compid=np.asarray(parsed.compid)[ok]
+        )
+        parts.append(part)
+    if (~v2).any():
+        parts.append(_parse_v1(rec, rows[~v2], names))
+    if not parts:
+        return {k: np.empty(0) for k in (*names, "t_us", "sysid", "compid")}
+    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    order = np.argsort(out["row"], kind="stable")
+    out = {k: v[order] for k, v in out.items()}
+    out["t_us"] = rec.t_us[out.pop("row").astype(np.intp)]
+    return out
+
+
+# ---------------------------------------------------------------- timelines
+
+
+def latest_index(keys: np.ndarray, groups: np.ndarray, t_us: np.ndarray) -> np.ndarray:
+    """For sorted (group, time) keys: index of the last record ≤ t per (group, t), or −1."""
+    q = groups[:, None].astype(np.int64) * KEY_SHIFT + t_us[None, :]
+    idx = np.searchsorted(keys, q, side="right") - 1
+    owner = keys[np.maximum(idx, 0)] // KEY_SHIFT
+    return np.where((idx >= 0) & (owner == groups[:, None]), idx, -1)
+
+
+def _group_keys(group: np.ndarray, t_us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sort order, sorted keys) of records by (group, time)."""
+    keys = group.astype(np.int64) * KEY_SHIFT + t_us
+    order = np.argsort(keys, kind="stable")
+    return order, keys[order]
+
+
+@dataclass
+class Timeline:
+    """What the tlog says at every sample time (arrays are maps × samples)."""
+
+    times_s: np.ndarray
+    sysids: np.ndarray
+    xy: np.ndarray  # n×S×2 (NaN before first seen)
+    z: np.ndarray  # n×S altitude
+    seen: np.ndarray  # n×S: spoke at or before t
+    lost: np.ndarray  # n×S: silent too long
+    users: np.ndarray  # n×S: user count of the last beacon (−1 if none)
+    beacons_per_s: np.ndarray  # n×S over the last sample period
+    centers: list[np.ndarray]  # per sample, K×2
+    delivery: LinkDelivery | None = None  # from RXCOUNT reports, when the tlog has them
+
+
+@dataclass
+class LinkDelivery:
+    """Measured beacon delivery per link, from the receivers' RXCOUNT reports.
+
+    A report of receiver r at t covers (previous report of r, t]: it lists how many
+    beacons r heard from each sender; the beacons each sender put on the air in that
+    window come from the BEACON frames. Delivery of a link at a sample time uses each
+    end's latest report: (heard i←j + heard j←i) / (sent by j + sent by i).
+    """
+
+    at: np.ndarray  # n×S: index of each receiver's latest report at each sample (−1: none)
+    heard: np.ndarray  # R×n: beacons heard from each sender in report k
+    sent: np.ndarray  # R×n: beacons each sender sent in report k's window
+
+    @staticmethod
+    def from_reports(
+        dbg: dict[str, np.ndarray], sysids: np.ndarray, grid_us: np.ndarray
+    ) -> LinkDelivery | None:
+        names = np.asarray(dbg["name"]).astype(bytes) if len(dbg["t_us"]) else np.array([])
+        is_rx = names == RX_NAME
+        if not is_rx.any():
+            return None
+        n = len(sysids)
+        owner = np.searchsorted(sysids, sysid_of(dbg["array_id"].astype(np.int64)[is_rx]))
+        t_rx, data = dbg["t_us"][is_rx].astype(np.int64), np.asarray(dbg["data"])[is_rx]
+        order = np.lexsort((t_rx, owner))
+        owner, t_rx, data = owner[order], t_rx[order], data[order]
+        # one report per (receiver, time) — a receiver's report may span several frames
+        key = owner * KEY_SHIFT + t_rx
+        uniq, report_of = np.unique(key, return_inverse=True)
+        r_owner, r_time = uniq // KEY_SHIFT, uniq % KEY_SHIFT
+        heard = np.zeros((len(uniq), n))
+        snd, cnt = data[:, 0::2].astype(np.int64), data[:, 1::2]
+        ok = cnt > 0
+        rows = np.repeat(report_of, ok.sum(axis=1))
+        cols = np.searchsorted(sysids, sysid_of(snd[ok])).clip(0, n - 1)
+        np.add.at(heard, (rows, cols), cnt[ok])
+        prev = np.where(np.r_[False, r_owner[1:] == r_owner[:-1]], np.r_[0, r_time[:-1]], 0)
+        sent = _beacons_between(dbg, sysids, prev, r_time)
+        at = np.full((n, len(grid_us)), -1, dtype=np.int64)
+        for g in np.unique(r_owner):  # once per MAP
+            mine = np.flatnonzero(r_owner == g)
+            k = np.searchsorted(r_time[mine], grid_us, side="right") - 1
+            at[g] = np.where(k >= 0, mine[np.maximum(k, 0)], -1)
+        return LinkDelivery(at, heard, sent)
+
+    def ratio(self, s: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Delivery of the links (i, j) (MAP rows) at sample s; NaN where unknown."""
+        ki, kj = self.at[i, s], self.at[j, s]
+        known = (ki >= 0) & (kj >= 0)
+        ki, kj = np.maximum(ki, 0), np.maximum(kj, 0)
+        got = self.heard[ki, j] + self.heard[kj, i]
+        sent = self.sent[ki, j] + self.sent[kj, i]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(known & (sent > 0), got / sent, np.nan)
+
+
+def _beacons_between(
+    dbg: dict[str, np.ndarray], sysids: np.ndarray, lo_us: np.ndarray, hi_us: np.ndarray
+) -> np.ndarray:
+    """R×n: beacons each MAP sent in (lo, hi] of each report window."""
+    names = np.asarray(dbg["name"]).astype(bytes)
+    is_b = names == BEACON_NAME
+    sender = np.searchsorted(sysids, sysid_of(dbg["array_id"].astype(np.int64)[is_b]))
+    t = dbg["t_us"][is_b].astype(np.int64)
+    out = np.zeros((len(lo_us), len(sysids)))
+    for g in range(len(sysids)):  # once per MAP
+        tg = np.sort(t[sender == g])
+        out[:, g] = np.searchsorted(tg, hi_us, side="right") - np.searchsorted(
+            tg, lo_us, side="right"
+        )
+    return out
+
+
+def telemetry_timeline(rec: Records, sample_period_s: float) -> Timeline:
+    """Positions, liveness, beacons and centres of every MAP on the sample grid."""
+    if rec.t_us.min() > WALL_CLOCK_US:
+        rec.t_us = rec.t_us - rec.t_us.min()
+    if rec.t_us.max() >= KEY_SHIFT:
+        raise ReplayError("the tlog spans more than 50 days: not one run")
+    msgid = rec.msgid()
+    tel = _parse(rec, msgid, LOCAL_POSITION, LOCAL_POSITION.msg_id, ("x", "y", "z"))
+    if len(tel["t_us"]) == 0:
+        raise ReplayError("no LOCAL_POSITION_NED telemetry in the tlog: nothing to replay")
+    if (tel["compid"] == AUTOPILOT_COMPID).any():
+        keep = tel["compid"] == AUTOPILOT_COMPID
+        tel = {k: v[keep] for k, v in tel.items()}
+    sysids = np.unique(tel["sysid"]).astype(np.int64)
+    t_end = int(rec.t_us.max()) / 1e6
+    times = np.arange(0, math.floor(t_end / sample_period_s + 1e-9) + 1) * sample_period_s
+    grid_us = np.rint(times * 1e6).astype(np.int64)
+
+    group = np.searchsorted(sysids, tel["sysid"].astype(np.int64))
+    order, keys = _group_keys(group, tel["t_us"])
+    at = latest_index(keys, np.arange(len(sysids)), grid_us)
+    seen = at >= 0
+    src = order[np.maximum(at, 0)]
+    xy = np.stack([tel["x"][src], tel["y"][src]], axis=-1).astype(np.float64)
+    xy[~seen] = np.nan
+    z = -tel["z"][src].astype(np.float64)
+    last_us = tel["t_us"][src]
+    lost = seen & ((grid_us[None, :] - last_us) > _lost_after_us(group, tel["t_us"], len(sysids)))
+    dbg = _parse(rec, msgid, DEBUG_ARRAY, DEBUG_ARRAY.msg_id, ("name", "array_id", "data"))
+    users, rate = _beacons(dbg, sysids, grid_us, sample_period_s)
+    centers = _centers(dbg, grid_us)
+    delivery = LinkDelivery.from_reports(dbg, sysids, grid_us)
+    return Timeline(times, sysids, xy, z, seen, lost, users, rate, centers, delivery)
+
+
+def _lost_after_us(group: np.ndarray, t_us: np.ndarray, n: int) -> np.ndarray:
+    """Per MAP (n×1): silence after which it counts as failed."""
+    out = np.full(n, LOST_MIN_S * 1e6)
+    for g in range(n):  # once per MAP, not per sample
+        t = np.unique(t_us[group == g])
+        if len(t) > 2:
+            out[g] = max(LOST_PERIODS * float(np.median(np.diff(t))), LOST_MIN_S * 1e6)
+    return out[:, None]
+
+
+def _beacons(
+    dbg: dict[str, np.ndarray], sysids: np.ndarray, grid_us: np.ndarray, period_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(user count of the latest beacon, beacons sent per second) per MAP and sample."""
+    n, s = len(sysids), len(grid_us)
+    users, rate = np.full((n, s), -1, dtype=np.int64), np.zeros((n, s))
+    if len(dbg["t_us"]) == 0:
+        return users, rate
+    is_beacon = np.asarray(dbg["name"]).astype(bytes) == BEACON_NAME
+    sender = sysid_of(dbg["array_id"].astype(np.int64)[is_beacon])  # MAP id → sysid
+    t = dbg["t_us"][is_beacon]
+    data = np.asarray(dbg["data"])[is_beacon]
+    known = np.isin(sender, sysids)
+    group = np.searchsorted(sysids, sender[known])
+    t, data = t[known], data[known]
+    if len(t) == 0:
+        return users, rate
+    order, keys = _group_keys(group, t)
+    at = latest_index(keys, np.arange(n), grid_us)
+    has = at >= 0
+    users[has] = np.rint(data[order[at[has]], 4]).astype(np.int64)
+    before = latest_index(keys, np.arange(n), grid_us - round(period_s * 1e6))
+    first = np.searchsorted(keys, np.arange(n, dtype=np.int64) * KEY_SHIFT)
+    count = np.where(has, at, first[:, None] - 1) - np.where(
+        before >= 0, before, first[:, None] - 1
+    )
+    rate[:] = count / period_s
+    return users, rate
+
+
+def _centers(dbg: dict[str, np.ndarray], grid_us: np.ndarray) -> list[np.ndarray]:
+    """Cluster centres of the latest CENTERS frame at each sample (empty before any)."""
+    if len(dbg["t_us"]) == 0:
+        return [np.empty((0, 2))] * len(grid_us)
+    is_c = np.asarray(dbg["name"]).astype(bytes) == CENTERS_NAME
+    t, k, data = dbg["t_us"][is_c], dbg["array_id"][is_c], np.asarray(dbg["data"])[is_c]
+    at = np.searchsorted(t, grid_us, side="right") - 1
+    out = []
+    for a in at.tolist():
+        if a < 0:
+            out.append(np.empty((0, 2)))
+            continue
+        kk = min(int(k[a]), data.shape[1] // 2)
+        out.append(data[a, : 2 * kk].astype(np.float64).reshape(kk, 2))
+    return out
+
+
+# ---------------------------------------------------------------- frames and the recording
+
+
+def frames(tl: Timeline, params: Params) -> list[Frame]:
+    """One recording frame per sample time."""
+    out, prev_lost = [], np.zeros(len(tl.sysids), dtype=bool)
+    ids = tl.sysids - 1
+    for s, t in enumerate(tl.times_s.tolist()):
+        rows = np.flatnonzero(tl.seen[:, s])
+        lost = tl.lost[rows, s]
+        users = tl.users[rows, s]
+        cls = np.where(
+            lost, MAP_FAILED, np.where(users > params.n_max, MAP_OVER_CAPACITY, MAP_ALIVE)
+        )
+        xy = tl.xy[rows, s]
+        i, j, a = link_pairs(xy, ~lost, params)
+        alive_xy = xy[~lost]
+        A = sparse_adjacency(alive_xy, params)
+        comps, lam2, _ = graph_metrics(A)
+        metrics = {
+            "alive_maps": float(len(alive_xy)),
+            "components": float(comps),
+            "fiedler": lam2,
+            "info_penetration": information_penetration(A, params.tau),
+            "beacons_per_s": float(tl.beacons_per_s[:, s].sum()),
+        }
+        now_lost = np.zeros_like(prev_lost)
+        now_lost[rows] = lost
+        out.append(
+            Frame(
+                t_s=t,
+                maps_xy=xy,
+                map_class=cls,
+                map_ids=ids[rows],
+                map_values={"users": users, "beacons_per_s": tl.beacons_per_s[rows, s]},
+                link_i=i,
+                link_j=j,
+                strength=a,
+                centers_xy=tl.centers[s],
+                metrics=metrics,
+                events=_silence_events(t, ids, prev_lost, now_lost),
+                maps_z=tl.z[rows, s],
+                delivery=None if tl.delivery is None else tl.delivery.ratio(s, rows[i], rows[j]),
+            )
+        )
+        prev_lost = now_lost
+    return out
+
+
+def _silence_events(t: float, ids: np.ndarray, before: np.ndarray, now: np.ndarray):
+    """MAPs that fell silent or spoke again at this sample."""
+    out = []
+    gone, back = np.flatnonzero(now & ~before), np.flatnonzero(before & ~now)
+    if len(gone):
+        out.append(
+            (
+                t,
+                "WARN",
+                f"telemetry lost: {len(gone)} MAP(s) silent, shown as failed: "
+                + ", ".join(str(int(ids[g])) for g in gone),
+            )
+        )
+    if len(back):
+        out.append(
+            (t, "INFO", "telemetry back: MAP(s) " + ", ".join(str(int(ids[g])) for g in back))
+        )
+    return out
+
+
+def replay_params(overrides: list[str]) -> Params:
+    """Table I parameters with `--set` overrides (scenario errors are one line)."""
+    from scenarios import load  # the scenario loader sits beside the package
+
+    return load("paper", overrides).params
+
+
+def replay(
+    tlog: Path,
+    rrd: Path | None,
+    spawn: bool = False,
+    sample_period_s: float = 0.1,
+    overrides: list[str] | None = None,
+) -> dict[str, float]:
+    """Rebuild the topology timeline of `tlog` into a recording; returns a few counts."""
+    params = replay_params(list(overrides or []))
+    rec = scan(tlog)
+    tl = telemetry_timeline(rec, sample_period_s)
+    fr = frames(tl, params)
+    intro = (
+        f"replay of {tlog.name}: {len(tl.sysids)} MAPs (sysid {tl.sysids.min()}–"
+        f"{tl.sysids.max()}), {len(rec.t_us)} frames; links from distance; "
+        + (
+            "delivery from the receivers' RXCOUNT reports"
+            if tl.delivery is not None
+            else "no RXCOUNT reports in this tlog, so no per-link delivery (beacon rate per "
+            "MAP shown instead)"
+        )
+    )
+    fr[0].events.insert(0, (0.0, "INFO", intro))
+    seen = tl.xy[tl.seen]
+    recorder = TopologyRecorder(
+        params,
+        rrd,
+        spawn=spawn,
+        series=SERIES,
+        title=f"replay of {tlog.name}",
+        flush_every=100,
+        bounds=(seen.min(axis=0), seen.max(axis=0)),
+        legend=LEGEND,
+        msds=False,
+    )
+    try:
+        for f in fr:
+            recorder.add(f)
+    finally:
+        recorder.close()
+    return {
+        "maps": len(tl.sysids),
+        "samples": len(fr),
+        "duration_s": float(tl.times_s[-1]),
+        "frames": len(rec.t_us),
+    }

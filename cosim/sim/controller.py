@@ -1,0 +1,336 @@
+"""The MAPs' onboard controllers: per-MAP knowledge, evaluated for all MAPs in one call.
+
+MAP i knows only its own state from its vehicle's telemetry, the neighbour states and
+user counts it received over the radio (entries older than `neighbor_timeout_s` are
+ignored), the last cluster centres it received and its own user count. The knowledge
+stays per MAP (L×L tables: row i is what MAP i knows); the control law
+(`cosim.swarm.law.control_heard`) runs once per tick over all rows (no loop over MAPs).
+
+Setpoint mapping from u_i: SET_POSITION_TARGET_LOCAL_NED carries the state the
+double integrator reaches at the end of the control period T — position
+q̂ + T p̂ + ½T²u, velocity p̂ + T u — with `time_boot_ms` = that instant, and u as
+acceleration feed-forward (type_mask 0xC00: yaw and yaw rate ignored; position,
+velocity and acceleration used). (q̂, p̂) is the MAP's own telemetry. The per-tick
+frames are packed and read by the compiled loops below, straight from the frame bytes.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from cosim.core.jit import jit
+from cosim.core.params import Params
+from cosim.mavlink import wire
+from cosim.mavlink.codec import FrameBatch, ParsedBatch, check_uint32, split_by_msgid
+from cosim.mavlink.messages import (
+    AUTOPILOT_COMPID,
+    BEACON_NAME,
+    CENTERS_NAME,
+    COMPANION_COMPID,
+    COMPANION_HEARTBEAT,
+    DEBUG_ARRAY,
+    DEBUG_ARRAY_AT,
+    DEBUG_FLOATS,
+    HEARTBEAT,
+    LOCAL_POSITION,
+    LOCAL_POSITION_AT,
+    RX_NAME,
+    RX_PAIRS,
+    SETPOINT,
+    SETPOINT_AT,
+    SETPOINT_TYPE_MASK,
+    name10,
+    sysid_of,
+)
+from cosim.swarm.law import control_heard
+
+NEVER_US = np.iinfo(np.int64).min // 2
+_BEACON_NAME10 = name10(BEACON_NAME)
+
+
+class SetpointHeader(NamedTuple):
+    """What every setpoint frame of one tick shares (`pack_setpoints`)."""
+
+    time_boot_ms: int
+    target_component: int
+    coordinate_frame: int
+    type_mask: int
+    compid: int  # the sender's (companion) component id
+    period_s: float  # control period T
+    z_m: float  # NED z = −h
+
+
+@jit
+def store_state_rows(valid, rows, payload_len, at, link, own_q, own_p, has_state):
+    """Own state from valid telemetry frames: own_q[link] = x + iy, own_p = vx + i vy,
+    the fields read straight from the frame bytes (at: `LocalPositionLayout`; float32 → float64)."""
+    scratch = np.empty(1, dtype=np.uint32)
+    for k in range(valid.shape[0]):
+        if valid[k]:
+            i = link[k]
+            x = wire.read_f32(rows, k, payload_len, at.x, scratch)
+            y = wire.read_f32(rows, k, payload_len, at.y, scratch)
+            vx = wire.read_f32(rows, k, payload_len, at.vx, scratch)
+            vy = wire.read_f32(rows, k, payload_len, at.vy, scratch)
+            own_q[i] = complex(x, y)
+            own_p[i] = complex(vx, vy)
+            has_state[i] = True
+
+
+@jit
+def store_beacons(valid, rows, payload_len, at, name, receivers, delivered, tables, t_us):
+    """Store the delivered beacons: row = receiver, column = the MAP id the beacon carries.
+
+    A beacon is a valid frame whose name is `name` (10 bytes, NUL-padded) and whose
+    array_id is a MAP id; data[0:5] = x, y, vx, vy, N_u. tables = (kq, kp, knu,
+    heard_us, rx_count) of the controllers. Frames in order, receivers in order, as
+    `ControllerBank.on_beacons` stores them.
+    """
+    kq, kp, knu, heard_us, rx_count = tables
+    n = kq.shape[0]
+    scratch = np.empty(1, dtype=np.uint32)
+    v = np.empty(5)
+    for k in range(valid.shape[0]):
+        if not valid[k]:
+            continue
+        sender = wire.read_uint(rows, k, payload_len, at.array_id, 2)
+        if sender >= n:
+            continue
+        same = True
+        for b in range(10):
+            same = same and wire.read_u8(rows, k, payload_len, at.name + b) == name[b]
+        if not same:
+            continue
+        for c in range(5):
+            v[c] = wire.read_f32(rows, k, payload_len, at.data + 4 * c, scratch)
+        for r in range(receivers.shape[0]):
+            if delivered[k, r]:
+                rid = receivers[r]
+                kq[rid, sender] = complex(v[0], v[1])
+                kp[rid, sender] = complex(v[2], v[3])
+                knu[rid, sender] = v[4]
+                heard_us[rid, sender] = t_us
+                rx_count[rid, sender] += 1
+
+
+@jit
+def pack_beacons(frames, at, ids, own_q, own_p, own_users, t_us, name, sysids, counter, compid):
+    """Write the beacon DEBUG_FLOAT_ARRAY fields (`controller.beacon_fields`) and ids of
+    MAPs ids into template frames (seq from `counter`, as `pack_setpoints`); at: the
+    message's `DebugArrayLayout`."""
+    scratch = np.empty(1, dtype=np.float32)
+    for k in range(ids.shape[0]):
+        i = ids[k]
+        wire.write_uint(frames, k, at.time_usec, 8, t_us)
+        wire.write_uint(frames, k, at.array_id, 2, i)
+        for b in range(10):
+            frames[k, at.name + b] = name[b]
+        values = (own_q[i].real, own_q[i].imag, own_p[i].real, own_p[i].imag, own_users[i])
+        for c in range(5):
+            wire.write_f32(frames, k, at.data + 4 * c, values[c], scratch)
+        wire.write_ids(frames, k, counter[i], np.int64(sysids[i]), compid)
+        counter[i] += 1
+
+
+@jit
+def pack_setpoints(frames, at, head, own_q, own_p, u, ids, sysids, counter):
+    """Write SET_POSITION_TARGET_LOCAL_NED fields and ids into template frames; each
+    frame's seq is its sender's counter (mod 256), then counted.
+
+    at: the message's `SetpointLayout`; head: the `SetpointHeader` every frame shares.
+    Position q̂ + T p̂ + ½T²u and velocity p̂ + T u: the state the double integrator
+    reaches after one period T (module doc).
+    """
+    period_s, z = head.period_s, head.z_m
+    half_t2 = 0.5 * period_s * period_s
+    scratch = np.empty(1, dtype=np.float32)
+    for k in range(ids.shape[0]):
+        i = ids[k]
+        q, p, a = own_q[i], own_p[i], u[k]
+        wire.write_uint(frames, k, at.time_boot_ms, 4, head.time_boot_ms)
+        wire.write_uint(frames, k, at.target_system, 1, np.int64(sysids[i]))
+        wire.write_uint(frames, k, at.target_component, 1, head.target_component)
+        wire.write_uint(frames, k, at.coordinate_frame, 1, head.coordinate_frame)
+        wire.write_uint(frames, k, at.type_mask, 2, head.type_mask)
+        x = q.real + period_s * p.real + half_t2 * a.real
+        y = q.imag + period_s * p.imag + half_t2 * a.imag
+        wire.write_f32(frames, k, at.x, x, scratch)
+        wire.write_f32(frames, k, at.y, y, scratch)
+        wire.write_f32(frames, k, at.z, z, scratch)
+        wire.write_f32(frames, k, at.vx, p.real + period_s * a.real, scratch)
+        wire.write_f32(frames, k, at.vy, p.imag + period_s * a.imag, scratch)
+        wire.write_f32(frames, k, at.afx, a.real, scratch)
+        wire.write_f32(frames, k, at.afy, a.imag, scratch)
+        wire.write_ids(frames, k, counter[i], np.int64(sysids[i]), head.compid)
+        counter[i] += 1
+
+
+def beacon_fields(ids: np.ndarray, q: np.ndarray, p: np.ndarray, n_users: np.ndarray, t_us: int):
+    """DEBUG_FLOAT_ARRAY fields of beacons: array_id = MAP id (uint16), data = x, y, vx, vy, N_u."""
+    data = np.zeros((len(ids), DEBUG_FLOATS), dtype=np.float32)
+    data[:, 0], data[:, 1] = q.real, q.imag
+    data[:, 2], data[:, 3] = p.real, p.imag
+    data[:, 4] = n_users
+    return {"time_usec": t_us, "name": BEACON_NAME, "array_id": ids, "data": data}
+
+
+class ControllerBank:
+    """Knowledge tables and control law of every MAP's onboard controller."""
+
+    def __init__(self, params: Params, n: int) -> None:
+        self.params = params
+        self.n = n
+        self.timeout_us = round(params.neighbor_timeout_s * 1e6)
+        self.period_s = params.control_s
+        self.own_q = np.zeros(n, dtype=np.complex128)
+        self.own_p = np.zeros(n, dtype=np.complex128)
+        self.has_telemetry = np.zeros(n, dtype=bool)
+        self.own_users = np.zeros(n)
+        self.kq = np.zeros((n, n), dtype=np.complex128)  # row i: positions MAP i received
+        self.kp = np.zeros((n, n), dtype=np.complex128)
+        self.knu = np.zeros((n, n))
+        self.heard_us = np.full((n, n), NEVER_US, dtype=np.int64)
+        self.centers = np.zeros((n, params.k), dtype=np.complex128)
+        self.has_centers = np.zeros(n, dtype=bool)
+        self.setpoint_seq = np.zeros(n, dtype=np.int64)
+        self.beacon_seq = np.zeros(n, dtype=np.int64)
+        self.heartbeats = np.zeros(n, dtype=np.int64)
+        self.rx_count = np.zeros((n, n), dtype=np.int64)  # beacons received since report
+        self.sysids = sysid_of(np.arange(n)).astype(np.uint8)  # MAVLink system id per MAP
+
+    # ------------------------------------------------------------------ inputs
+
+    def receive(self, batch: FrameBatch, link: np.ndarray) -> None:
+        """Frames from the vehicles: telemetry and heartbeats; anything else is ignored."""
+        for msgid, rows in split_by_msgid(batch):
+            sub, sub_link = (batch, link) if rows is None else (batch.select(rows), link[rows])
+            if msgid == LOCAL_POSITION.msg_id:
+                self.on_telemetry(LOCAL_POSITION.parse(sub), sub_link)
+            elif msgid == HEARTBEAT.msg_id:
+                self.on_heartbeat(HEARTBEAT.parse(sub), sub_link)
+
+    def on_telemetry(self, parsed: ParsedBatch, link: np.ndarray) -> None:
+        """LOCAL_POSITION_NED from the vehicles on `link`: the MAPs' own state."""
+        store_state_rows(
+            parsed.valid, parsed.rows, parsed.payload_len, LOCAL_POSITION_AT,
+            np.asarray(link, dtype=np.intp), self.own_q, self.own_p, self.has_telemetry,
+        )  # fmt: skip
+
+    def on_heartbeat(self, parsed: ParsedBatch, link: np.ndarray) -> None:
+        """Counts vehicle heartbeats (liveness of the vehicle link)."""
+        np.add.at(self.heartbeats, link[parsed.valid], 1)
+
+    def on_beacons(
+        self,
+        parsed: ParsedBatch,
+        receivers: np.ndarray,
+        delivered: np.ndarray,
+        t_us: int,
+    ) -> None:
+        """Store delivered beacons: row = receiver, column = the MAP id the beacon carries."""
+        tables = (self.kq, self.kp, self.knu, self.heard_us, self.rx_count)
+        store_beacons(
+            parsed.valid, parsed.rows, parsed.payload_len, DEBUG_ARRAY_AT, _BEACON_NAME10,
+            np.asarray(receivers, dtype=np.intp), delivered, tables, t_us,
+        )  # fmt: skip
+
+    def on_centers(self, parsed: ParsedBatch, receivers: np.ndarray) -> None:
+        """Store the cluster centres of a CENTERS frame at the MAPs that received it."""
+        f = parsed.fields
+        if not (parsed.valid[0] and f["name"][0] == CENTERS_NAME):
+            return
+        k = int(f["array_id"][0])
+        data = f["data"][0, : 2 * k].astype(np.float64)
+        self.centers[receivers, :k] = data[0::2] + 1j * data[1::2]
+        self.has_centers[receivers] = True
+
+    # ------------------------------------------------------------------ outputs
+
+    def beacons(self, ids: np.ndarray, t_us: int) -> FrameBatch:
+        """Beacon frames of MAPs `ids` (their own telemetry state and user count)."""
+        frames = DEBUG_ARRAY.template_rows(len(ids))
+        pack_beacons(
+            frames, DEBUG_ARRAY_AT, np.asarray(ids, dtype=np.intp), self.own_q,
+            self.own_p, self.own_users, int(t_us), _BEACON_NAME10, self.sysids,
+            self.beacon_seq, COMPANION_COMPID,
+        )  # fmt: skip
+        return DEBUG_ARRAY.finish_rows(frames)
+
+    def heartbeat(self, ids: np.ndarray) -> FrameBatch:
+        """HEARTBEAT of the companion computers of MAPs ids (component 191)."""
+        seq = self.setpoint_seq[ids] & 0xFF
+        self.setpoint_seq[ids] += 1
+        return HEARTBEAT.pack(
+            COMPANION_HEARTBEAT, sysid=self.sysids[ids], compid=COMPANION_COMPID, seq=seq
+        )
+
+    def rx_reports(self, ids: np.ndarray, t_us: int) -> FrameBatch:
+        """RXCOUNT reports of MAPs ids: beacons received per sender since the last report.
+
+        DEBUG_FLOAT_ARRAY named `RXCOUNT`, array_id = the receiving MAP, data = (sender id,
+        count) pairs, 29 per frame. They exist so a tlog records who heard whom; they go
+        to the log only and change nothing in the simulation.
+        """
+        r, sender = np.nonzero(self.rx_count[ids])
+        counts = self.rx_count[ids][r, sender]
+        self.rx_count[ids] = 0
+        starts = np.flatnonzero(np.r_[True, r[1:] != r[:-1]]) if len(r) else np.zeros(0, int)
+        rank = np.arange(len(r)) - np.repeat(starts, np.diff(np.r_[starts, len(r)]))
+        stride = self.n + 1
+        key = r * stride + rank // RX_PAIRS
+        # every MAP reports, an empty frame meaning "heard nobody"
+        frames, frame_of = np.unique(np.r_[key, np.arange(len(ids)) * stride], return_inverse=True)
+        data = np.zeros((len(frames), DEBUG_FLOATS), dtype=np.float32)
+        slot = 2 * (rank % RX_PAIRS)
+        data[frame_of[: len(r)], slot] = sender
+        data[frame_of[: len(r)], slot + 1] = counts
+        owner = ids[frames // stride]
+        fields = {"time_usec": t_us, "name": RX_NAME, "array_id": owner, "data": data}
+        return DEBUG_ARRAY.pack(fields, sysid=sysid_of(owner), compid=COMPANION_COMPID)
+
+    def ready(self, ids: np.ndarray) -> np.ndarray:
+        """The MAPs among ids that can act: they have telemetry and centres."""
+        return ids[self.has_telemetry[ids] & self.has_centers[ids]]
+
+    def control(self, ids: np.ndarray, t_us: int) -> np.ndarray:
+        """u (complex) of MAPs ids from their own knowledge — one compiled call.
+
+        Every fresh entry but a MAP's own column is a neighbour candidate.
+        """
+        return control_heard(
+            ids, self.heard_us, t_us - self.timeout_us, self.kq, self.kp, self.knu,
+            self.own_q, self.own_p, self.centers.view(np.float64).reshape(self.n, -1, 2),
+            self.params.law,
+        )  # fmt: skip
+
+    def setpoints(self, ids: np.ndarray, u: np.ndarray, t_us: int) -> FrameBatch:
+        """SET_POSITION_TARGET_LOCAL_NED frames carrying u (mapping in the module doc)."""
+        T = self.period_s
+        t_ms = (t_us + round(T * 1e6)) // 1000
+        check_uint32("time_boot_ms", t_ms)
+        head = SetpointHeader(
+            time_boot_ms=t_ms,
+            target_component=AUTOPILOT_COMPID,
+            coordinate_frame=mav.MAV_FRAME_LOCAL_NED,
+            type_mask=SETPOINT_TYPE_MASK,
+            compid=COMPANION_COMPID,
+            period_s=float(T),
+            z_m=-float(self.params.h),
+        )
+        frames = SETPOINT.template_rows(len(ids))
+        pack_setpoints(
+            frames, SETPOINT_AT, head, self.own_q, self.own_p, u, ids, self.sysids,
+            self.setpoint_seq,
+        )  # fmt: skip
+        return SETPOINT.finish_rows(frames)
+
+
+def centers_fields(centers: np.ndarray, t_us: int) -> dict:
+    """DEBUG_FLOAT_ARRAY fields of a CENTERS frame: array_id = K, data = x0, y0, x1, y1…"""
+    data = np.zeros((1, DEBUG_FLOATS), dtype=np.float32)
+    flat = np.asarray(centers, dtype=np.float64).reshape(-1)
+    data[0, : len(flat)] = flat
+    return {"time_usec": t_us, "name": CENTERS_NAME, "array_id": len(centers), "data": data}

@@ -1,0 +1,388 @@
+"""The co-simulation: one simpy clock couples vehicles, radio, controllers and ground.
+
+The engine only wires processes; physics lives in `vehicles/`, links (D2D and the
+ground link) in `radio/`, the math in `cosim/swarm/`. Simulated time is an integer count
+of microseconds, so periods never drift and runs are bit-for-bit repeatable. Events at
+the same instant run in a fixed phase order, set as the simpy event priority (heap key:
+time, priority, insertion id), never by dict or set order:
+
+    MSD_MOVE → VEHICLE_STEP → FAIL → TELEMETRY → RADIO_TX → RADIO_RX
+             → GROUND_TX → GROUND_RX → CONTROL → SAMPLE
+
+i.e. vehicle step → telemetry → radio → controller, as the kernel orders its step.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Generator
+from enum import IntEnum
+
+import numpy as np
+import simpy
+
+from cosim.core.clock import US, us
+from cosim.core.errors import ScenarioError
+from cosim.core.params import Params
+from cosim.core.rng import stream
+from cosim.core.types import ProgressHook, RunResult, SampleHook, Snapshot
+from cosim.mavlink.codec import FrameBatch, ParsedBatch
+from cosim.mavlink.messages import (
+    CENTERS_NAME,
+    DEBUG_ARRAY,
+    GCS_COMPID,
+    GCS_SYSID,
+    MAX_CENTERS,
+)
+from cosim.sim.controller import ControllerBank, centers_fields
+from cosim.sim.kernel import local_assignment, served_count
+from cosim.sim.world import choose_failures, failure_steps, initial_world, world_mobility
+from cosim.swarm.clustering import LloydTracker
+from cosim.swarm.matching import CoverageTracker
+from cosim.swarm.metrics import sample
+from radio.ground import make_ground_model
+from radio.medium import Medium
+from radio.models import make_loss_model
+from vehicles.dynamics import make_dynamics
+from vehicles.endpoint import FleetEndpoint
+from vehicles.transport import MemoryTransport
+
+log = logging.getLogger(__name__)
+
+RX_REPORT_S = 1.0  # period of the RXCOUNT reports in the tlog
+
+#: A tap sees every frame batch sent on any link: (t_us, link name, batch).
+FrameTap = Callable[[int, str, FrameBatch], None]
+
+
+class Phase(IntEnum):
+    """Order of same-instant events (lower runs first)."""
+
+    MSD_MOVE = 0
+    VEHICLE_STEP = 1
+    FAIL = 2  # after the step to t: a MAP fails where it is at t, as in the kernel
+    TELEMETRY = 4
+    RADIO_TX = 5
+    RADIO_RX = 6
+    GROUND_TX = 7
+    GROUND_RX = 8
+    CONTROL = 9
+    SAMPLE = 10
+
+
+def wake(env: simpy.Environment, delay_us: int, phase: Phase) -> simpy.Event:
+    """An event that fires after delay_us in the given phase (a prioritised Timeout)."""
+    ev = simpy.Event(env)
+    ev._ok = True
+    ev._value = None
+    env.schedule(ev, int(phase), delay_us)
+    return ev
+
+
+class CoSimulation:
+    """Builds the simpy world of one scenario and seed and runs it."""
+
+    extra_columns = ("pdr", "beacons_delivered_per_s", "setpoints_refused", "frames_corrupted")
+
+    def __init__(self, params: Params, seed: int, taps: list[FrameTap] | None = None) -> None:
+        if params.k > MAX_CENTERS:
+            raise ScenarioError(
+                f"key 'k': value {params.k} is not allowed: at most {MAX_CENTERS} in cosim"
+            )
+        self.params, self.seed = params, seed
+        self.env = simpy.Environment()
+        self.world = initial_world(params, seed)
+        self.mobility = world_mobility(params, self.world, seed)
+        self.tracker = CoverageTracker(params)
+        self.lloyd = LloydTracker()
+        self._alive_idx: np.ndarray | None = None
+        self.n_users = np.zeros(params.L, dtype=np.int64)
+        gusts = [stream(seed, "vehicles", i) for i in range(params.L)]
+        self.dynamics = make_dynamics(params, params.L, gusts)
+        self.endpoint = FleetEndpoint(params.L, params.h)
+        self.controllers = ControllerBank(params, params.L)
+        self.medium = Medium(
+            params, make_loss_model(params), DEBUG_ARRAY, stream(seed, "radio"), self._schedule_rx
+        )
+        self.ground_link = make_ground_model(params)
+        self.ground_rng = stream(seed, "ground")
+        self.failure_rng = stream(seed, "failures")
+        self.taps: list[FrameTap] = list(taps or [])
+        # the vehicle links, both ways: vehicle → companion and companion → vehicle
+        self.uplink = MemoryTransport(self.controllers.receive, [self._tap("vehicle")])
+        self.downlink = MemoryTransport(
+            lambda batch, link: self.endpoint.receive(batch, link, self.t_s),
+            [self._tap("vehicle")],
+        )
+        self.events: list[dict] = []
+        self.frames: dict[str, int] = {}
+        self._window = {"sent": 0, "delivered": 0, "refused": 0, "corrupted": 0}
+        self._matched_at = -1
+
+    # ------------------------------------------------------------------ plumbing
+
+    def _send(self, link: str, batch: FrameBatch) -> None:
+        """Hand a batch to every tap (tlog) and count it."""
+        self.frames[link] = self.frames.get(link, 0) + len(batch)
+        for tap in self.taps:
+            tap(self.env.now, link, batch)
+
+    def _tap(self, link: str) -> Callable[[FrameBatch], None]:
+        return lambda batch: self._send(link, batch)
+
+    def _schedule_rx(self, delay_us: int, callback: Callable[[], None]) -> None:
+        wake(self.env, delay_us, Phase.RADIO_RX).callbacks.append(lambda _ev: callback())
+
+    def _every(
+        self,
+        period_s: float,
+        phase: Phase,
+        action: Callable[[], None],
+        start_s: float = 0.0,
+        at_end: bool = False,
+    ) -> Generator[simpy.Event, None, None]:
+        """Process: run `action` every period from start until the end of the run, and
+        once more exactly at the end if `at_end` and the period does not land on it."""
+        period, end = us(period_s), us(self.params.duration_s)
+        t = us(start_s)
+        yield wake(self.env, t, phase)
+        while True:
+            action()
+            if t == end:
+                return
+            step = period if t + period <= end or not at_end else end - t
+            t += step
+            if t > end:
+                return
+            yield wake(self.env, step, phase)
+
+    def _once(self, at_s: float, phase: Phase, action: Callable[[], None]):
+        """Process: run `action` once at a given time."""
+        yield wake(self.env, us(at_s), phase)
+        action()
+
+    @property
+    def alive(self) -> np.ndarray:
+        """Indices of the alive MAPs (cached; refreshed when MAPs fail). Do not modify."""
+        if self._alive_idx is None:
+            self._alive_idx = self.world.alive_idx
+        return self._alive_idx
+
+    @property
+    def t_s(self) -> float:
+        return self.env.now / US
+
+    # ------------------------------------------------------------------ processes
+
+    def _fail(self, event) -> Callable[[], None]:
+        def act() -> None:
+            w = self.world
+            victims = choose_failures(event, w.q, w.alive, self.params.r, self.failure_rng)
+            w.alive[victims] = False
+            self._alive_idx = None
+            w.p[victims] = 0.0
+            w.fail_time_s[victims] = self.t_s
+            self.tracker.reset()
+            self._matched_at = -1
+            self.events.append({"t_s": self.t_s, "kind": "failure", "maps": victims.tolist()})
+            log.info("t=%.2f s: %d MAPs failed", self.t_s, len(victims))
+
+        return act
+
+    def _note(self, info: dict) -> Callable[[], None]:
+        """An action that records an event (e.g. jamming starts) at the current time."""
+
+        def act() -> None:
+            self.events.append({"t_s": self.t_s, **info})
+
+        return act
+
+    def _move_msds(self) -> None:
+        self.world.y = self.mobility.step(self.world.y)
+
+    def _move_and_step(self) -> None:
+        """Phases MSD_MOVE then VEHICLE_STEP of one integration step."""
+        self._move_msds()
+        self._step_vehicles()
+
+    def _step_vehicles(self) -> None:
+        w, ts = self.world, self.params.ts
+        self.dynamics.step(w.q, w.p, self.endpoint.setpoints, self.alive, self.t_s - ts, ts)
+
+    def _match(self) -> None:
+        """Ground-truth user counts of the alive MAPs, once per instant and only when
+        needed (beacons and samples): nothing else reads them, and the tracker is exact
+        whatever the call pattern."""
+        if self._matched_at == self.env.now:
+            return
+        self._matched_at = self.env.now
+        idx = self.alive
+        counts = self.tracker.n_users(self.world.y, self.world.q[idx])
+        self.n_users[:] = 0
+        self.n_users[idx] = counts
+        self.controllers.own_users[:] = self.n_users
+
+    def _telemetry(self) -> None:
+        idx = self.alive
+        batch = self.endpoint.telemetry(self.world.q, self.world.p, idx, self.env.now // 1000)
+        self.uplink.send(batch, idx)
+
+    def _heartbeat(self) -> None:
+        """1 Hz HEARTBEATs both ways on every vehicle link (autopilot and companion)."""
+        idx = self.alive
+        self.uplink.send(self.endpoint.heartbeat(idx), idx)
+        self.downlink.send(self.controllers.heartbeat(idx), idx)
+
+    def _beacons(self) -> None:
+        self._match()
+        idx = self.alive
+        senders = idx[self.controllers.has_telemetry[idx]]
+        batch = self.controllers.beacons(senders, self.env.now)
+        self._send("radio", batch)
+        self.medium.broadcast(self.t_s, batch, senders, idx, self.world.q, self._on_beacons)
+
+    def _on_beacons(self, parsed: ParsedBatch, senders, receivers, delivered) -> None:
+        alive = self.world.alive[receivers]
+        self.controllers.on_beacons(parsed, receivers, delivered & alive[None, :], self.env.now)
+
+    def _rx_reports(self) -> None:
+        """Once a second each MAP logs whose beacons it heard (for tlog replay only)."""
+        batch = self.controllers.rx_reports(self.alive, self.env.now)
+        if len(batch):
+            self._send("radio-report", batch)
+
+    def _ground(self) -> None:
+        w, prm = self.world, self.params
+        w.centers = self.lloyd.step(w.y, w.centers, prm.kmeans_iters)
+        batch = DEBUG_ARRAY.pack(
+            centers_fields(w.centers, self.env.now), sysid=GCS_SYSID, compid=GCS_COMPID
+        )
+        self._send("ground", batch)
+        idx = self.alive
+        gcs = np.array([-1])  # the ground station: not a MAP
+        _, got = self.ground_link.deliver(None, gcs, idx, w.q, self.t_s, self.ground_rng)
+        idx = idx[got[0]]
+
+        def deliver(_ev: simpy.Event) -> None:
+            parsed = DEBUG_ARRAY.parse(batch)
+            if parsed.fields["name"][0] == CENTERS_NAME:
+                self.controllers.on_centers(parsed, idx[self.world.alive[idx]])
+
+        wake(self.env, 0, Phase.GROUND_RX).callbacks.append(deliver)
+
+    def _control(self) -> None:
+        ids = self.controllers.ready(self.alive)
+        if len(ids) == 0:
+            return
+        u = self.controllers.control(ids, self.env.now)
+        self.downlink.send(self.controllers.setpoints(ids, u, self.env.now), ids)
+        if self.endpoint.refusals:
+            self.events.extend(self.endpoint.refusals)
+            self.endpoint.refusals.clear()
+
+    def _sample(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
+        def act() -> None:
+            self._match()
+            prm, w = self.params, self.world
+            idx = self.alive
+            q, n_users = w.q[idx], self.n_users[idx]
+
+            def candidates():
+                return self.tracker.candidates(w.y, q)
+
+            served = served_count(n_users, candidates, prm)
+            s = sample(round(self.t_s, 9), q, served, n_users, prm)
+            out.append(s)
+            if hook is not None:
+                hook(
+                    Snapshot(
+                        s.t_s,
+                        w,
+                        idx,
+                        n_users,
+                        s,
+                        local_assignment(candidates, prm),
+                        self._window_stats(),
+                        tuple(self.events),
+                        self._link_counts,
+                        self._aspirations,
+                    )
+                )
+            if progress is not None:
+                progress(self.t_s / prm.duration_s)
+
+        return act
+
+    def _aspirations(self) -> np.ndarray:
+        return self.tracker.nearest
+
+    def _link_counts(self) -> tuple[np.ndarray, np.ndarray]:
+        c = self.medium.counters
+        return c.sent, c.delivered
+
+    def _window_stats(self) -> dict[str, float]:
+        """Radio and MAVLink columns over the window since the previous sample."""
+        totals = self.medium.counters.totals()
+        refused = self.endpoint.counters["setpoints_refused"]
+        now = {
+            "sent": totals["sent"],
+            "delivered": totals["delivered"],
+            "refused": refused,
+            "corrupted": totals["corrupted"],
+        }
+        d = {k: now[k] - self._window[k] for k in now}
+        self._window = now
+        window_s = self.params.sample_period_s
+        return {
+            "pdr": d["delivered"] / d["sent"] if d["sent"] else float("nan"),
+            "beacons_delivered_per_s": d["delivered"] / window_s,
+            "setpoints_refused": d["refused"],
+            "frames_corrupted": d["corrupted"],
+        }
+
+    # ------------------------------------------------------------------ run
+
+    def _start(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
+        prm, env = self.params, self.env
+        for step, event in failure_steps(prm):
+            env.process(self._once(step * prm.ts, Phase.FAIL, self._fail(event)))
+        for e in prm.jamming:
+            for at_s, kind in ((e.t_start_s, "jamming_start"), (e.t_end_s, "jamming_end")):
+                info = {"kind": kind, "center_m": e.center_m, "radius_m": e.radius_m}
+                env.process(self._once(at_s, Phase.FAIL, self._note(info)))
+        # MSD_MOVE and VEHICLE_STEP share their instants and nothing runs between them:
+        # one process does both, in phase order (one simpy event per step, not two)
+        env.process(self._every(prm.ts, Phase.MSD_MOVE, self._move_and_step, prm.ts))
+        env.process(self._every(1.0 / prm.telemetry_hz, Phase.TELEMETRY, self._telemetry))
+        env.process(self._every(1.0, Phase.TELEMETRY, self._heartbeat))
+        env.process(self._every(prm.beacon_period_s, Phase.RADIO_TX, self._beacons))
+        env.process(self._every(prm.centroid_period_s, Phase.GROUND_TX, self._ground))
+        if self.taps:  # only a tlog reads them
+            env.process(self._every(RX_REPORT_S, Phase.SAMPLE, self._rx_reports, RX_REPORT_S))
+        env.process(self._every(prm.control_s, Phase.CONTROL, self._control))
+        sampler = self._sample(hook, progress, out)
+        return env.process(self._every(prm.sample_period_s, Phase.SAMPLE, sampler, at_end=True))
+
+    def run(
+        self, on_sample: SampleHook | None = None, progress: ProgressHook | None = None
+    ) -> RunResult:
+        """Run the whole scenario as fast as the CPU allows."""
+        samples: list = []
+        sampler = self._start(on_sample, progress, samples)
+        t0 = time.perf_counter()
+        self.env.run(until=sampler)  # its last sample is at duration_s exactly
+        wall = time.perf_counter() - t0
+        return RunResult(samples, self.world, wall, self.params.n_steps, self._stats(), self.events)
+
+    def _stats(self) -> dict:
+        c = self.endpoint.counters
+        radio = self.medium.counters.totals()
+        return {
+            "mavlink_frames": dict(sorted(self.frames.items())),
+            "vehicle": dict(sorted(c.items())),
+            "radio": radio,
+            "radio_pdr": radio["delivered"] / radio["sent"] if radio["sent"] else None,
+            "heartbeats_received": int(self.controllers.heartbeats.sum()),
+            "matching_rebuilds": self.tracker.rebuilds,
+        }

@@ -1,0 +1,149 @@
+"""The paper's bare synchronous loop (SPEC §4–10): no events, no MAVLink, no radio.
+
+Every MAP sees every neighbour exactly. This is the reference the co-simulation must
+reproduce in ideal mode, and the speed floor. Order within step k (t = k·T_s):
+failures due → matching → metrics sample → centres (Lloyd) → control → ZOH → MSDs move.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from cosim.core.params import Params
+from cosim.core.rng import stream
+from cosim.core.types import ProgressHook, RunResult, Sample, SampleHook, Snapshot
+from cosim.sim.world import choose_failures, failure_steps, initial_world, world_mobility
+from cosim.swarm.clustering import LloydTracker
+from cosim.swarm.grid import PairTracker
+from cosim.swarm.law import control_pairs, zoh_step
+from cosim.swarm.matching import Candidates, CoverageTracker, assign
+from cosim.swarm.metrics import sample
+
+log = logging.getLogger(__name__)
+
+
+def f32(x: np.ndarray) -> np.ndarray:
+    """Round to float32 and back: what a MAVLink float field does to a value."""
+    return np.asarray(x, dtype=np.float32).astype(np.float64)
+
+
+class Kernel:
+    """Synchronous reference loop for one scenario and seed."""
+
+    def __init__(self, params: Params, seed: int) -> None:
+        self.params = params
+        self.seed = seed
+        self.world = initial_world(params, seed)
+        self.mobility = world_mobility(params, self.world, seed)
+        self.failure_rng = stream(seed, "failures")
+        self.tracker = CoverageTracker(params)
+        self.pair_tracker = PairTracker(params.r)
+        self.lloyd = LloydTracker()
+        self.events: list[dict] = []
+        if params.jamming:
+            log.warning("the kernel has no radio: the scenario's jamming events are ignored")
+
+    def _apply_failures(self, k: int, due: list) -> None:
+        """Fail the MAPs of every event due at step k."""
+        w = self.world
+        while due and due[0][0] <= k:
+            _, event = due.pop(0)
+            victims = choose_failures(event, w.q, w.alive, self.params.r, self.failure_rng)
+            w.alive[victims] = False
+            w.p[victims] = 0.0
+            w.fail_time_s[victims] = k * self.params.ts
+            self.tracker.reset()
+            self.events.append(
+                {"t_s": k * self.params.ts, "kind": "failure", "maps": victims.tolist()}
+            )
+
+    def _control(self, idx: np.ndarray, n_users: np.ndarray) -> np.ndarray:
+        """u (L_alive×2) of the alive MAPs, with wire rounding when the params ask for it."""
+        w, prm = self.world, self.params
+        q, p, centers = w.q[idx], w.p[idx], w.centers
+        if prm.wire_float32:
+            q, p, centers = f32(q), f32(p), f32(centers)
+        i, j = self.pair_tracker.candidates(q)
+        u = control_pairs(q, p, n_users, centers, i, j, prm.law)
+        return f32(u) if prm.wire_float32 else u
+
+    def run(
+        self, on_sample: SampleHook | None = None, progress: ProgressHook | None = None
+    ) -> RunResult:
+        """Integrate the whole run; return samples taken every `sample_period_s`."""
+        prm, w = self.params, self.world
+        n_steps, every = prm.n_steps, prm.sample_every
+        due = failure_steps(prm)
+        samples: list[Sample] = []
+        progress_every = max(1, n_steps // 100)
+        t0 = time.perf_counter()
+        for k in range(n_steps + 1):
+            t_s = round(k * prm.ts, 9)
+            self._apply_failures(k, due)
+            idx = w.alive_idx
+            n_users = self.tracker.n_users(w.y, w.q[idx])
+            if k % every == 0 or k == n_steps:
+                samples.append(self._sample(t_s, idx, n_users, on_sample))
+            if k == n_steps:
+                break
+            w.centers = self.lloyd.step(w.y, w.centers, prm.kmeans_iters)
+            u = self._control(idx, n_users)
+            w.q[idx], w.p[idx] = zoh_step(w.q[idx], w.p[idx], u, prm.ts)
+            w.y = self.mobility.step(w.y)
+            if progress is not None and k % progress_every == 0:
+                progress(k / n_steps)
+        wall_s = time.perf_counter() - t0
+        stats = {
+            "matching_rebuilds": self.tracker.rebuilds,
+            "matching_evaluations": self.tracker.evaluations,
+            "pair_rebuilds": self.pair_tracker.rebuilds,
+        }
+        return RunResult(samples, w, wall_s, n_steps, stats, self.events)
+
+    def _aspirations(self) -> np.ndarray:
+        return self.tracker.nearest
+
+    def _sample(
+        self, t_s: float, idx: np.ndarray, n_users: np.ndarray, hook: SampleHook | None
+    ) -> Sample:
+        """Metrics of the current state; also hands a snapshot to the observer hook."""
+        prm, w = self.params, self.world
+        q = w.q[idx]
+
+        def candidates() -> Candidates:
+            return self.tracker.candidates(w.y, q)
+
+        served = served_count(n_users, candidates, prm)
+        i, j, _ = self.pair_tracker.pairs(q)
+        s = sample(t_s, q, served, n_users, prm, pairs=(i, j))
+        if hook is not None:
+            events = tuple(self.events)
+            hook(
+                Snapshot(
+                    t_s,
+                    w,
+                    idx,
+                    n_users,
+                    s,
+                    local_assignment(candidates, prm),
+                    events=events,
+                    aspirations=self._aspirations,
+                )
+            )
+        return s
+
+
+def served_count(n_users: np.ndarray, candidates: Callable[[], Candidates], params: Params) -> int:
+    """Served MSDs: Σ min(N_u^j, N_max) for nearest matching, else the capacitated result."""
+    if params.matching == "nearest":
+        return int(np.minimum(n_users, params.n_max).sum())
+    return assign(candidates(), params)[2]
+
+
+def local_assignment(candidates: Callable[[], Candidates], params: Params):
+    """A snapshot's assignment: computed from the tracker's candidates when asked for."""
+    return lambda: assign(candidates(), params)[0]

@@ -1,0 +1,1 @@
+"""The paper's math: the control law, neighbour search, matching, clustering, metrics, MSDs."""

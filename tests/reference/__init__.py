@@ -1,0 +1,1 @@
+"""Independent reference implementations the tests hold the production code to."""

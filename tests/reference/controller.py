@@ -1,0 +1,92 @@
+"""numpy reference of the MAP controllers' compiled loops (law, setpoints, beacons)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from cosim.mavlink.codec import FrameBatch, ParsedBatch
+from cosim.mavlink.messages import (
+    AUTOPILOT_COMPID,
+    BEACON_NAME,
+    COMPANION_COMPID,
+    DEBUG_ARRAY,
+    SETPOINT,
+    SETPOINT_TYPE_MASK,
+)
+from cosim.sim.controller import ControllerBank, beacon_fields
+from tests.reference.law import pair_accel_c, sum_by_row
+
+
+def control(bank: ControllerBank, ids: np.ndarray, t_us: int) -> np.ndarray:
+    """u of MAPs ids from their knowledge tables (`ControllerBank.control`)."""
+    prm, n = bank.params, bank.n
+    heard = bank.heard_us if len(ids) == n else bank.heard_us[ids]
+    row, j = np.divmod(np.flatnonzero(heard >= t_us - bank.timeout_us), n)
+    i = ids[row]
+    own = i == j
+    if own.any():
+        row, i, j = row[~own], i[~own], j[~own]
+    lin = i * n + j
+    dq = bank.kq.ravel().take(lin) - bank.own_q.take(i)
+    dp = bank.kp.ravel().take(lin) - bank.own_p.take(i)
+    neighbor = dq.real * dq.real + dq.imag * dq.imag <= prm.r * prm.r
+    pair = pair_accel_c(dq, dp, bank.knu.ravel().take(lin), neighbor, prm)
+    sel = slice(None) if len(ids) == n else ids
+    q, p, centers = bank.own_q[sel], bank.own_p[sel], bank.centers[sel]
+    diff = q[:, None] - centers
+    nearest = np.argmin(diff.real * diff.real + diff.imag * diff.imag, axis=1)
+    goal = centers.ravel().take(np.arange(len(nearest)) * centers.shape[1] + nearest)
+    nav = prm.c1 * (goal - q) - prm.c2 * p
+    return sum_by_row(row, pair, len(ids)) + nav
+
+
+def setpoints(bank: ControllerBank, ids: np.ndarray, u: np.ndarray, t_us: int) -> FrameBatch:
+    """`ControllerBank.setpoints` through the general codec's pack."""
+    T = bank.period_s
+    t_ms = (t_us + round(T * 1e6)) // 1000
+    seq = bank.setpoint_seq[ids] & 0xFF
+    bank.setpoint_seq[ids] += 1
+    q, p = bank.own_q[ids], bank.own_p[ids]
+    pos, vel = q + T * p + 0.5 * T * T * u, p + T * u
+    sysids = bank.sysids[ids]
+    fields = {
+        "time_boot_ms": t_ms,
+        "target_system": sysids,
+        "target_component": AUTOPILOT_COMPID,
+        "coordinate_frame": mav.MAV_FRAME_LOCAL_NED,
+        "type_mask": SETPOINT_TYPE_MASK,
+        "x": pos.real,
+        "y": pos.imag,
+        "z": -bank.params.h,
+        "vx": vel.real,
+        "vy": vel.imag,
+        "afx": u.real,
+        "afy": u.imag,
+    }
+    return SETPOINT.pack(fields, sysid=sysids, compid=COMPANION_COMPID, seq=seq)
+
+
+def beacons(bank: ControllerBank, ids: np.ndarray, t_us: int) -> FrameBatch:
+    """`ControllerBank.beacons` through the general codec's pack."""
+    seq = bank.beacon_seq[ids] & 0xFF
+    bank.beacon_seq[ids] += 1
+    fields = beacon_fields(ids, bank.own_q[ids], bank.own_p[ids], bank.own_users[ids], t_us)
+    return DEBUG_ARRAY.pack(fields, sysid=bank.sysids[ids], compid=COMPANION_COMPID, seq=seq)
+
+
+def on_beacons(bank, parsed: ParsedBatch, receivers, delivered, t_us: int) -> None:
+    """`ControllerBank.on_beacons` from the parsed field views."""
+    f = parsed.fields
+    is_beacon = parsed.valid & (f["name"] == BEACON_NAME) & (f["array_id"] < bank.n)
+    k, r = np.nonzero(delivered & is_beacon[:, None])
+    if len(k) == 0:
+        return
+    sender = f["array_id"][k].astype(np.intp)
+    rid = receivers[r]
+    data = f["data"][k].astype(np.float64)
+    bank.kq[rid, sender] = data[:, 0] + 1j * data[:, 1]
+    bank.kp[rid, sender] = data[:, 2] + 1j * data[:, 3]
+    bank.knu[rid, sender] = data[:, 4]
+    bank.heard_us[rid, sender] = t_us
+    np.add.at(bank.rx_count, (rid, sender), 1)
