@@ -60,7 +60,7 @@ class BumpLoss:
         dist_m = np.asarray(dist_m, dtype=np.float64)
         if dist_m.ndim != 2:
             return pair_strength(dist_m, self.params)
-        return strength_matrix(np.ascontiguousarray(dist_m), self.params.law)
+        return strength_matrix(np.ascontiguousarray(dist_m), self.params.law_record)
 
     def deliver(self, dist_m, senders, receivers, pos, t_s, rng):
         prob = self.probability(dist_m)

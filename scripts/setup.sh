@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Create .venv (if missing) and install the project with its test extra into it.
+# Create .venv (if missing), install the project with its test extra into it, and
+# compile the hot loops once into numba's on-disk cache (runs then only load them).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -7,4 +8,7 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip >/dev/null 2>&1 || true
-.venv/bin/python -m pip install --quiet -e ".[test]"
+# (the build backend's warnings about editable installs are noise for a user)
+PYTHONWARNINGS=ignore .venv/bin/python -m pip install --quiet -e ".[test]"
+echo "setup: compiling the simulator's hot loops into numba's cache (once; ~20 s the first time)"
+.venv/bin/python -m cosim.app.warmup

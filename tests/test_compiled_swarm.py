@@ -48,7 +48,7 @@ def test_control_pairs_equals_numpy_reference(law, seed):
     i, j = neighbor_pairs(q, params.r + 3.0)  # a superset, as the kernel's Verlet list
     neighbor = ((q[j] - q[i]) ** 2).sum(axis=1) <= params.r**2
     want = ref_law.control_from_pairs(q, p, n_users, centers, i, j, neighbor, params)
-    got = swarm_law.control_pairs(q, p, n_users, centers, i, j, params.law)
+    got = swarm_law.control_pairs(q, p, n_users, centers, i, j, params.law_record)
     assert np.count_nonzero(neighbor) > 100
     np.testing.assert_array_equal(got[:, 0], want.real)
     np.testing.assert_array_equal(got[:, 1], want.imag)
@@ -152,7 +152,7 @@ def test_radio_matrices_equal_numpy(law):
     want = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
     dist = distance_matrix(pos, rows, cols)
     np.testing.assert_array_equal(dist, want)
-    strength = swarm_law.strength_matrix(dist, params.law)
+    strength = swarm_law.strength_matrix(dist, params.law_record)
     np.testing.assert_array_equal(strength, ref_law.pair_strength(want, params))
     np.testing.assert_array_equal(
         swarm_law.pair_strength(want, params), ref_law.pair_strength(want, params)

@@ -26,7 +26,7 @@ from cosim.swarm.law import (
 def pair_accel(dq, dp, n_users, prm: Params) -> np.ndarray:
     """The production per-pair term (`law.pair_term`) over arrays of pairs."""
     return np.array(
-        [pair_term(*dq[k], *dp[k], float(n_users[k]), prm.law) for k in range(len(dq))]
+        [pair_term(*dq[k], *dp[k], float(n_users[k]), prm.law_record[0]) for k in range(len(dq))]
     )
 
 PARAMS = Params()

@@ -16,19 +16,17 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("cosim", "vehicles", "radio", "scenarios")
 #: floor → the floors it may import (besides itself); the README lists the same table
+_BASE = {"cosim.core", "cosim.mavlink", "cosim.swarm"}
 FLOORS: dict[str, set[str]] = {
     "cosim.core": set(),
     "cosim.mavlink": {"cosim.core"},
     "cosim.swarm": {"cosim.core"},
     "scenarios": {"cosim.core"},
-    "vehicles": {"cosim.core", "cosim.mavlink", "cosim.swarm"},
-    "radio": {"cosim.core", "cosim.mavlink", "cosim.swarm"},
-    "cosim.sim": {"cosim.core", "cosim.mavlink", "cosim.swarm", "vehicles", "radio"},
-    "cosim.observe": {"cosim.core", "cosim.mavlink", "cosim.swarm", "scenarios"},
-    "cosim.app": {
-        "cosim.core", "cosim.mavlink", "cosim.swarm", "vehicles", "radio", "scenarios",
-        "cosim.sim", "cosim.observe",
-    },  # fmt: skip
+    "vehicles": _BASE,
+    "radio": _BASE,
+    "cosim.sim": _BASE | {"vehicles", "radio"},
+    "cosim.observe": _BASE | {"scenarios"},
+    "cosim.app": _BASE | {"vehicles", "radio", "scenarios", "cosim.sim", "cosim.observe"},
 }
 #: thin re-exports for users (`cosim.params.Params`, …): outside the floors, imported by none
 FACADE = {"cosim", "cosim.__main__", "cosim.params", "cosim.flocking", "cosim.matching",

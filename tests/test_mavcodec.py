@@ -16,10 +16,10 @@ from fastcrc import crc16
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mav
-from reference.codec import TableCodec, TableParse, crc16_mcrf4xx
 
 from cosim.mavlink.codec import BatchCodec, FrameBatch, ParsedBatch, frame_msgids, uniform_width
 from cosim.mavlink.wire import CRC_LEN, HEADER_LEN
+from tests.reference.codec import TableCodec, TableParse, crc16_mcrf4xx
 
 SETPOINT = mav.MAVLink_set_position_target_local_ned_message
 LOCAL_POS = mav.MAVLink_local_position_ned_message

@@ -14,7 +14,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from cosim.core.jit import jit
+from cosim.core.jit import jit, record
 from cosim.core.params import Params
 
 
@@ -103,14 +103,22 @@ class AutopilotDynamics:
         self.gust_std = params.gust_std_mps2
         self.gust_rngs = gust_rngs
         self.accel = np.zeros((n, 2))
+        self._config: dict[float, np.ndarray] = {}
 
-    def config(self, dt_s: float) -> AutopilotConfig:
-        """Gains and limits for steps of dt_s."""
-        blend = 1.0 if self.tau_s == 0 else 1.0 - np.exp(-dt_s / self.tau_s)
-        return AutopilotConfig(
-            float(self.kp), float(self.kv), float(blend), float(self.max_accel),
-            float(self.max_speed),
-        )  # fmt: skip
+    def config(self, dt_s: float) -> np.ndarray:
+        """Gains and limits for steps of dt_s, as the record the compiled step takes."""
+        rec = self._config.get(dt_s)
+        if rec is None:
+            blend = 1.0 if self.tau_s == 0 else 1.0 - np.exp(-dt_s / self.tau_s)
+            config = AutopilotConfig(
+                kp=float(self.kp),
+                kv=float(self.kv),
+                blend=float(blend),
+                max_accel=float(self.max_accel),
+                max_speed=float(self.max_speed),
+            )
+            rec = self._config[dt_s] = record(config)
+        return rec
 
     def gusts(self, idx: np.ndarray) -> np.ndarray:
         """This step's gust accelerations of vehicles idx, each from its own generator."""
@@ -142,9 +150,12 @@ def limit_norm(x, y, limit):
 
 
 @jit
-def autopilot_step(q, p, sp_pos, sp_vel, sp_acc, use, t_target, accel, idx, gust, cfg, t_s, dt_s):
+def autopilot_step(
+    q, p, sp_pos, sp_vel, sp_acc, use, t_target, accel, idx, gust, cfg_rec, t_s, dt_s
+):
     """One step of the vehicles idx from t_s − dt_s to t_s (`AutopilotDynamics` doc);
-    gust: (len(idx), 2) white accelerations, or empty; cfg: an `AutopilotConfig`."""
+    gust: (len(idx), 2) white accelerations, or empty; cfg: an `AutopilotConfig` record."""
+    cfg = cfg_rec[0]
     kp, kv, blend = cfg.kp, cfg.kv, cfg.blend
     max_accel, max_speed = cfg.max_accel, cfg.max_speed
     full = True  # every axis of every vehicle uses all three: the controller's setpoints

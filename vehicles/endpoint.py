@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from cosim.core.jit import jit
+from cosim.core.jit import jit, record
 from cosim.mavlink import wire
 from cosim.mavlink.codec import FrameBatch, check_uint32, split_by_msgid
 from cosim.mavlink.messages import (
@@ -57,12 +57,12 @@ class SetpointRules(NamedTuple):
     force_bit: int
 
 
-RULES = SetpointRules(AUTOPILOT_COMPID, mav.MAV_FRAME_LOCAL_NED, FORCE_BIT)
+RULES = record(SetpointRules(AUTOPILOT_COMPID, mav.MAV_FRAME_LOCAL_NED, FORCE_BIT))
 
 
 @jit
 def receive_setpoint_rows(
-    valid, rows, payload_len, at, link, sysids, rules, sp_pos, sp_vel, sp_acc, use, t_target
+    valid, rows, payload_len, at_rec, link, sysids, rules_rec, sp_pos, sp_vel, sp_acc, use, t_target
 ):
     """Check every setpoint frame, then store the accepted ones (a later frame wins),
     reading the fields straight from the frame bytes.
@@ -72,6 +72,8 @@ def receive_setpoint_rows(
     `SetpointRules`; use: (3, L, 2) position, velocity and acceleration masks, set where
     type_mask does not ignore the axis.
     """
+    at = at_rec[0]
+    rules = rules_rec[0]
     n = valid.shape[0]
     compid, local_ned, force_bit = rules.compid, rules.frame, rules.force_bit
     verdict = np.zeros(n, dtype=np.int8)
@@ -110,10 +112,11 @@ def receive_setpoint_rows(
 
 
 @jit
-def pack_local_position(frames, at, q, p, idx, t_ms, z, sysids, counter, compid):
+def pack_local_position(frames, at_rec, q, p, idx, t_ms, z, sysids, counter, compid):
     """Write LOCAL_POSITION_NED fields (vz = 0) and ids of vehicles idx into template
     frames (at: the `LocalPositionLayout`); each frame's seq is its vehicle's counter
     (mod 256), then counted."""
+    at = at_rec[0]
     scratch = np.empty(1, dtype=np.float32)
     for k in range(idx.shape[0]):
         v = idx[k]

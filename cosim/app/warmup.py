@@ -21,6 +21,8 @@ import numpy as np
 
 from cosim.core import jit
 from cosim.core.params import FailureEvent, JammingEvent, Params
+from cosim.mavlink.codec import FrameBatch
+from cosim.mavlink.messages import LOCAL_POSITION
 from cosim.sim.engine import CoSimulation
 from cosim.sim.kernel import Kernel
 from cosim.swarm import law
@@ -57,18 +59,28 @@ def _public_law() -> None:
     law.control_input(q, q, x, q[:2], TINY)
 
 
+def _codec() -> None:
+    """A parse of frames of differing lengths (tlog replay, mixed beacons)."""
+    pos = LOCAL_POSITION
+    pos.parse(FrameBatch.concat([pos.pack({"x": 1.0}, sysid=1), pos.pack({"vz": 1.0}, sysid=2)]))
+
+
 @cache
 def _exercise() -> None:
     Kernel(TINY.model_copy(update={"jamming": ()}), 0).run()  # the kernel has no radio
     CoSimulation(TINY, 0, taps=[lambda *_: None]).run()
     CoSimulation(TINY.model_copy(update={"radio_model": "gilbert-elliott"}), 0).run()
     _public_law()
+    _codec()
 
 
-def warm_up() -> float:
-    """Compile or load every compiled loop (once per process); the seconds it took."""
+def warm_up(announce: bool = True) -> float:
+    """Compile or load every compiled loop (once per process); the seconds it took.
+
+    Says so (a warning) when it has to compile, unless `announce` is False.
+    """
     t0 = time.perf_counter()
-    if not jit.cache_ready():
+    if announce and not jit.cache_ready():
         log.warning(
             "compiling the simulator's hot loops once (about 20 s here; "
             "scripts/setup.sh does this at install); later runs load them from numba's cache"
@@ -86,12 +98,14 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="cosim: %(message)s")
     log.setLevel(logging.INFO)
     ready = jit.cache_ready()
-    seconds = warm_up()
+    seconds = warm_up(announce=False)
     missing = [fn.py_func.__qualname__ for fn in jit.declared() if not jit.cache_files(fn)]
-    verb = "loaded" if ready else "compiled and cached"
-    log.info("%s %d compiled loops in %.1f s", verb, len(jit.declared()), seconds)
+    verb = "all cached already, loaded" if ready else "compiled into numba's cache"
+    log.info("%d compiled loops: %s in %.1f s", len(jit.declared()), verb, seconds)
     if missing:
-        sys.stderr.write(f"cosim: warning: not cached: {', '.join(missing)}\n")
+        names = ", ".join(missing)
+        sys.stderr.write(f"cosim: warning: not cached (compiled at first use): {names}\n")
+        return 1
     return 0
 
 

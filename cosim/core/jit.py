@@ -10,8 +10,10 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import numba as nb
+import numpy as np
 
 _DECLARED: list[Callable] = []  # every dispatcher made by `jit`, in import order
 
@@ -21,6 +23,26 @@ def jit(fn: Callable) -> Callable:
     dispatcher = nb.njit(cache=True, nogil=True)(fn)
     _DECLARED.append(dispatcher)
     return dispatcher
+
+
+def _dtype_of(value: object) -> type:
+    if isinstance(value, bool | np.bool_):
+        return np.bool_
+    return np.int64 if isinstance(value, int | np.integer) else np.float64
+
+
+def record(values: NamedTuple) -> np.ndarray:
+    """A NamedTuple as a read-only one-row structured array with the same field names.
+
+    Compiled entry points take named constants this way and read `rec[0].name`: numba
+    types an array argument in ~0.3 µs, a NamedTuple in ~1.2 µs (measured here), and
+    some of these calls run every 10 ms tick.
+    """
+    kinds = [_dtype_of(v) for v in values]
+    dtype = np.dtype(list(zip(values._fields, kinds, strict=True)))
+    rec = np.array([tuple(values)], dtype=dtype)
+    rec.setflags(write=False)
+    return rec
 
 
 def cache_files(fn: Callable) -> list[Path]:

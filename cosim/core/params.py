@@ -249,6 +249,13 @@ class Params(BaseModel):
             c2=float(self.c2),
         )
 
+    @cached_property
+    def law_record(self):
+        """`law` as the one-row structured array the compiled loops take (`core.jit.record`)."""
+        from cosim.core.jit import record  # numba only when compiled code runs
+
+        return record(self.law)
+
     @property
     def control_s(self) -> float:
         """Controller tick period (defaults to the integration step)."""

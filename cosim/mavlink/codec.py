@@ -426,7 +426,8 @@ def _batch_len(value: object, frame_ndim: int) -> int | None:
 
 
 class BatchCodec:
-    """Packs/parses many MAVLink 2 frames of one message type with numpy."""
+    """Packs/parses many MAVLink 2 frames of one message type: the fields through numpy
+    structured dtypes, framing and checks in the compiled passes of `cosim.mavlink.wire`."""
 
     def __init__(self, msg_class: type[mav.MAVLink_message]) -> None:
         """Derive wire layout and dtypes from a pymavlink message class."""

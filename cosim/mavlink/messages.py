@@ -2,8 +2,8 @@
 
 Every message the simulator speaks has exactly one `BatchCodec` here, every system or
 component id and every wire name one constant, and every compiled packer or reader
-takes its message's byte offsets as a NamedTuple made from the codec (`*_AT`), so
-fields are read by name.
+takes its message's byte offsets as a NamedTuple made from the codec (`*_AT`, passed
+as a one-row record), so fields are read by name.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
+from cosim.core.jit import record
 from cosim.mavlink.codec import BatchCodec
 
 # ----------------------------------------------------------------------------- identities
@@ -120,6 +121,7 @@ class DebugArrayLayout(NamedTuple):
     data: int
 
 
-SETPOINT_AT = SETPOINT.layout(SetpointLayout)
-LOCAL_POSITION_AT = LOCAL_POSITION.layout(LocalPositionLayout)
-DEBUG_ARRAY_AT = DEBUG_ARRAY.layout(DebugArrayLayout)
+#: the layouts as compiled loops take them: one-row records (`core.jit.record`), at[0].x …
+SETPOINT_AT = record(SETPOINT.layout(SetpointLayout))
+LOCAL_POSITION_AT = record(LOCAL_POSITION.layout(LocalPositionLayout))
+DEBUG_ARRAY_AT = record(DEBUG_ARRAY.layout(DebugArrayLayout))

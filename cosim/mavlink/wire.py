@@ -8,6 +8,10 @@ copied into zero-padded rows (`check_mixed`). Each replaces a dozen numpy calls 
 The checksum runs byte by byte through a 256-entry table, many rows at a time (`_crcs`).
 The tests hold these passes to pymavlink and to the GF(2) table-driven numpy method the
 codec used before (`tests/reference/codec.py`).
+
+Also here: the little-endian field readers and writers that compiled senders and receivers
+apply to frame rows (`read_*`, `write_*`), the frame gather of `FrameBatch.select`, and the
+wire constants of MAVLink 1 and 2 framing.
 """
 
 from __future__ import annotations

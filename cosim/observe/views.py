@@ -23,7 +23,7 @@ def link_pairs(q: np.ndarray, alive: np.ndarray, params: Params):
         empty = np.empty(0, dtype=np.intp)
         return empty, empty, np.empty(0)
     if len(idx) <= DENSE_EIG_MAX:  # the metrics' own adjacency: one compiled pass
-        A = dense_adjacency(np.ascontiguousarray(q[idx], dtype=np.float64), params.law)
+        A = dense_adjacency(np.ascontiguousarray(q[idx], dtype=np.float64), params.law_record)
         i, j = np.nonzero(np.triu(A, 1))  # row-major: sorted by (i, j)
         return idx[i], idx[j], A[i, j]
     i, j = neighbor_pairs(q[idx], params.r, sort=False)

@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from cosim.core.jit import jit
+from cosim.core.jit import jit, record
 from cosim.core.params import Params
 from cosim.mavlink import wire
 from cosim.mavlink.codec import FrameBatch, ParsedBatch, check_uint32, split_by_msgid
@@ -51,10 +51,19 @@ NEVER_US = np.iinfo(np.int64).min // 2
 _BEACON_NAME10 = name10(BEACON_NAME)
 
 
-class SetpointHeader(NamedTuple):
-    """What every setpoint frame of one tick shares (`pack_setpoints`)."""
+class Knowledge(NamedTuple):
+    """What the MAPs received over the radio: row i is MAP i's, column j about MAP j."""
 
-    time_boot_ms: int
+    kq: np.ndarray  # L×L complex: positions x + iy
+    kp: np.ndarray  # L×L complex: velocities
+    knu: np.ndarray  # L×L: user counts N_u
+    heard_us: np.ndarray  # L×L int64: when the entry was last heard
+    rx_count: np.ndarray  # L×L int64: beacons heard since the last RXCOUNT report
+
+
+class SetpointHeader(NamedTuple):
+    """What every setpoint frame of a MAP controller shares (`pack_setpoints`)."""
+
     target_component: int
     coordinate_frame: int
     type_mask: int
@@ -64,9 +73,10 @@ class SetpointHeader(NamedTuple):
 
 
 @jit
-def store_state_rows(valid, rows, payload_len, at, link, own_q, own_p, has_state):
+def store_state_rows(valid, rows, payload_len, at_rec, link, own_q, own_p, has_state):
     """Own state from valid telemetry frames: own_q[link] = x + iy, own_p = vx + i vy,
     the fields read straight from the frame bytes (at: `LocalPositionLayout`; float32 → float64)."""
+    at = at_rec[0]
     scratch = np.empty(1, dtype=np.uint32)
     for k in range(valid.shape[0]):
         if valid[k]:
@@ -81,15 +91,15 @@ def store_state_rows(valid, rows, payload_len, at, link, own_q, own_p, has_state
 
 
 @jit
-def store_beacons(valid, rows, payload_len, at, name, receivers, delivered, tables, t_us):
+def store_beacons(valid, rows, payload_len, at_rec, name, receivers, delivered, known, t_us):
     """Store the delivered beacons: row = receiver, column = the MAP id the beacon carries.
 
     A beacon is a valid frame whose name is `name` (10 bytes, NUL-padded) and whose
-    array_id is a MAP id; data[0:5] = x, y, vx, vy, N_u. tables = (kq, kp, knu,
-    heard_us, rx_count) of the controllers. Frames in order, receivers in order, as
-    `ControllerBank.on_beacons` stores them.
+    array_id is a MAP id; data[0:5] = x, y, vx, vy, N_u, into the controllers'
+    `Knowledge`. Frames in order, then receivers in order: a later copy wins.
     """
-    kq, kp, knu, heard_us, rx_count = tables
+    at = at_rec[0]
+    kq, kp, knu, heard_us, rx_count = known.kq, known.kp, known.knu, known.heard_us, known.rx_count
     n = kq.shape[0]
     scratch = np.empty(1, dtype=np.uint32)
     v = np.empty(5)
@@ -117,10 +127,11 @@ def store_beacons(valid, rows, payload_len, at, name, receivers, delivered, tabl
 
 
 @jit
-def pack_beacons(frames, at, ids, own_q, own_p, own_users, t_us, name, sysids, counter, compid):
+def pack_beacons(frames, at_rec, ids, own_q, own_p, own_users, t_us, name, sysids, counter, compid):
     """Write the beacon DEBUG_FLOAT_ARRAY fields (`controller.beacon_fields`) and ids of
     MAPs ids into template frames (seq from `counter`, as `pack_setpoints`); at: the
     message's `DebugArrayLayout`."""
+    at = at_rec[0]
     scratch = np.empty(1, dtype=np.float32)
     for k in range(ids.shape[0]):
         i = ids[k]
@@ -136,21 +147,23 @@ def pack_beacons(frames, at, ids, own_q, own_p, own_users, t_us, name, sysids, c
 
 
 @jit
-def pack_setpoints(frames, at, head, own_q, own_p, u, ids, sysids, counter):
+def pack_setpoints(frames, at_rec, head_rec, t_ms, own_q, own_p, u, ids, sysids, counter):
     """Write SET_POSITION_TARGET_LOCAL_NED fields and ids into template frames; each
     frame's seq is its sender's counter (mod 256), then counted.
 
-    at: the message's `SetpointLayout`; head: the `SetpointHeader` every frame shares.
+    at: the message's `SetpointLayout`; head: the `SetpointHeader`; t_ms: time_boot_ms.
     Position q̂ + T p̂ + ½T²u and velocity p̂ + T u: the state the double integrator
     reaches after one period T (module doc).
     """
+    at = at_rec[0]
+    head = head_rec[0]
     period_s, z = head.period_s, head.z_m
     half_t2 = 0.5 * period_s * period_s
     scratch = np.empty(1, dtype=np.float32)
     for k in range(ids.shape[0]):
         i = ids[k]
         q, p, a = own_q[i], own_p[i], u[k]
-        wire.write_uint(frames, k, at.time_boot_ms, 4, head.time_boot_ms)
+        wire.write_uint(frames, k, at.time_boot_ms, 4, t_ms)
         wire.write_uint(frames, k, at.target_system, 1, np.int64(sysids[i]))
         wire.write_uint(frames, k, at.target_component, 1, head.target_component)
         wire.write_uint(frames, k, at.coordinate_frame, 1, head.coordinate_frame)
@@ -200,6 +213,16 @@ class ControllerBank:
         self.heartbeats = np.zeros(n, dtype=np.int64)
         self.rx_count = np.zeros((n, n), dtype=np.int64)  # beacons received since report
         self.sysids = sysid_of(np.arange(n)).astype(np.uint8)  # MAVLink system id per MAP
+        self._header = record(
+            SetpointHeader(
+                target_component=AUTOPILOT_COMPID,
+                coordinate_frame=mav.MAV_FRAME_LOCAL_NED,
+                type_mask=SETPOINT_TYPE_MASK,
+                compid=COMPANION_COMPID,
+                period_s=float(self.period_s),
+                z_m=-float(params.h),
+            )
+        )
 
     # ------------------------------------------------------------------ inputs
 
@@ -231,10 +254,10 @@ class ControllerBank:
         t_us: int,
     ) -> None:
         """Store delivered beacons: row = receiver, column = the MAP id the beacon carries."""
-        tables = (self.kq, self.kp, self.knu, self.heard_us, self.rx_count)
+        known = Knowledge(self.kq, self.kp, self.knu, self.heard_us, self.rx_count)
         store_beacons(
             parsed.valid, parsed.rows, parsed.payload_len, DEBUG_ARRAY_AT, _BEACON_NAME10,
-            np.asarray(receivers, dtype=np.intp), delivered, tables, t_us,
+            np.asarray(receivers, dtype=np.intp), delivered, known, t_us,
         )  # fmt: skip
 
     def on_centers(self, parsed: ParsedBatch, receivers: np.ndarray) -> None:
@@ -303,7 +326,7 @@ class ControllerBank:
         return control_heard(
             ids, self.heard_us, t_us - self.timeout_us, self.kq, self.kp, self.knu,
             self.own_q, self.own_p, self.centers.view(np.float64).reshape(self.n, -1, 2),
-            self.params.law,
+            self.params.law_record,
         )  # fmt: skip
 
     def setpoints(self, ids: np.ndarray, u: np.ndarray, t_us: int) -> FrameBatch:
@@ -311,19 +334,10 @@ class ControllerBank:
         T = self.period_s
         t_ms = (t_us + round(T * 1e6)) // 1000
         check_uint32("time_boot_ms", t_ms)
-        head = SetpointHeader(
-            time_boot_ms=t_ms,
-            target_component=AUTOPILOT_COMPID,
-            coordinate_frame=mav.MAV_FRAME_LOCAL_NED,
-            type_mask=SETPOINT_TYPE_MASK,
-            compid=COMPANION_COMPID,
-            period_s=float(T),
-            z_m=-float(self.params.h),
-        )
         frames = SETPOINT.template_rows(len(ids))
         pack_setpoints(
-            frames, SETPOINT_AT, head, self.own_q, self.own_p, u, ids, self.sysids,
-            self.setpoint_seq,
+            frames, SETPOINT_AT, self._header, t_ms, self.own_q, self.own_p, u, ids,
+            self.sysids, self.setpoint_seq,
         )  # fmt: skip
         return SETPOINT.finish_rows(frames)
 

@@ -68,7 +68,7 @@ class Kernel:
         if prm.wire_float32:
             q, p, centers = f32(q), f32(p), f32(centers)
         i, j = self.pair_tracker.candidates(q)
-        u = control_pairs(q, p, n_users, centers, i, j, prm.law)
+        u = control_pairs(q, p, n_users, centers, i, j, prm.law_record)
         return f32(u) if prm.wire_float32 else u
 
     def run(

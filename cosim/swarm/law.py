@@ -9,7 +9,8 @@ arrays. To change the law, edit this file; the tests hold it to an independent o
 (`tests/conftest.py`) and to the numpy reference (`tests/reference/law.py`).
 
 Floating-point operations are fixed in order (no fast-math), so results are
-bit-for-bit repeatable; a pair surely beyond r contributes exact zeros.
+bit-for-bit repeatable; a pair surely beyond r contributes exact zeros. `law` is the
+row of `Params.law_record`: the `LawConstants` read by name (law.eps, law.r_sigma, …).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import math
 import numpy as np
 
 from cosim.core.jit import jit
-from cosim.core.params import LawConstants, Params
+from cosim.core.params import Params
 from cosim.swarm.grid import neighbor_pairs
 
 #: d² > r²·BEYOND means d > r by far more than rounding: the bump is exactly 0 there
@@ -60,7 +61,7 @@ def phi_of(z: float, a: float, b: float) -> float:
 
 
 @jit
-def strength_of(x_m: float, law: LawConstants) -> float:
+def strength_of(x_m: float, law) -> float:
     """Link strength a_ij = α_{γ,1}(‖q_i − q_j‖_σ / ‖r‖_σ) of a distance x_m."""
     if x_m * x_m > law.r2 * BEYOND:  # surely past r: exactly 0
         return 0.0
@@ -71,7 +72,7 @@ def strength_of(x_m: float, law: LawConstants) -> float:
 
 
 @jit
-def psi_of(z_sigma: float, a_ij: float, law: LawConstants) -> float:
+def psi_of(z_sigma: float, a_ij: float, law) -> float:
     """Ψ(z) = α_{γ,1}(z/‖r‖_σ)·φ(z − ‖d‖_σ) given a_ij = α_{γ,1}(z/‖r‖_σ); clipped at 0
     under the repulsive reading (`pair_force = "repulsive"`)."""
     zd = z_sigma - law.d_sigma
@@ -83,7 +84,7 @@ def psi_of(z_sigma: float, a_ij: float, law: LawConstants) -> float:
 
 
 @jit
-def load_of(n_users_j: float, law: LawConstants) -> float:
+def load_of(n_users_j: float, law) -> float:
     """a(1 − α_{0,1}(‖(N_u^j − N_max)⁺‖_σ / ‖N_max‖_σ)): pull toward an overloaded j."""
     if not n_users_j > law.n_max:
         return 0.0
@@ -92,7 +93,7 @@ def load_of(n_users_j: float, law: LawConstants) -> float:
 
 
 @jit
-def pair_term(dx, dy, dpx, dpy, nu_j, law: LawConstants):
+def pair_term(dx, dy, dpx, dpy, nu_j, law):
     """Neighbour j's part of u_i: [Ψ(‖q_j − q_i‖_σ) + load(N_u^j)] n_ij + a_ij (p_j − p_i).
 
     (dx, dy) = q_j − q_i, (dpx, dpy) = p_j − p_i; j is a neighbour when ‖q_j − q_i‖ ≤ r,
@@ -115,7 +116,7 @@ def pair_term(dx, dy, dpx, dpy, nu_j, law: LawConstants):
 
 
 @jit
-def navigation_of(qx, qy, px, py, centers, law: LawConstants):
+def navigation_of(qx, qy, px, py, centers, law):
     """h_i = c1 (C_i* − q_i) − c2 p_i, C_i* the nearest of `centers` (K×2; ties: lowest)."""
     best = np.inf
     gx = gy = 0.0
@@ -129,9 +130,10 @@ def navigation_of(qx, qy, px, py, centers, law: LawConstants):
 
 
 @jit
-def control_pairs(q, p, n_users, centers, i, j, law: LawConstants):
+def control_pairs(q, p, n_users, centers, i, j, law_rec):
     """u = f + g + h (L×2) of MAPs that see each other exactly, from directed pairs (i, j)
     sorted by i (a superset of the neighbours is fine: pairs beyond r add exact zeros)."""
+    law = law_rec[0]
     n = q.shape[0]
     u = np.zeros((n, 2))
     for k in range(i.shape[0]):
@@ -150,13 +152,14 @@ def control_pairs(q, p, n_users, centers, i, j, law: LawConstants):
 
 
 @jit
-def control_heard(ids, heard_us, since_us, kq, kp, knu, own_q, own_p, centers, law: LawConstants):
+def control_heard(ids, heard_us, since_us, kq, kp, knu, own_q, own_p, centers, law_rec):
     """u (complex, per MAP in ids) of MAPs that know only what reached them (SPEC §5).
 
     Row i of kq/kp/knu is what MAP i received (complex x + iy); entries heard at or after
     `since_us` are its neighbour candidates, its own column excepted. `centers` is L×K×2:
     the centres each MAP received.
     """
+    law = law_rec[0]
     u = np.zeros(ids.shape[0], dtype=np.complex128)
     for row in range(ids.shape[0]):
         i = ids[row]
@@ -178,8 +181,9 @@ def control_heard(ids, heard_us, since_us, kq, kp, knu, own_q, own_p, centers, l
 
 
 @jit
-def strength_matrix(dist_m: np.ndarray, law: LawConstants) -> np.ndarray:
+def strength_matrix(dist_m: np.ndarray, law_rec: np.ndarray) -> np.ndarray:
     """Link strength of every distance of a matrix (the radio's PDR, SPEC §11)."""
+    law = law_rec[0]
     out = np.empty_like(dist_m)
     for a in range(dist_m.shape[0]):
         for b in range(dist_m.shape[1]):
@@ -188,8 +192,9 @@ def strength_matrix(dist_m: np.ndarray, law: LawConstants) -> np.ndarray:
 
 
 @jit
-def dense_adjacency(q: np.ndarray, law: LawConstants) -> np.ndarray:
+def dense_adjacency(q: np.ndarray, law_rec: np.ndarray) -> np.ndarray:
     """L×L link strengths a_ij of MAPs at q (L×2), zero diagonal."""
+    law = law_rec[0]
     n = q.shape[0]
     out = np.zeros((n, n))
     for i in range(n):
@@ -202,7 +207,8 @@ def dense_adjacency(q: np.ndarray, law: LawConstants) -> np.ndarray:
 
 
 @jit
-def _strengths(dist_m: np.ndarray, law: LawConstants) -> np.ndarray:
+def _strengths(dist_m: np.ndarray, law_rec: np.ndarray) -> np.ndarray:
+    law = law_rec[0]
     out = np.empty_like(dist_m)
     for k in range(dist_m.shape[0]):
         out[k] = strength_of(dist_m[k], law)
@@ -234,7 +240,8 @@ def _phis(z: np.ndarray, a: float, b: float) -> np.ndarray:
 
 
 @jit
-def _psis(z_sigma: np.ndarray, law: LawConstants) -> np.ndarray:
+def _psis(z_sigma: np.ndarray, law_rec: np.ndarray) -> np.ndarray:
+    law = law_rec[0]
     out = np.empty_like(z_sigma)
     for k in range(z_sigma.shape[0]):
         out[k] = psi_of(z_sigma[k], bump_of(z_sigma[k] / law.r_sigma, law.gamma, 1.0), law)
@@ -242,7 +249,8 @@ def _psis(z_sigma: np.ndarray, law: LawConstants) -> np.ndarray:
 
 
 @jit
-def _loads(n_users_j: np.ndarray, law: LawConstants) -> np.ndarray:
+def _loads(n_users_j: np.ndarray, law_rec: np.ndarray) -> np.ndarray:
+    law = law_rec[0]
     out = np.empty_like(n_users_j)
     for k in range(n_users_j.shape[0]):
         out[k] = load_of(n_users_j[k], law)
@@ -280,25 +288,25 @@ def phi(z: np.ndarray | float, a: float, b: float) -> np.ndarray:
 def pair_force(z_sigma: np.ndarray, params: Params) -> np.ndarray:
     """Ψ(z) of σ-distances, elementwise (clipped at 0 under the repulsive reading)."""
     flat, shape = _flat(z_sigma)
-    return _psis(flat, params.law).reshape(shape)
+    return _psis(flat, params.law_record).reshape(shape)
 
 
 def load_term(n_users_j: np.ndarray, params: Params) -> np.ndarray:
     """The load term a(1 − α_{0,1}(…)) of user counts, elementwise."""
     flat, shape = _flat(n_users_j)
-    return _loads(flat, params.law).reshape(shape)
+    return _loads(flat, params.law_record).reshape(shape)
 
 
 def pair_strength(dist_m: np.ndarray, params: Params) -> np.ndarray:
     """Link strength a_ij of given distances, elementwise (SPEC §2)."""
     flat, shape = _flat(dist_m)
-    return _strengths(flat, params.law).reshape(shape)
+    return _strengths(flat, params.law_record).reshape(shape)
 
 
 def link_strength(q: np.ndarray, params: Params) -> np.ndarray:
     """Dense L×L link-strength matrix A of MAPs at q, zero diagonal (SPEC §2)."""
     q = np.ascontiguousarray(np.asarray(q, dtype=np.float64).reshape(-1, 2))
-    return dense_adjacency(q, params.law)
+    return dense_adjacency(q, params.law_record)
 
 
 def control_input(
@@ -314,7 +322,7 @@ def control_input(
     n_users = np.ascontiguousarray(np.asarray(n_users, dtype=np.float64).reshape(-1))
     centers = np.ascontiguousarray(np.asarray(centers, dtype=np.float64).reshape(-1, 2))
     i, j = neighbor_pairs(q, params.r)
-    return control_pairs(q, p, n_users, centers, i, j, params.law)
+    return control_pairs(q, p, n_users, centers, i, j, params.law_record)
 
 
 def zoh_step(

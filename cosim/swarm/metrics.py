@@ -82,11 +82,6 @@ def sparse_adjacency(q: np.ndarray, params: Params) -> np.ndarray | sp.csr_matri
     return adjacency_from_pairs(q, i, j, params)
 
 
-def laplacian_spectrum(A: np.ndarray) -> np.ndarray:
-    """Ascending eigenvalues of the Laplacian diag(A·1) − A of a dense adjacency."""
-    return np.linalg.eigvalsh(np.diag(A.sum(axis=1)) - A)
-
-
 def smallest_two(A: np.ndarray) -> tuple[float, float]:
     """(λ1, λ2) of the Laplacian of a dense adjacency: LAPACK dsyevr asked for two values
     only (a quarter faster than the whole spectrum at the paper's 80 MAPs)."""
@@ -134,7 +129,7 @@ def sample(
     KD-tree query.
     """
     if len(q_alive) <= DENSE_EIG_MAX:  # every pair in one compiled pass
-        A = dense_adjacency(np.ascontiguousarray(q_alive, dtype=np.float64), params.law)
+        A = dense_adjacency(np.ascontiguousarray(q_alive, dtype=np.float64), params.law_record)
     elif pairs is None:
         A = sparse_adjacency(q_alive, params)
     else:
