@@ -54,6 +54,35 @@ def test_control_pairs_equals_numpy_reference(law, seed):
     np.testing.assert_array_equal(got[:, 1], want.imag)
 
 
+#: a ≠ b: the load term's gain a differs from the sigmoid's b
+UNEVEN = {"a": 3.0, "b": 7.0}
+
+
+def _overloaded(rng: np.random.Generator, params: Params, shape) -> np.ndarray:
+    """User counts 0..3·N_max: two thirds overloaded, both in the cosine ramp and saturated."""
+    return rng.integers(0, 3 * params.n_max + 1, shape).astype(float)
+
+
+@pytest.mark.parametrize("pf", ["lattice", "repulsive"])
+@pytest.mark.parametrize("seed", range(3))
+def test_control_pairs_overloaded_neighbours_uneven(ref, pf, seed):
+    """With a ≠ b and user counts up to 3·N_max the load term fires on many neighbour
+    pairs (the draws of `_swarm` stay below N_max = 80): `control_pairs` equals the numpy
+    reference bit for bit and the SPEC's O(L²) oracle to 1e-9."""
+    params = Params(pair_force=pf, **UNEVEN)
+    q, p, _, centers = _swarm(seed, 60, 90.0)
+    n_users = _overloaded(np.random.default_rng(seed + 100), params, len(q))
+    i, j = neighbor_pairs(q, params.r + 3.0)  # a superset, as the kernel's Verlet list
+    neighbor = ((q[j] - q[i]) ** 2).sum(axis=1) <= params.r**2
+    assert np.count_nonzero(neighbor & (n_users[j] > params.n_max)) > 100  # the load fires
+    got = swarm_law.control_pairs(q, p, n_users, centers, i, j, params.law_record)
+    want = ref_law.control_from_pairs(q, p, n_users, centers, i, j, neighbor, params)
+    np.testing.assert_array_equal(got[:, 0], want.real)
+    np.testing.assert_array_equal(got[:, 1], want.imag)
+    oracle = ref.control(q, p, n_users, centers, params)
+    np.testing.assert_allclose(got, oracle, rtol=1e-9, atol=1e-9)
+
+
 def _bank(params: Params, seed: int) -> ControllerBank:
     """Knowledge tables of 50 MAPs: random positions, some entries stale or never heard."""
     n, rng = 50, np.random.default_rng(seed)
@@ -82,6 +111,24 @@ def test_control_heard_equals_numpy_reference(law, subset):
     bank.heard_us[:] = -(2**62)  # nobody heard: navigation only
     want = ref_controller.control(bank, ids, t_us)
     np.testing.assert_array_equal(bank.control(ids, t_us), want)
+
+
+@pytest.mark.parametrize("pf", ["lattice", "repulsive"])
+@pytest.mark.parametrize("subset", [False, True])
+def test_control_heard_overloaded_neighbours_uneven(pf, subset):
+    """MAPs that heard user counts up to 3·N_max (`_bank` draws 0..50), a ≠ b: the load
+    term on fresh entries within r fires, and `ControllerBank.control` equals the numpy
+    reference bit for bit."""
+    params = Params(pair_force=pf, **UNEVEN)
+    bank = _bank(params, seed=11)
+    bank.knu = _overloaded(np.random.default_rng(12), params, (bank.n, bank.n))
+    ids = np.arange(bank.n)[::3] if subset else np.arange(bank.n)
+    t_us = 500_000
+    fresh = bank.heard_us[ids] >= t_us - bank.timeout_us
+    fresh[np.arange(len(ids)), ids] = False  # its own column is no neighbour
+    near = np.abs(bank.kq[ids] - bank.own_q[ids, None]) <= params.r
+    assert np.count_nonzero(fresh & near & (bank.knu[ids] > params.n_max)) >= 10
+    np.testing.assert_array_equal(bank.control(ids, t_us), ref_controller.control(bank, ids, t_us))
 
 
 @pytest.mark.parametrize("radius_m", [6.0, 24.0, np.inf])

@@ -14,6 +14,7 @@ from cosim.swarm.grid import PairTracker, neighbor_pairs
 from cosim.swarm.law import (
     bump,
     control_input,
+    control_pairs,
     link_strength,
     pair_force,
     pair_term,
@@ -295,6 +296,34 @@ def test_load_term_saturates_at_a_and_acts_up_to_r():
     assert np.all(_two((0.0, 24.5), n_users=(0, 10_000)) == 0.0)
 
 
+def test_no_load_term_a_hair_beyond_r(ref):
+    """A MAP 24 nm past r is no neighbour (N_i: ‖q_i − q_j‖ ≤ r), however overloaded:
+    the load term, which acts up to r where a_ij = 0, must not leak past it when the pair
+    is a candidate (a Verlet-list superset in the kernel, any fresh entry in a controller)."""
+    users = np.array([1e4, 1e4])
+    for far in [(24.0 * (1 + 1e-9), 0.0), (0.0, -24.0 * (1 + 1e-9))]:
+        assert pair_term(*far, 0.3, -0.2, 1e4, PARAMS.law_record[0]) == (0.0, 0.0)
+        q = np.array([(0.0, 0.0), far])
+        i, j = np.array([0, 1]), np.array([1, 0])  # both directions as candidates
+        u = control_pairs(q, np.zeros((2, 2)), users, q.copy(), i, j, PARAMS.law_record)
+        oracle = ref.control(q, np.zeros((2, 2)), users, q.copy(), PARAMS)
+        np.testing.assert_array_equal(oracle, 0.0)
+        np.testing.assert_array_equal(u, oracle)
+
+
+@pytest.mark.parametrize("prm", [REPULSIVE, LATTICE], ids=["repulsive", "lattice"])
+def test_load_at_exactly_n_max_is_bitwise_unloaded(prm):
+    """N_u = N_max is not overloaded: (N_u − N_max)⁺ = 0 and the load term is exactly 0,
+    so such a neighbour's pair term is bit-identical to an unloaded one's (signed zeros
+    included), also at exactly r, where a_ij = 0 and only a load term could act."""
+    law = prm.law_record[0]
+    for dq in [(-24.0, 0.0), (0.0, -24.0), (24.0, 0.0), (-14.4, -19.2), (-10.0, -3.0)]:
+        for dp in [(-1.0, -1.0), (0.5, -2.0), (0.0, 0.0)]:
+            at_max = np.array(pair_term(*dq, *dp, float(prm.n_max), law))
+            unloaded = np.array(pair_term(*dq, *dp, 0.0, law))
+            assert at_max.tobytes() == unloaded.tobytes(), (dq, dp, at_max, unloaded)
+
+
 def test_velocity_consensus_by_hand():
     prm = Params(c1=0.0, c2=0.0)  # isolate g: f does not depend on p
     for dist in (3.0, 15.0):
@@ -409,6 +438,22 @@ def test_control_input_other_parameters(ref, pf, overrides):
         np.testing.assert_allclose(
             u, ref.control(q, p, n_users, centers, prm), rtol=1e-9, atol=1e-9
         )
+
+
+@pytest.mark.parametrize("pf", ["repulsive", "lattice"])
+def test_control_input_overloaded_neighbours_uneven(ref, pf):
+    """a = 3 ≠ b = 7 and user counts up to 3·N_max: the load term (gain a, not b) fires on
+    many neighbour pairs, and `control_input` equals the O(L²) oracle."""
+    prm = Params(pair_force=pf, a=3.0, b=7.0)
+    rng = np.random.default_rng(2024)
+    q, p = rng.uniform(-30, 30, size=(30, 2)), rng.normal(0.0, 2.0, size=(30, 2))
+    n_users = rng.integers(0, 3 * prm.n_max + 1, size=30)
+    centers = rng.uniform(-60, 60, size=(3, 2))
+    dist = np.sqrt(((q[:, None] - q[None]) ** 2).sum(-1))
+    loaded = (dist <= prm.r) & (n_users[None, :] > prm.n_max) & ~np.eye(30, dtype=bool)
+    assert np.count_nonzero(loaded) > 50  # the load term fires
+    u = control_input(q, p, n_users, centers, prm)
+    np.testing.assert_allclose(u, ref.control(q, p, n_users, centers, prm), rtol=1e-9, atol=1e-9)
 
 
 def test_control_input_exact_lattice_neighbours(ref):

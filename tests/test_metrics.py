@@ -188,6 +188,59 @@ def test_fiedler_of_map_graph_vs_networkx(seed, n):
         assert lam2_u >= lam2 - 1e-12  # 0 ≤ a_ij ≤ 1: weighted λ2 ≤ unweighted λ2
 
 
+def _spec_weights(q: np.ndarray, prm: Params, ref) -> np.ndarray:
+    """SPEC §2 link strengths of MAPs at q from the scalar oracle, not the production law."""
+    n = len(q)
+    W = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            if i != j:
+                W[i, j] = ref.link(math.dist(q[i], q[j]), prm)
+    return W
+
+
+def _nx_laplacian_lambda2(W: np.ndarray, weight: str | None = "weight") -> float:
+    """λ2 of networkx's Laplacian of the graph W (weight=None: the unweighted one)."""
+    lap = nx.laplacian_matrix(nx.from_numpy_array(W), weight=weight).toarray()
+    return float(np.linalg.eigvalsh(lap)[1])
+
+
+def test_fiedler_of_map_graph_components_vs_networkx(ref):
+    """MAP graphs, connected and not, against networkx on the SPEC weights (`ref.link`):
+    connected, `graph_metrics`' weighted and unweighted λ2 are networkx's; disconnected,
+    both are exactly 0 and each component's λ2 (`fiedler_value` of its sub-adjacency) is
+    networkx's for that component. So a wrong link strength or Laplacian shows on every
+    graph, not only on the connected ones (compact and spread swarms alternate)."""
+    prm = Params()
+    rng = np.random.default_rng(5)
+    seen = {"connected": 0, "disconnected": 0, "components": 0}
+    for k in range(60):
+        half_m = (12.0, 40.0)[k % 2]
+        q = rng.uniform(-half_m, half_m, size=(int(rng.integers(3, 16)), 2))
+        A, W = link_strength(q, prm), _spec_weights(q, prm, ref)
+        G = nx.from_numpy_array(W)
+        comps, lam2, lam2_u = graph_metrics(A)
+        assert comps == nx.number_connected_components(G)
+        if comps == 1:
+            seen["connected"] += 1
+            assert lam2 == pytest.approx(_nx_laplacian_lambda2(W), rel=1e-9, abs=1e-12)
+            assert lam2_u == pytest.approx(_nx_laplacian_lambda2(W, None), rel=1e-9, abs=1e-12)
+            continue
+        seen["disconnected"] += 1
+        assert lam2 == 0.0 and lam2_u == 0.0
+        for c in map(sorted, nx.connected_components(G)):
+            sub, W_c = A[np.ix_(c, c)], W[np.ix_(c, c)]
+            if len(c) < 2:
+                assert fiedler_value(sub) == 0.0
+                continue
+            seen["components"] += 1
+            lam2_c, lam2_c_u = _nx_laplacian_lambda2(W_c), _nx_laplacian_lambda2(W_c, None)
+            assert lam2_c > 0.0
+            assert fiedler_value(sub) == pytest.approx(lam2_c, rel=1e-9, abs=1e-12)
+            assert fiedler_value((sub > 0) * 1.0) == pytest.approx(lam2_c_u, rel=1e-9)
+    assert min(seen.values()) >= 25, seen
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_sample_against_bruteforce(ref, seed):
     prm = Params(M=500)

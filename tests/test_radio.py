@@ -193,33 +193,47 @@ def test_ideal_model_delivers_everything_but_to_self():
 
 
 def _ge_sequences(prm: Params, dist: float, rounds: int) -> np.ndarray:
-    """delivered[round, link] of N_SENDERS independent links at one distance."""
+    """delivered[round, link] of the N_SENDERS × (L − N_SENDERS) independent links from
+    senders at the origin to receivers on a circle of radius `dist`."""
+    n_rx = prm.L - N_SENDERS
     pos = np.zeros((prm.L, 2))
-    pos[-1, 0] = dist
+    angle = 2 * np.pi * np.arange(n_rx) / n_rx
+    pos[N_SENDERS:] = dist * np.column_stack([np.cos(angle), np.sin(angle)])
     model = make_loss_model(prm)
     assert isinstance(model, GilbertElliottLoss)
     h = Harness(prm, model, seed=77)
-    senders = np.arange(N_SENDERS)
+    senders, receivers = np.arange(N_SENDERS), np.arange(N_SENDERS, prm.L)
     batch = beacon_frames(senders)
-    seq = np.zeros((rounds, N_SENDERS), dtype=bool)
+    seq = np.zeros((rounds, N_SENDERS * n_rx), dtype=bool)
     for k in range(rounds):
-        seq[k] = h.broadcast(0.1 * k, batch, senders, [prm.L - 1], pos)[:, 0]
+        seq[k] = h.broadcast(0.1 * k, batch, senders, receivers, pos).ravel()
     return seq
 
 
 def test_gilbert_elliott_losses_come_in_bursts():
     """On the plateau (a_ij = 1) with bad_pdr = 0 a loss is exactly the bad state, so the
     loss process is the Markov chain itself: P(loss) = p_gb/(p_gb + p_bg),
-    P(loss | loss) = 1 − p_bg, P(loss | delivered) = p_gb."""
+    P(loss | loss) = 1 − p_bg, P(loss | delivered) = p_gb.
+
+    Successive packets of a link are correlated (ρ = 1 − p_gb − p_bg = 0.65 per packet),
+    so P(loss) is tested on every 25th packet only (ρ²⁵ ≈ 2e-5: independent draws, as an
+    exact binomial interval needs); the conditional ratios are exact as they stand."""
     p_gb, p_bg = 0.05, 0.3
-    prm = Params(L=N_SENDERS + 1, radio_model="gilbert-elliott", ge_p_good_bad=p_gb,
+    prm = Params(L=N_SENDERS + 40, radio_model="gilbert-elliott", ge_p_good_bad=p_gb,
                  ge_p_bad_good=p_bg, ge_bad_pdr=0.0)
-    lost = ~_ge_sequences(prm, 3.0, 420)[20:]  # skip the start (all links begin good)
+    seq = _ge_sequences(prm, 3.0, 420)  # 2 000 links
+    lost = ~seq[20:]  # skip the start (all links begin good)
     prev, cur = lost[:-1].ravel(), lost[1:].ravel()
     marginal = lost.mean()
     after_loss = cur[prev].mean()
     assert after_loss > marginal + 0.3  # bursty
-    assert marginal == pytest.approx(p_gb / (p_gb + p_bg), abs=0.03)
+    stationary = p_gb / (p_gb + p_bg)
+    thinned = ~seq[25::25]  # 16 rounds × 2 000 links, 32 000 draws
+    lo, hi = clopper_pearson(int(thinned.sum()), thinned.size, 0.999)
+    assert lo <= stationary <= hi, (int(thinned.sum()), thinned.size)
+    # power: rejects an error of ±0.02 (±14 %), the memoryless p_gb and swapped p_gb, p_bg
+    for wrong in (stationary - 0.02, stationary + 0.02, p_gb, p_bg / (p_gb + p_bg)):
+        assert not lo <= wrong <= hi, wrong
     lo, hi = clopper_pearson(int(cur[prev].sum()), int(prev.sum()), 0.999)
     assert lo <= 1 - p_bg <= hi
     lo, hi = clopper_pearson(int(cur[~prev].sum()), int((~prev).sum()), 0.999)

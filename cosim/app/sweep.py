@@ -59,16 +59,21 @@ def sweep(
         rows = list(
             pool.map(run_one, *zip(*[(spec, overrides, mode, s) for s in seeds], strict=True))
         )
-    summary = {k: statistics.median(r[k] for r in rows) for k in FINAL_KEYS if k != "components"}
-    summary["connected_seeds"] = sum(r["components"] == 1 for r in rows)
-    summary["seeds"] = len(rows)
     return {
         "scenario": spec,
         "mode": mode,
         "overrides": list(overrides),
         "rows": rows,
-        "median": summary,
+        "median": summarise(rows),
     }
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Medians of the final metrics over the rows, how many end connected, how many rows."""
+    summary = {k: statistics.median(r[k] for r in rows) for k in FINAL_KEYS if k != "components"}
+    summary["connected_seeds"] = sum(r["components"] == 1 for r in rows)
+    summary["seeds"] = len(rows)
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
