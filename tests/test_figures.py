@@ -10,7 +10,8 @@ from matplotlib.image import imread
 
 import scenarios
 from cosim.app.cli import main
-from cosim.observe.figures import SNAPSHOTS, render, snapshot_times
+from cosim.observe.figures import SNAPSHOTS, metrics_plot, render, snapshot_times, snapshots_plot
+from cosim.observe.output import read_metrics
 
 T_FAIL = 1.5
 OVERRIDES = ["duration_s=3", f'failures=[{{t_s={T_FAIL}, fraction=0.2, kind="random"}}]']
@@ -105,3 +106,67 @@ def test_link_pairs_dense_path_equals_the_pair_list():
     np.testing.assert_array_equal(j, pj[pa > 0])
     np.testing.assert_array_equal(a, pa[pa > 0])
     assert len(i) > 20
+
+
+def _lines(fig) -> dict:
+    return {line.get_label(): line for ax in fig.axes for line in ax.get_lines()}
+
+
+def test_metrics_figure_plots_the_csv_columns_and_marks_the_failure(run_dir):
+    """Each curve of metrics.png is its metrics.csv column against t, exactly; the
+    failure is a vertical line at its time on every panel."""
+    m = read_metrics(run_dir / "metrics.csv")
+    fig = metrics_plot(run_dir)
+    lines = _lines(fig)
+    series = {"coverage": "coverage", "information penetration": "info_penetration",
+              "Fiedler value λ2": "fiedler", "alive MAPs": "alive_maps",
+              "components": "components"}  # fmt: skip
+    for label, column in series.items():
+        np.testing.assert_array_equal(lines[label].get_xdata(), m["t_s"], err_msg=label)
+        np.testing.assert_array_equal(lines[label].get_ydata(), m[column], err_msg=label)
+    assert m["alive_maps"][-1] == 64 and m["coverage"].std() > 0  # the columns differ
+    for ax in fig.axes[:3]:
+        marks = [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
+        assert [tuple(ln.get_xdata()) for ln in marks] == [(T_FAIL, T_FAIL)]
+
+
+def _points(ax, gid: str) -> np.ndarray:
+    for artist in [*ax.get_lines(), *ax.collections]:
+        if artist.get_gid() == gid:
+            if hasattr(artist, "get_offsets"):
+                return np.asarray(artist.get_offsets(), dtype=float).reshape(-1, 2)
+            return np.column_stack([artist.get_xdata(), artist.get_ydata()]).astype(float)
+    raise AssertionError(f"no artist {gid!r}")
+
+
+def test_snapshots_figure_draws_what_the_snapshots_hold(run_dir, ref):
+    """Each panel draws the saved MSDs (served / unserved as the SPEC's nearest rule with
+    capacity says, recomputed here), the MAPs by state and the links between alive MAPs
+    with a_ij > 0."""
+    d = np.load(run_dir / SNAPSHOTS)
+    prm = scenarios.load("paper", OVERRIDES).params
+    fig = snapshots_plot(run_dir)
+    panels = [ax for ax in fig.axes if ax.get_visible()][: len(d["t_s"])]
+    for k, ax in enumerate(panels):
+        y, q, alive = d["y"][k].astype(float), d["q"][k].astype(float), d["alive"][k]
+        asp = np.full(len(y), -1)
+        idx = np.flatnonzero(alive)
+        asp_alive, n_users, served_count = ref.match_nearest(y, q[idx], prm)
+        asp[asp_alive >= 0] = idx[asp_alive[asp_alive >= 0]]
+        served = d["served"][k]
+        assert served.sum() == served_count  # Σ min(N_u, N_max)
+        assert np.all(asp[served] >= 0)  # only MSDs in range of an alive MAP
+        np.testing.assert_array_equal(_points(ax, "served"), y[served].astype(np.float32))
+        np.testing.assert_array_equal(_points(ax, "unserved"), y[~served].astype(np.float32))
+        over = np.zeros(len(q), dtype=bool)
+        over[idx] = n_users > prm.n_max
+        np.testing.assert_array_equal(_points(ax, "map"), q[alive & ~over].astype(np.float32))
+        np.testing.assert_array_equal(_points(ax, "failed map"), q[~alive].astype(np.float32))
+        segs = next(c for c in ax.collections if c.get_gid() == "links").get_segments()
+        pairs = {tuple(sorted((tuple(a), tuple(b)))) for a, b in (np.round(s, 3) for s in segs)}
+        want = {
+            tuple(sorted((tuple(np.round(q[i], 3)), tuple(np.round(q[j], 3)))))
+            for i in idx for j in idx
+            if i < j and ref.link(float(np.hypot(*(q[i] - q[j]))), prm) > 0
+        }  # fmt: skip
+        assert pairs == want

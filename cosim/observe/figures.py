@@ -155,6 +155,13 @@ def _mark(ax, fails: list[tuple[float, str]], jams: list[tuple[float, float]]) -
 
 def metrics_figure(out_dir: Path) -> Path:
     """DIR/metrics.png: coverage, penetration (and delivery), Fiedler value, alive MAPs."""
+    path = out_dir / "metrics.png"
+    metrics_plot(out_dir).savefig(path)
+    return path
+
+
+def metrics_plot(out_dir: Path):
+    """The Figure of metrics.png, drawn from DIR/metrics.csv (each series labelled)."""
     csv = out_dir / "metrics.csv"
     if not csv.is_file():
         raise FigureError(f"{out_dir}: no metrics.csv to plot")
@@ -175,7 +182,7 @@ def metrics_figure(out_dir: Path) -> Path:
     ax.set_ylim(0, 1.02)
     ax.set_ylabel("fraction")
     ax.legend(loc="lower left", fontsize=8)
-    axes[1].plot(t, m["fiedler"], color="#9467bd", lw=1.4)
+    axes[1].plot(t, m["fiedler"], color="#9467bd", lw=1.4, label="Fiedler value λ2")
     axes[1].set_ylabel("Fiedler value λ2")
     top = float(np.nanmax(m["fiedler"])) if np.isfinite(m["fiedler"]).any() else 0.0
     axes[1].set_ylim(0, top * 1.1 if top > 0 else 1e-2)
@@ -184,7 +191,10 @@ def metrics_figure(out_dir: Path) -> Path:
     axes[2].set_ylim(0, max(1.0, float(np.nanmax(m["alive_maps"]))) * 1.08)
     if "components" in m:
         ax2 = axes[2].twinx()
-        ax2.step(t, m["components"], where="post", color="#d62728", lw=1.0, alpha=0.7)
+        ax2.step(
+            t, m["components"], where="post", color="#d62728", lw=1.0, alpha=0.7,
+            label="components",
+        )  # fmt: skip
         ax2.set_ylabel("components", color="#d62728")
         ax2.set_ylim(0, max(2.0, float(np.nanmax(m["components"]))) * 1.1)
         ax2.yaxis.set_major_locator(MaxNLocator(integer=True))
@@ -213,13 +223,19 @@ def metrics_figure(out_dir: Path) -> Path:
         )
     fig.suptitle(title, fontsize=10)
     fig.subplots_adjust(left=0.1, right=0.91, bottom=0.07, top=0.94, hspace=0.08)
-    path = out_dir / "metrics.png"
-    fig.savefig(path)
-    return path
+    return fig
 
 
 def snapshots_figure(out_dir: Path) -> Path:
     """DIR/snapshots.png: top views of MSDs, MAPs and links at the saved times."""
+    path = out_dir / "snapshots.png"
+    snapshots_plot(out_dir).savefig(path)
+    return path
+
+
+def snapshots_plot(out_dir: Path):
+    """The Figure of snapshots.png, drawn from DIR/snapshots.npz (artists labelled by what
+    they show: served MSD, unserved MSD, MAP, MAP over capacity, failed MAP, centre, links)."""
     npz = out_dir / SNAPSHOTS
     if not npz.is_file():
         raise FigureError(f"{out_dir}: no {SNAPSHOTS} to plot (run with --out first)")
@@ -239,19 +255,22 @@ def snapshots_figure(out_dir: Path) -> Path:
         ax = axes[k]
         y, q, alive, over = d["y"][k], d["q"][k], d["alive"][k], d["over"][k]
         served = d["served"][k]
-        ax.plot(*y[served].T, ls="", marker=".", ms=1.5, mew=0, color=MSD_SERVED)
-        ax.plot(*y[~served].T, ls="", marker=".", ms=2.5, mew=0, color=MSD_UNSERVED)
+        ax.plot(*y[served].T, ls="", marker=".", ms=1.5, mew=0, color=MSD_SERVED, gid="served")
+        ax.plot(*y[~served].T, ls="", marker=".", ms=2.5, mew=0, color=MSD_UNSERVED, gid="unserved")
         sl = slice(off[k], off[k + 1])
         i, j, a = d["link_i"][sl], d["link_j"][sl], d["strength"][sl]
         segs = np.stack([q[i], q[j]], axis=1)
-        ax.add_collection(
-            LineCollection(segs, colors="#303030", linewidths=0.3 + 0.9 * a, alpha=0.7)
-        )
+        links = LineCollection(segs, colors="#303030", linewidths=0.3 + 0.9 * a, alpha=0.7)
+        links.set_gid("links")
+        ax.add_collection(links)
         ok = alive & ~over
-        ax.scatter(*q[ok].T, s=16, c=MAP_ALIVE, edgecolors="k", linewidths=0.3, zorder=3)
-        ax.scatter(*q[alive & over].T, s=16, c=MAP_OVER, edgecolors="k", linewidths=0.3, zorder=3)
-        ax.scatter(*q[~alive].T, s=22, c=MAP_FAILED, marker="x", linewidths=1.2, zorder=3)
-        ax.scatter(*d["centers"][k].T, s=70, c=CENTER, marker="+", linewidths=1.8, zorder=4)
+        mark = {"edgecolors": "k", "linewidths": 0.3, "zorder": 3}
+        ax.scatter(*q[ok].T, s=16, c=MAP_ALIVE, gid="map", **mark)
+        ax.scatter(*q[alive & over].T, s=16, c=MAP_OVER, gid="map over capacity", **mark)
+        ax.scatter(*q[~alive].T, s=22, c=MAP_FAILED, marker="x", linewidths=1.2, zorder=3,
+                   gid="failed map")  # fmt: skip
+        ax.scatter(*d["centers"][k].T, s=70, c=CENTER, marker="+", linewidths=1.8, zorder=4,
+                   gid="centre")  # fmt: skip
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal", adjustable="box")
@@ -276,9 +295,7 @@ def snapshots_figure(out_dir: Path) -> Path:
     _, _, title = _events(out_dir)
     fig.suptitle(f"{title} · top views, x and y in m", fontsize=10)
     fig.subplots_adjust(left=0.05, right=0.99, bottom=0.09, top=0.92, wspace=0.06, hspace=0.14)
-    path = out_dir / "snapshots.png"
-    fig.savefig(path)
-    return path
+    return fig
 
 
 def render(out_dir: Path) -> list[Path]:
