@@ -18,7 +18,7 @@ def _bad(key: str, value: object, allowed: str) -> str:
 
 
 class LawConstants(NamedTuple):
-    """The control law's constants (SPEC §1–5), as the compiled loops take them: by name."""
+    """The control law's constants (SPEC §1–5), read by name in the compiled law."""
 
     eps: float  # σ-norm ε [1/m]
     r_sigma: float  # ‖r‖_σ
@@ -232,7 +232,7 @@ class Params(BaseModel):
 
     @cached_property
     def law(self) -> LawConstants:
-        """The control law's constants, named, as the compiled loops take them."""
+        """The control law's constants, named (compiled code takes them as `law_record`)."""
         r_sigma, d_sigma, nmax_sigma = self.sigma_consts
         return LawConstants(
             eps=float(self.eps),

@@ -8,7 +8,7 @@ Only the tlog is read, so it works for a simulator run and for real vehicles ali
 * A MAP whose telemetry has been silent for `LOST_PERIODS` of its own median period
   (at least `LOST_MIN_S`) is shown as failed at its last place, and comes back if it
   speaks again.
-* Links: a_ij from the distance between the MAPs (`cosim.flocking.pair_strength` with
+* Links: a_ij from the distance between the MAPs (`cosim.swarm.law.pair_strength` with
   the Table I parameters, or `--set r=…`), as in the run.
 * Delivery: each beacon is on the air once; who heard it comes from the receivers'
   RXCOUNT reports (DEBUG_FLOAT_ARRAY, once a second: beacons heard per sender), which
