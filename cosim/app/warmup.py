@@ -77,15 +77,23 @@ def _exercise() -> None:
 def warm_up(announce: bool = True) -> float:
     """Compile or load every compiled loop (once per process); the seconds it took.
 
-    Says so (a warning) when it has to compile, unless `announce` is False.
+    If any source changed since the cache was built, the cache is dropped first (a
+    compiled caller in one file would keep a stale callee from another). Says so (a
+    warning) when it has to compile, unless `announce` is False.
     """
     t0 = time.perf_counter()
-    if announce and not jit.cache_ready():
-        log.warning(
-            "compiling the simulator's hot loops once (about 20 s here; "
-            "scripts/setup.sh does this at install); later runs load them from numba's cache"
-        )
+    if not _exercise.cache_info().currsize:
+        if jit.cache_stale():
+            dropped = jit.clear_cache()
+            if dropped and announce:
+                log.warning("sources changed since numba's cache was built: recompiling")
+        if announce and not jit.cache_ready():
+            log.warning(
+                "compiling the simulator's hot loops once (about 20 s here; "
+                "scripts/setup.sh does this at install); later runs load them from numba's cache"
+            )
     _exercise()
+    jit.stamp_cache()
     return time.perf_counter() - t0
 
 
@@ -97,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="cosim: %(message)s")
     log.setLevel(logging.INFO)
-    ready = jit.cache_ready()
+    ready = jit.cache_ready() and not jit.cache_stale()
     seconds = warm_up(announce=False)
     missing = [fn.py_func.__qualname__ for fn in jit.declared() if not jit.cache_files(fn)]
     verb = "all cached already, loaded" if ready else "compiled into numba's cache"

@@ -7,6 +7,7 @@ cache once (`python -m cosim.app.warmup`), so runs only load it.
 
 from __future__ import annotations
 
+import hashlib
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -60,3 +61,43 @@ def declared() -> tuple[Callable, ...]:
 def cache_ready() -> bool:
     """Whether every compiled function imported so far has machine code cached on disk."""
     return all(cache_files(fn) for fn in _DECLARED)
+
+
+_ROOT = Path(__file__).resolve().parents[2]
+PACKAGE_DIRS = tuple(_ROOT / name for name in ("cosim", "vehicles", "radio"))
+STAMP = PACKAGE_DIRS[0] / "__pycache__" / "numba-sources.stamp"
+
+
+def sources_stamp() -> str:
+    """A digest of every source file's path, size and mtime in the compiled packages."""
+    digest = hashlib.sha256()
+    for pkg in PACKAGE_DIRS:
+        for path in sorted(pkg.rglob("*.py")):
+            st = path.stat()
+            line = f"{path.relative_to(pkg.parent)}:{st.st_size}:{st.st_mtime_ns}\n"
+            digest.update(line.encode())
+    return digest.hexdigest()
+
+
+def cache_stale() -> bool:
+    """Whether any source changed since the cache was last stamped (or it never was)."""
+    try:
+        return STAMP.read_text(encoding="utf-8").strip() != sources_stamp()
+    except OSError:
+        return True
+
+
+def clear_cache() -> int:
+    """Delete numba's cached machine code of every compiled package; files removed."""
+    removed = 0
+    for pkg in PACKAGE_DIRS:
+        for f in [*pkg.rglob("*.nbi"), *pkg.rglob("*.nbc")]:
+            f.unlink(missing_ok=True)
+            removed += 1
+    return removed
+
+
+def stamp_cache() -> None:
+    """Record the sources the cache now matches."""
+    STAMP.parent.mkdir(exist_ok=True)
+    STAMP.write_text(sources_stamp() + "\n", encoding="utf-8")
