@@ -46,7 +46,10 @@ VERDICTS = (
     "wrong target component",
     "frame other than MAV_FRAME_LOCAL_NED",
     "force setpoint (type_mask 512)",
+    "vehicle not flown by its controller (taken over, or in an own mode)",
 )
+#: the last verdict is counted, not logged as an event (it repeats every tick of a takeover)
+QUIET_VERDICT = len(VERDICTS)
 
 
 class SetpointRules(NamedTuple):
@@ -62,7 +65,8 @@ RULES = record(SetpointRules(AUTOPILOT_COMPID, mav.MAV_FRAME_LOCAL_NED, FORCE_BI
 
 @jit
 def receive_setpoint_rows(
-    valid, rows, payload_len, at_rec, link, sysids, rules_rec, sp_pos, sp_vel, sp_acc, use, t_target
+    valid, rows, payload_len, at_rec, link, sysids, rules_rec, blocked, sp_pos, sp_vel, sp_acc, use,
+    t_target,
 ):
     """Check every setpoint frame, then store the accepted ones (a later frame wins),
     reading the fields straight from the frame bytes.
@@ -92,6 +96,8 @@ def receive_setpoint_rows(
             verdict[k] = 4
         elif mask & force_bit:
             verdict[k] = 5
+        elif blocked[link[k]]:
+            verdict[k] = 6
     for k in range(n):
         if verdict[k] != 0:
             continue
@@ -141,6 +147,9 @@ class FleetEndpoint:
         self.tx_seq = np.zeros(n, dtype=np.int64)
         self.counters: Counter[str] = Counter()
         self.refusals: list[dict] = []  # every refusal, drained into the run's events
+        #: vehicles that refuse their companion's setpoints (`cosim serve`: a client or the
+        #: autopilot flies them)
+        self.blocked = np.zeros(n, dtype=bool)
 
     def receive(self, batch: FrameBatch, link: np.ndarray, t_s: float) -> None:
         """Frames from the companions: setpoints are applied, heartbeats counted, the rest
@@ -163,22 +172,24 @@ class FleetEndpoint:
         sp = self.setpoints
         verdict = receive_setpoint_rows(
             parsed.valid, parsed.rows, parsed.payload_len, SETPOINT_AT, link,
-            self.sysids, RULES, sp.pos, sp.vel, sp.acc, sp.use, sp.t_target_s,
+            self.sysids, RULES, self.blocked, sp.pos, sp.vel, sp.acc, sp.use, sp.t_target_s,
         )  # fmt: skip
         accepted = len(verdict) - int(np.count_nonzero(verdict))
         if accepted < len(verdict):
             for code, reason in enumerate(VERDICTS, start=1):
                 bad = verdict == code
                 if bad.any():
-                    self._refuse(reason, link[bad], t_s)
+                    self._refuse(reason, link[bad], t_s, quiet=code == QUIET_VERDICT)
         self.counters["setpoints_accepted"] += accepted
         return verdict == 0
 
-    def _refuse(self, reason: str, vehicles: np.ndarray, t_s: float) -> None:
-        """Count a refusal and log the first few of them."""
+    def _refuse(self, reason: str, vehicles: np.ndarray, t_s: float, quiet: bool = False) -> None:
+        """Count a refusal and log the first few of them (`quiet`: count only)."""
         total = self.counters["setpoints_refused"]
         self.counters["setpoints_refused"] += len(vehicles)
         self.counters[f"refused: {reason}"] += len(vehicles)
+        if quiet:
+            return
         if total < MAX_LOGGED_REFUSALS:
             ids = ", ".join(str(int(v)) for v in vehicles[:5])
             log.warning("t=%.3f s: vehicle(s) %s refused a setpoint: %s", t_s, ids, reason)

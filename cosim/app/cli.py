@@ -104,11 +104,48 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="parameter for links (r, d, eps, gamma, n_max, h…); repeatable",
     )
+    _serve_parser(sub)
     plot = sub.add_parser("plot", help="(re)draw metrics.png and snapshots.png of a run directory")
     plot.add_argument("dir", type=Path, help="a run's output directory")
     sub.add_parser("scenarios", help="list the built-in scenarios")
     sub.add_parser("keys", help="list every scenario key with its default and unit")
     return p
+
+
+SERVE_FLAGS: tuple[tuple[str, dict], ...] = (
+    ("--speed", {"type": float, "default": 1.0, "help": "factor of real time (default 1)"}),
+    ("--seed", {"type": int, "default": None, "help": "run seed (default: scenario's or 0)"}),
+    ("--vehicle-base-port", {"type": int, "default": 15540, "metavar": "P",
+                             "help": "vehicle i binds P + i (default 15540)"}),
+    ("--api-base-port", {"type": int, "default": 14540, "metavar": "Q",
+                         "help": "vehicle i pushes to Q + i, where MAVSDK listens (14540)"}),
+    ("--gcs", {"default": "127.0.0.1:14550", "metavar": "HOST:PORT",
+               "help": "every vehicle's ground-station link (≤ 10 Hz streams); none: off"}),
+    ("--bind", {"default": "127.0.0.1", "metavar": "ADDR", "help": "address to bind"}),
+    ("--duration-s", {"type": float, "default": None, "metavar": "T",
+                      "help": "stop after T simulated seconds (default: run until Ctrl-C)"}),
+    ("--out", {"type": Path, "default": None, "help": "output directory (default out/NAME-serve)"}),
+    ("--tlog", {"type": Path, "default": None, "help": "record every MAVLink frame, UDP too"}),
+    ("--rrd", {"type": Path, "default": None, "help": "write a rerun recording (.rrd)"}),
+    ("--spawn", {"action": "store_true", "help": "show the run live in a rerun viewer"}),
+    ("--endpoints-json", {"type": Path, "default": None, "metavar": "FILE",
+                          "help": "also write the endpoint table as JSON"}),
+    ("--signing-key", {"type": Path, "default": None, "metavar": "FILE",
+                       "help": "MAVLink 2 signing: a 32-byte secret, or a passphrase (SHA-256)"}),
+    ("--no-figures", {"dest": "figures", "action": "store_false", "help": "skip the PNGs"}),
+)  # fmt: skip
+
+
+def _serve_parser(sub) -> None:
+    """`cosim serve`'s flags."""
+    s = sub.add_parser("serve", help="run the swarm live on UDP, each drone a PX4-like autopilot")
+    s.add_argument("scenario", help="a scenario file (.toml) or a built-in name (paper, single…)")
+    s.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="override a scenario key (value in TOML syntax); repeatable",
+    )  # fmt: skip
+    for flag, kwargs in SERVE_FLAGS:
+        s.add_argument(flag, **kwargs)
 
 
 class Progress:
@@ -151,24 +188,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.rrd is not None and args.rrd.is_dir():
         raise ScenarioError(f"--rrd {args.rrd}: is a directory; give a file name")
     out = args.out if args.out is not None else Path("out") / scenario.name
-    observers = []
-    if args.rrd is not None or args.spawn:
-        from cosim.observe.record import RecordingError, RerunObserver  # rerun only when asked for
-
-        title = f"{scenario.name} · seed {seed} · {args.mode}"
-        try:
-            observers.append(
-                RerunObserver(
-                    args.rrd,
-                    scenario.params,
-                    spawn=args.spawn,
-                    cosim=args.mode == "cosim",
-                    rings=args.rings,
-                    title=title,
-                )
-            )
-        except RecordingError as exc:
-            raise ScenarioError(str(exc)) from None
+    observers = _recording(args, scenario, seed, args.mode)
     progress = Progress(f"{scenario.name} seed {seed}", not args.quiet)
     try:
         summary = run_scenario(
@@ -189,6 +209,89 @@ def _cmd_run(args: argparse.Namespace) -> int:
         _print_summary(summary, out)
         if args.rrd is not None:
             sys.stdout.write(f"  rerun recording: {args.rrd}\n")
+    return EXIT_OK
+
+
+def _recording(args: argparse.Namespace, scenario, seed: int, mode: str) -> list:
+    """The rerun observer `--rrd`/`--spawn` ask for (none otherwise)."""
+    if args.rrd is None and not args.spawn:
+        return []
+    if args.rrd is not None and args.rrd.is_dir():
+        raise ScenarioError(f"--rrd {args.rrd}: is a directory; give a file name")
+    from cosim.observe.record import RecordingError, RerunObserver  # rerun only when asked for
+
+    title = f"{scenario.name} · seed {seed} · {mode}"
+    rings = getattr(args, "rings", False)
+    try:
+        return [
+            RerunObserver(
+                args.rrd, scenario.params, spawn=args.spawn, cosim=mode != "kernel",
+                rings=rings, title=title,
+            )
+        ]  # fmt: skip
+    except RecordingError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
+SERVE_MAX_DURATION_S = 1.0e6  # "until Ctrl-C": the longest run the parameters allow
+
+
+def _serve_scenario(args: argparse.Namespace):
+    overrides = list(args.overrides)
+    scenario = load(args.scenario, overrides)
+    duration = args.duration_s if args.duration_s is not None else min(
+        SERVE_MAX_DURATION_S, 1e8 * scenario.params.ts)  # fmt: skip
+    if not duration > 0:
+        raise ScenarioError(f"--duration-s {args.duration_s}: must be > 0")
+    return load(args.scenario, [*overrides, f"duration_s={duration!r}"])
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from cosim.app.serve import Served, ServeOptions, parse_gcs
+
+    scenario = _serve_scenario(args)
+    seed = args.seed if args.seed is not None else (scenario.seed or 0)
+    key = None
+    if args.signing_key is not None:
+        from cosim.mavlink.signing import SigningError, load_key
+
+        try:
+            key = load_key(args.signing_key)
+        except SigningError as exc:
+            raise ScenarioError(str(exc)) from None
+    last = scenario.params.L - 1
+    for flag, port in (("--vehicle-base-port", args.vehicle_base_port),
+                       ("--api-base-port", args.api_base_port)):  # fmt: skip
+        if not (port > 0 and port + last <= 65535):
+            raise ScenarioError(f"{flag} {port}: ports {port}…{port + last} are not all valid")
+    options = ServeOptions(
+        speed=args.speed, vehicle_base_port=args.vehicle_base_port,
+        api_base_port=args.api_base_port, gcs=parse_gcs(args.gcs), bind=args.bind,
+        signing_key=key,
+    )  # fmt: skip
+    out = args.out if args.out is not None else Path("out") / f"{scenario.name}-serve"
+
+    def factory(params, seed_, taps):
+        served = Served(params, seed_, taps, options)
+        sys.stdout.write(served.endpoint_table() + "\n")
+        sys.stdout.flush()
+        if args.endpoints_json is not None:
+            served.write_endpoints_json(args.endpoints_json)
+        return served
+
+    observers = _recording(args, scenario, seed, "serve")
+    try:
+        summary = run_scenario(scenario, seed, out, "serve", observers=observers,
+                               tlog=args.tlog, figures=args.figures, factory=factory)  # fmt: skip
+    finally:
+        for o in observers:
+            o.close()
+    f = summary["final"]
+    sys.stdout.write(
+        f"{summary['scenario']} served for {f.get('t_s', 0):g} s: coverage "
+        f"{f.get('coverage', float('nan')):.3f}, {f.get('components', '?')} component(s); "
+        f"outputs in {out}/\n"
+    )
     return EXIT_OK
 
 
@@ -277,4 +380,4 @@ def _install_sigterm():
         return None
 
 
-COMMANDS = {"run": _cmd_run, "replay": _cmd_replay, "plot": _cmd_plot}
+COMMANDS = {"run": _cmd_run, "serve": _cmd_serve, "replay": _cmd_replay, "plot": _cmd_plot}

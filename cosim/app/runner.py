@@ -170,8 +170,12 @@ def run_scenario(
     progress: ProgressHook | None = None,
     tlog: Path | None = None,
     figures: bool = True,
+    factory: ModeFactory | None = None,
 ) -> dict[str, Any]:
     """Run and write outputs; returns the summary that summary.json holds.
+
+    `factory` builds the mode instead of `MODES[mode]` (e.g. `cosim serve`'s, which
+    carries the edge's settings); `mode` then only names it in the summary.
 
     With `out_dir`: metrics.csv (streamed), summary.json, and unless `figures` is False
     snapshots.npz, metrics.png and snapshots.png. If the run is interrupted (Ctrl-C,
@@ -185,7 +189,7 @@ def run_scenario(
     started = False
     t0 = time.perf_counter()
     load_s = 0.0
-    if tlog is not None and mode != "cosim":
+    if tlog is not None and mode not in ("cosim", "serve"):
         raise ScenarioError("--tlog needs --mode cosim: the kernel sends no MAVLink frames")
     try:
         for path in (out_dir, tlog.parent if tlog is not None else None):
@@ -194,7 +198,7 @@ def run_scenario(
         load_s = warm_up()  # compiled code loaded before the clock starts
         writer = TlogWriter(tlog) if tlog is not None else None
         taps = [lambda t_us, _link, batch: writer.write(t_us, batch)] if writer else []
-        sim = MODES[mode](params, seed, taps)
+        sim = (factory or MODES[mode])(params, seed, taps)
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
             extra = tuple(getattr(sim, "extra_columns", ()))

@@ -185,6 +185,24 @@ class Params(BaseModel):
         0.0, ge=0.0, description="autopilot gust noise (white acceleration) std [m/s²]"
     )
 
+    # --- vehicles as MAVLink clients see them (`cosim serve`) ----------------
+    companions: bool = Field(
+        True, description="MAP controllers fly the vehicles (false: they wait for clients)"
+    )
+    vehicle_start: Literal["offboard", "ground"] = Field(
+        "offboard", description="airborne at h, armed, OFFBOARD; or on the ground, disarmed"
+    )
+    home_lat_deg: float = Field(
+        47.397742, ge=-90.0, le=90.0, description="latitude of the local origin [deg]"
+    )
+    home_lon_deg: float = Field(
+        8.545594, ge=-180.0, le=180.0, description="longitude of the local origin [deg]"
+    )
+    home_alt_m: float = Field(488.0, description="altitude (AMSL) of the local origin [m]")
+    offboard_loss_s: float = Field(
+        1.0, gt=0.0, description="offboard setpoint silence before hold (PX4 COM_OF_LOSS_T) [s]"
+    )
+
     @model_validator(mode="after")
     def _consistent(self) -> Params:
         if self.d >= self.r:

@@ -117,6 +117,8 @@ class CoSimulation:
         )
         self.events: list[dict] = []
         self.frames: dict[str, int] = {}
+        #: more per-sample columns (name → value), e.g. `cosim serve`'s MAPs taken over
+        self.column_hooks: list[Callable[[], dict[str, float]]] = []
         self._window = {"sent": 0, "delivered": 0, "refused": 0, "corrupted": 0}
         self._matched_at = -1
 
@@ -334,14 +336,25 @@ class CoSimulation:
         d = {k: now[k] - self._window[k] for k in now}
         self._window = now
         window_s = self.params.sample_period_s
-        return {
+        out = {
             "pdr": d["delivered"] / d["sent"] if d["sent"] else float("nan"),
             "beacons_delivered_per_s": d["delivered"] / window_s,
             "setpoints_refused": d["refused"],
             "frames_corrupted": d["corrupted"],
         }
+        for hook in self.column_hooks:
+            out.update(hook())
+        return out
 
     # ------------------------------------------------------------------ run
+
+    def every(self, period_s: float, phase: Phase, action: Callable[[], None]) -> None:
+        """Run `action` every period_s from t = 0 in `phase` (for edges such as `cosim serve`)."""
+        self.env.process(self._every(period_s, phase, action))
+
+    def start(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
+        """Start every process; the sampler's process (it ends at duration_s)."""
+        return self._start(hook, progress, out)
 
     def _start(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
         prm, env = self.params, self.env
@@ -356,11 +369,12 @@ class CoSimulation:
         env.process(self._every(prm.ts, Phase.MSD_MOVE, self._move_and_step, prm.ts))
         env.process(self._every(1.0 / prm.telemetry_hz, Phase.TELEMETRY, self._telemetry))
         env.process(self._every(1.0, Phase.TELEMETRY, self._heartbeat))
-        env.process(self._every(prm.beacon_period_s, Phase.RADIO_TX, self._beacons))
-        env.process(self._every(prm.centroid_period_s, Phase.GROUND_TX, self._ground))
-        if self.taps:  # only a tlog reads them
-            env.process(self._every(RX_REPORT_S, Phase.SAMPLE, self._rx_reports, RX_REPORT_S))
-        env.process(self._every(prm.control_s, Phase.CONTROL, self._control))
+        if prm.companions:  # the MAP controllers: beacons, centres, control
+            env.process(self._every(prm.beacon_period_s, Phase.RADIO_TX, self._beacons))
+            env.process(self._every(prm.centroid_period_s, Phase.GROUND_TX, self._ground))
+            if self.taps:  # only a tlog reads them
+                env.process(self._every(RX_REPORT_S, Phase.SAMPLE, self._rx_reports, RX_REPORT_S))
+            env.process(self._every(prm.control_s, Phase.CONTROL, self._control))
         sampler = self._sample(hook, progress, out)
         return env.process(self._every(prm.sample_period_s, Phase.SAMPLE, sampler, at_end=True))
 

@@ -16,7 +16,7 @@ from cosim.mavlink.messages import (
     VEL_BITS,
 )
 from vehicles.dynamics import AutopilotDynamics, Setpoints, _rows
-from vehicles.endpoint import FleetEndpoint
+from vehicles.endpoint import VERDICTS, FleetEndpoint
 
 _POS_BITS = np.array(POS_BITS, dtype=np.uint16)
 _VEL_BITS = np.array(VEL_BITS, dtype=np.uint16)
@@ -83,7 +83,7 @@ class NumpyEndpoint(FleetEndpoint):
         for reason, bad in reasons.items():
             new = bad & ~refused
             if new.any():
-                self._refuse(reason, link[new], t_s)
+                self._refuse(reason, link[new], t_s, quiet=reason == VERDICTS[-1])
             refused |= bad
         ok = ~refused
         self._apply(f, link[ok], ok)
@@ -101,6 +101,7 @@ class NumpyEndpoint(FleetEndpoint):
             "frame other than MAV_FRAME_LOCAL_NED": f["coordinate_frame"]
             != mav.MAV_FRAME_LOCAL_NED,
             "force setpoint (type_mask 512)": (f["type_mask"] & FORCE_BIT) != 0,
+            VERDICTS[-1]: self.blocked[link],
         }
         any_bad = np.logical_or.reduce(list(checks.values()))
         return checks if any_bad.any() else {}

@@ -1,0 +1,200 @@
+"""The UDP edge of the served vehicles: one socket per vehicle, PX4-SITL topology.
+
+Vehicle i binds `vehicle_base_port + i`, pushes to the client port `api_base_port + i`
+(where MAVSDK and PX4's offboard examples listen) and to the GCS address, and answers
+any peer that speaks to it first (learned from incoming datagrams, answered from the
+socket it spoke to). Incoming datagrams are decoded with pymavlink (MAVLink 2 and 1,
+robust to garbage); with a signing key, frames that are unsigned, wrongly signed or
+replayed are dropped and counted. Every drop is counted per vehicle; work per poll is
+bounded, so a flood cannot stall the simulation clock.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import selectors
+import socket
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+log = logging.getLogger(__name__)
+
+MAX_DATAGRAM = 2048  # bytes; a MAVLink 2 frame is at most 280
+MAX_PER_POLL = 256  # datagrams read per socket per poll
+MAX_PEERS = 8  # learned peers kept per vehicle (the oldest is forgotten)
+
+
+class EdgeError(OSError):
+    """A socket that cannot be opened (e.g. a port already taken); one line for the user."""
+
+
+@dataclass(frozen=True)
+class Peer:
+    """A destination of one vehicle's frames: address and link kind (api, gcs, peer)."""
+
+    addr: tuple[str, int]
+    kind: str
+
+
+class UdpEdge:
+    """Sockets, peers and MAVLink parsing of n served vehicles."""
+
+    def __init__(
+        self,
+        sysids: np.ndarray,
+        bind: str,
+        vehicle_base_port: int,
+        api_base_port: int,
+        gcs: tuple[str, int] | None,
+        signer=None,
+        verifier=None,
+    ) -> None:
+        self.n = len(sysids)
+        self.sysids = sysids
+        self.signer, self.verifier = signer, verifier
+        host = "127.0.0.1" if bind in ("0.0.0.0", "") else bind
+        self.ports = [vehicle_base_port + i for i in range(self.n)]
+        self.api = [Peer((host, api_base_port + i), "api") for i in range(self.n)]
+        self.gcs = Peer(gcs, "gcs") if gcs is not None else None
+        self.learned: list[dict[tuple[str, int], Peer]] = [{} for _ in range(self.n)]
+        self.counters: list[Counter[str]] = [Counter() for _ in range(self.n)]
+        self.selector = selectors.DefaultSelector()
+        self.sockets: list[socket.socket] = []
+        self.parsers = []
+        self.packers = []
+        try:
+            for i, port in enumerate(self.ports):
+                self.sockets.append(self._open(bind, port, i))
+        except BaseException:
+            self.close()
+            raise
+        for sysid in sysids:
+            parser = mav.MAVLink(None)
+            parser.robust_parsing = True
+            self.parsers.append(parser)
+            self.packers.append(mav.MAVLink(None, srcSystem=int(sysid), srcComponent=1))
+        self.taps: list[Callable[[list[bytes]], None]] = []
+
+    def _open(self, bind: str, port: int, i: int) -> socket.socket:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind((bind, port))
+        except OSError as exc:
+            sock.close()
+            reason = "already in use" if exc.errno == 98 else (exc.strerror or str(exc))
+            raise EdgeError(
+                f"vehicle {i}: UDP port {bind}:{port} cannot be bound: {reason}"
+            ) from None
+        sock.setblocking(False)
+        self.selector.register(sock, selectors.EVENT_READ, i)
+        return sock
+
+    def close(self) -> None:
+        """Close every socket (safe to call twice)."""
+        for sock in self.sockets:
+            with contextlib.suppress(KeyError, ValueError):
+                self.selector.unregister(sock)
+            sock.close()
+        self.sockets = []
+
+    # ------------------------------------------------------------------ peers
+
+    def peers(self, i: int, kind: str) -> list[Peer]:
+        """The destinations of vehicle i's frames on links of `kind`."""
+        if kind == "api":
+            return [self.api[i]]
+        if kind == "gcs":
+            return [self.gcs] if self.gcs is not None else []
+        return list(self.learned[i].values())
+
+    def _peer_of(self, i: int, addr: tuple[str, int]) -> Peer:
+        if addr == self.api[i].addr:
+            return self.api[i]
+        if self.gcs is not None and addr == self.gcs.addr:
+            return self.gcs
+        peers = self.learned[i]
+        peer = peers.get(addr)
+        if peer is None:
+            if len(peers) >= MAX_PEERS:
+                peers.pop(next(iter(peers)))
+            peer = peers[addr] = Peer(addr, "peer")
+            log.info("vehicle %d: new peer %s:%d", i, *addr)
+        return peer
+
+    # ------------------------------------------------------------------ in
+
+    def poll(self, timeout_s: float) -> list[tuple[int, Peer, mav.MAVLink_message]]:
+        """Messages that arrived within timeout_s (decoded, checked); drops are counted."""
+        out = []
+        for key, _ in self.selector.select(max(timeout_s, 0.0)):
+            i = key.data
+            for _ in range(MAX_PER_POLL):
+                try:
+                    data, addr = key.fileobj.recvfrom(MAX_DATAGRAM + 1)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # e.g. ICMP port unreachable reported on a later recv
+                    self.counters[i]["socket errors"] += 1
+                    continue
+                out.extend(self._decode(i, data, addr))
+        return out
+
+    def _decode(self, i: int, data: bytes, addr) -> list[tuple[int, Peer, mav.MAVLink_message]]:
+        c = self.counters[i]
+        c["datagrams"] += 1
+        if len(data) > MAX_DATAGRAM:
+            c["dropped: oversize datagram"] += 1
+            return []
+        try:
+            msgs = self.parsers[i].parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even when robust
+            c["dropped: undecodable"] += 1
+            self.parsers[i].buf = bytearray()
+            self.parsers[i].buf_index = 0
+            return []
+        out = []
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                c["dropped: bad data or checksum"] += 1
+                continue
+            if self.verifier is not None:
+                reason = self.verifier.check(bytes(msg.get_msgbuf()))
+                if reason is not None:
+                    c[f"dropped: {reason}"] += 1
+                    continue
+            c["accepted"] += 1
+            out.append((i, self._peer_of(i, addr), msg))
+        if out and self.taps:
+            frames = [bytes(m.get_msgbuf()) for _, _, m in out]
+            for tap in self.taps:
+                tap(frames)
+        return out
+
+    # ------------------------------------------------------------------ out
+
+    def send_frames(self, i: int, peers: list[Peer], frames: list[bytes]) -> None:
+        """Send frames (unsigned) of vehicle i to peers, signed when a key is set."""
+        if not peers or not frames:
+            return
+        if self.signer is not None:
+            frames = self.signer.sign_many(frames)
+        sock = self.sockets[i]
+        for frame in frames:
+            for peer in peers:
+                try:
+                    sock.sendto(frame, peer.addr)
+                except OSError:  # nobody listening (ICMP), a full buffer: UDP drops it
+                    self.counters[i]["send errors"] += 1
+        for tap in self.taps:
+            tap(frames)
+
+    def pack(self, i: int, msg: mav.MAVLink_message, seq: int) -> bytes:
+        """One message of vehicle i as a MAVLink 2 frame with the given sequence number."""
+        packer = self.packers[i]
+        packer.seq = seq & 0xFF
+        return bytes(msg.pack(packer))
