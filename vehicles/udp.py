@@ -177,17 +177,20 @@ class UdpEdge:
 
     # ------------------------------------------------------------------ out
 
-    def send_frames(self, i: int, peers: list[Peer], frames: list[bytes]) -> None:
-        """Send frames (unsigned) of vehicle i to peers, signed when a key is set."""
+    def send_frames(
+        self, i: int, peers: list[Peer], frames: list[bytes], joined: bool = False
+    ) -> None:
+        """Send frames (unsigned) of vehicle i to peers, signed when a key is set; `joined`:
+        all in one datagram (as PX4 fills a datagram with several messages)."""
         if not peers or not frames:
             return
         if self.signer is not None:
             frames = self.signer.sign_many(frames)
         sock = self.sockets[i]
-        for frame in frames:
+        for datagram in [b"".join(frames)] if joined else frames:
             for peer in peers:
                 try:
-                    sock.sendto(frame, peer.addr)
+                    sock.sendto(datagram, peer.addr)
                 except OSError:  # nobody listening (ICMP), a full buffer: UDP drops it
                     self.counters[i]["send errors"] += 1
         for tap in self.taps:

@@ -104,6 +104,7 @@ class Served:
         sim.column_hooks.append(lambda: {"maps_taken_over": int(self.px4.taken_over().sum())})
         self.extra_columns = (*CoSimulation.extra_columns, "maps_taken_over")
         self.lag_warned = False
+        self.max_lag_s = 0.0  # most simulated seconds behind speed × wall time, over the run
 
     def _tlog_tap(self, taps: list):
         def tap(frames: list[bytes]) -> None:
@@ -160,15 +161,18 @@ class Served:
         t_s = sim.env.now / US
         q, p, alive = sim.world.q, sim.world.p, sim.world.alive
         for kind in KINDS:
-            active = alive.copy()
             if kind == "gcs" and edge.gcs is None:
                 continue
+            active = alive.copy()
             if kind == "peer":
                 active &= np.array([bool(edge.learned[i]) for i in range(edge.n)])
+            queued: dict[int, list[bytes]] = {}
             for name, ids in px4.due(kind, t_s, active).items():
                 batch = px4.pack(kind, name, ids, q, p, t_s)
                 for row, frame in zip(ids.tolist(), batch.frames.frames(), strict=True):
-                    edge.send_frames(row, edge.peers(row, kind), [frame])
+                    queued.setdefault(row, []).append(frame)
+            for row, frames in queued.items():  # one datagram per vehicle and link, as PX4
+                edge.send_frames(row, edge.peers(row, kind), frames, joined=True)
         for i, peer, name in px4.requested():
             batch = px4.pack(peer.kind, name, np.array([i]), q, p, t_s)
             edge.send_frames(i, [peer], batch.frames.frames())
@@ -201,16 +205,18 @@ class Served:
         samples: list = []
         sampler = sim.start(on_sample, progress, samples)
         speed = self.options.speed
+        slice_us = max(1, round(self.params.ts * US))  # the simulation advances in steps of ts
         wall0 = time.monotonic()
+        next_us = slice_us
         try:
             while not sampler.triggered:
-                target_us = int((time.monotonic() - wall0) * speed * US)
-                if target_us > env.now:
-                    env.run(until=target_us)
+                due_s = wall0 + next_us / US / speed
+                self._inbound(min(max(due_s - time.monotonic(), 0.0), MAX_POLL_S))
+                if time.monotonic() < due_s:
+                    continue  # keep listening until the slice is due
+                env.run(until=next_us)
+                next_us += slice_us
                 self._check_lag(wall0, speed)
-                nxt = env.peek()
-                wait = (nxt / US) / speed - (time.monotonic() - wall0) if math.isfinite(nxt) else 0
-                self._inbound(min(max(wait, 0.0), MAX_POLL_S))
         finally:
             self.edge.close()
         wall = time.monotonic() - wall0
@@ -224,6 +230,7 @@ class Served:
 
     def _check_lag(self, wall0: float, speed: float) -> None:
         behind_s = (time.monotonic() - wall0) * speed - self.sim.env.now / US
+        self.max_lag_s = max(self.max_lag_s, behind_s)
         if behind_s > LAG_WARN_S * max(speed, 1.0) and not self.lag_warned:
             self.lag_warned = True
             log.warning(

@@ -69,10 +69,13 @@ STAMP = PACKAGE_DIRS[0] / "__pycache__" / "numba-sources.stamp"
 
 
 def sources_stamp() -> str:
-    """A digest of every source file's path, size and mtime in the compiled packages."""
+    """A digest of the path, size and mtime of every source file that compiles code
+    (`@jit` in it): what numba's cached machine code depends on."""
     digest = hashlib.sha256()
     for pkg in PACKAGE_DIRS:
         for path in sorted(pkg.rglob("*.py")):
+            if "@jit" not in path.read_text(encoding="utf-8"):
+                continue
             st = path.stat()
             line = f"{path.relative_to(pkg.parent)}:{st.st_size}:{st.st_mtime_ns}\n"
             digest.update(line.encode())
