@@ -101,6 +101,7 @@ class Served:
         if taps:
             self.edge.taps.append(self._tlog_tap(taps))
         sim.every(params.ts, Phase.TELEMETRY, self._streams)
+        sim.taken_over = self.px4.taken_over
         sim.column_hooks.append(lambda: {"maps_taken_over": int(self.px4.taken_over().sum())})
         self.extra_columns = (*CoSimulation.extra_columns, "maps_taken_over")
         self.lag_warned = False

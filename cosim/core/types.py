@@ -65,6 +65,8 @@ class Snapshot:
     #: nearest rule: each MSD's aspired MAP (index into alive_idx) or −1, as the matching
     #: tracker holds it at this instant (read-only)
     aspirations: Callable[[], np.ndarray] | None = None
+    #: `cosim serve` only: which MAPs (all L) a MAVLink client flies at this instant
+    taken_over: Callable[[], np.ndarray] | None = None
 
     def assignment(self, params: Any = None) -> np.ndarray:
         """MAP index (into all MAPs) serving each MSD, or −1 (`params`: unused, kept for

@@ -52,7 +52,7 @@ TIMELINE = "sim_time"
 # ---------------------------------------------------------------- classes and colours
 
 MSD_SERVED, MSD_UNSERVED = 1, 2
-MAP_ALIVE, MAP_OVER_CAPACITY, MAP_FAILED = 1, 2, 3
+MAP_ALIVE, MAP_OVER_CAPACITY, MAP_FAILED, MAP_TAKEN_OVER = 1, 2, 3, 4
 
 MSD_CLASSES = (
     rr.AnnotationInfo(id=MSD_SERVED, label="served MSD", color=(90, 170, 255)),
@@ -62,6 +62,7 @@ MAP_CLASSES = (
     rr.AnnotationInfo(id=MAP_ALIVE, label="MAP", color=(60, 220, 110)),
     rr.AnnotationInfo(id=MAP_OVER_CAPACITY, label="MAP over capacity", color=(255, 200, 40)),
     rr.AnnotationInfo(id=MAP_FAILED, label="failed MAP", color=(140, 140, 140)),
+    rr.AnnotationInfo(id=MAP_TAKEN_OVER, label="MAP flown by a client", color=(80, 140, 255)),
 )
 CENTER_COLOR = (230, 60, 230)
 #: link strength a_ij: 0 → dim slate, 1 → bright cyan
@@ -78,7 +79,8 @@ RING_SEGMENTS = 32
 
 LEGEND = """\
 **MSDs** (ground): blue served · red unserved. **MAPs** (altitude h, id labels): green alive ·
-yellow over capacity (> N_max users) · grey failed, left where it failed. **Magenta** c0…:
+yellow over capacity (> N_max users) · grey failed, left where it failed · blue flown by a
+MAVLink client (`cosim serve`). **Magenta** c0…:
 cluster centres. **Links**: MAP pairs with a_ij > 0, dim = weak … bright cyan = 1.
 **Radio delivery** tab: the links coloured by measured beacon delivery over the last second,
 red 0 · amber ½ · green 1 · grey nothing sent. Drag to orbit, scroll to zoom, double-click
@@ -559,6 +561,15 @@ def event_text(e: dict) -> tuple[str, str]:
     if kind == "jamming_end":
         x, y = e.get("center_m", (0, 0))
         return "INFO", f"jamming ends: disk at ({x:g}, {y:g}) m"
+    maps = ", ".join(str(m) for m in e.get("maps", []))
+    if kind == "takeover":
+        return "WARN", f"takeover: MAP {maps} flown by a MAVLink client"
+    if kind == "handback":
+        return "INFO", f"handback: MAP {maps} back to its {e.get('to', 'controller')}"
+    if kind == "mode":
+        return "INFO", f"mode: MAP {maps} now {e.get('mode', '?')}"
+    if kind in ("armed", "disarmed"):
+        return "INFO", f"{kind}: MAP {maps}" + (f" ({e['reason']})" if "reason" in e else "")
     if kind == "refused":
         n = len(e.get("vehicles", []))
         return "ERROR", f"{n} setpoint(s) refused: {e.get('reason', '?')}"
@@ -610,6 +621,8 @@ class RerunObserver:
         cls = np.full(prm.L, MAP_FAILED, dtype=np.uint16)
         users = np.full(prm.L, -1, dtype=np.int64)
         cls[snap.alive_idx] = np.where(snap.n_users > prm.n_max, MAP_OVER_CAPACITY, MAP_ALIVE)
+        if snap.taken_over is not None:
+            cls[snap.taken_over() & w.alive] = MAP_TAKEN_OVER
         users[snap.alive_idx] = snap.n_users
         i, j, a = link_pairs(q, w.alive, prm)
         delivery = None

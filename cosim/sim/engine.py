@@ -117,6 +117,8 @@ class CoSimulation:
         )
         self.events: list[dict] = []
         self.frames: dict[str, int] = {}
+        #: which MAPs a client flies (`cosim serve` sets it; observers colour them)
+        self.taken_over: Callable[[], np.ndarray] | None = None
         #: more per-sample columns (name → value), e.g. `cosim serve`'s MAPs taken over
         self.column_hooks: list[Callable[[], dict[str, float]]] = []
         self._window = {"sent": 0, "delivered": 0, "refused": 0, "corrupted": 0}
@@ -309,6 +311,7 @@ class CoSimulation:
                         tuple(self.events),
                         self._link_counts,
                         self._aspirations,
+                        self.taken_over,
                     )
                 )
             if progress is not None:
