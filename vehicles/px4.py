@@ -251,10 +251,11 @@ class Px4Fleet:
                 name = names[msg.param_index]
             return self._params(i, link, [name]) if self._for_me(i, msg) and name in PARAMS else []
         if kind == "PARAM_SET":
-            if self._for_me(i, msg) and msg.param_id in PARAMS:
-                PARAMS_LOCAL = self._params(i, link, [msg.param_id])
-                return PARAMS_LOCAL
-            return []
+            if not (self._for_me(i, msg) and msg.param_id in PARAMS):
+                return []
+            if msg.param_id == "COM_OF_LOSS_T" and msg.param_value > 0:  # fleet-wide here
+                self.loss_s = float(msg.param_value)
+            return self._params(i, link, [msg.param_id])
         if kind == "MISSION_REQUEST_LIST":
             if not self._for_me(i, msg):
                 return []
@@ -331,13 +332,11 @@ class Px4Fleet:
         return [Reply(i, link, ack), *replies]
 
     def _command(self, i: int, cmd: int, msg, link, t_s: float, q: np.ndarray):
-        p = [getattr(msg, f"param{k}") for k in range(1, 5)]
-        _p5, _p6, p7 = (
-            (msg.param5, msg.param6, msg.param7)
-            if hasattr(msg, "param5")
-            else (msg.x, msg.y, msg.z)
-        )
+        p = [float(getattr(msg, f"param{k}")) for k in range(1, 5)]
+        p7 = float(msg.param7 if hasattr(msg, "param7") else msg.z)
         if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] not in (0.0, 1.0):  # NaN or another value: neither arm nor disarm
+                return mav.MAV_RESULT_DENIED
             return self._arm(i, p[0] == 1.0, p[1] == 21196.0, t_s, q)
         if cmd == mav.MAV_CMD_DO_SET_MODE:
             return self._do_set_mode(i, p, t_s, q)
@@ -355,9 +354,11 @@ class Px4Fleet:
             self.set_mode(i, MAIN_AUTO, SUB_RTL, t_s, q)
             self.hold_xy[i] = self.home_xy[i]
             return ACK
-        if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._interval(i, int(p[0]), p[1], link)
-        if cmd == mav.MAV_CMD_REQUEST_MESSAGE:
+        if cmd in (mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAV_CMD_REQUEST_MESSAGE):
+            if not math.isfinite(p[0]):
+                return mav.MAV_RESULT_DENIED
+            if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+                return self._interval(i, int(p[0]), p[1], link)
             return self._requested(i, int(p[0]), link, t_s, q)
         return mav.MAV_RESULT_UNSUPPORTED
 
@@ -376,6 +377,8 @@ class Px4Fleet:
         return ACK
 
     def _do_set_mode(self, i: int, p, t_s: float, q: np.ndarray):
+        if not all(math.isfinite(v) for v in p[:2]):
+            return mav.MAV_RESULT_DENIED
         if not int(p[0]) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return mav.MAV_RESULT_UNSUPPORTED
         main, sub = int(p[1]), int(p[2]) if math.isfinite(p[2]) else 0

@@ -192,7 +192,13 @@ class Served:
         for i, peer, msg in edge.poll(timeout_s):
             if not sim.world.alive[i]:  # a failed MAP neither sends nor receives
                 continue
-            for reply in px4.handle(i, msg, peer, t_s, sim.world.q):
+            try:
+                replies = px4.handle(i, msg, peer, t_s, sim.world.q)
+            except (ValueError, TypeError, OverflowError, AttributeError) as exc:
+                edge.counters[i][f"dropped: {msg.get_type()} not handled"] += 1
+                log.debug("vehicle %d: %s not handled: %s", i, msg.get_type(), exc)
+                continue
+            for reply in replies:
                 frame = edge.pack(i, reply.msg, int(px4.seq[peer.kind][i]))
                 px4.seq[peer.kind][i] += 1
                 edge.send_frames(i, [reply.link], [frame])
