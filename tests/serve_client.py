@@ -2,7 +2,14 @@
 subprocess on private loopback ports, and pymavlink clients that talk to it.
 
 Not a conftest: imported by the tests that need it. Every wait is bounded; every
-subprocess is ended by `Server.stop` (the tests call it in a fixture's teardown).
+subprocess is ended by `Server.stop` (called by a fixture's teardown or a `Job`'s end).
+
+- `Server`: the subprocess, its ports, readiness (endpoints JSON + first HEARTBEAT),
+  SIGINT stop, summary.json and metrics.csv.
+- `Client`: a pymavlink connection that speaks first (`udpout`) or listens on a push
+  port (`udpin`), with bounded receive helpers; `Streamer`: setpoints at 20 Hz.
+- `Job`: a slow client script in a background thread whose parts the tests re-raise.
+- `udp_socket_stats`: a socket's queue and kernel drops from /proc/net/udp.
 
 Ports: each `Server` takes a block of `BLOCK` consecutive UDP ports in 26000–31999 (below
 Linux's ephemeral range, away from the defaults 14540/14550/15540), checked free and
@@ -30,8 +37,8 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink 2 clients
 
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import common as mav  # noqa: E402
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mav
 
 mavutil.set_dialect("common")
 
@@ -161,32 +168,36 @@ class Server:
                     parts.append(f"--- {name}:\n{text[-3000:]}")
         return "\n".join(parts) or "(no output)"
 
-    def wait_ready(self, timeout_s: float = 90.0) -> dict:
-        """The endpoints JSON once written and the first HEARTBEAT of vehicle 0 heard.
+    def wait_ready(self, timeout_s: float = 90.0, key: bytes | None = None) -> dict:
+        """The endpoints JSON once written and a first HEARTBEAT of vehicle 0 heard on its
+        push port (verified with `key` when the server signs).
 
         Long timeout: the first run after a source change recompiles numba's cache.
         """
         deadline = time.monotonic() + timeout_s
         while self.endpoints is None:
-            if self.proc.poll() is not None:
-                raise AssertionError(
-                    f"cosim serve exited with {self.proc.returncode} before it was ready\n"
-                    f"{' '.join(self.cmd)}\n{self.output()}"
-                )
+            self._check_alive("before it was ready")
             if self.endpoints_json.exists():
                 with contextlib.suppress(ValueError):
                     self.endpoints = json.loads(self.endpoints_json.read_text())
             if time.monotonic() > deadline:
                 raise AssertionError(f"no endpoints JSON after {timeout_s} s\n{self.output()}")
             time.sleep(0.05)
-        with Client.speak_first(self.vehicle_base) as c:
-            while True:
-                c.send_heartbeat()
-                if c.recv("HEARTBEAT", timeout_s=0.5) is not None:
-                    break
-                if self.proc.poll() is not None or time.monotonic() > deadline:
-                    raise AssertionError(f"no HEARTBEAT from the vehicle port\n{self.output()}")
+        with Client.listen(self.api_port(0)) as c:
+            if key is not None:
+                c.conn.setup_signing(key, sign_outgoing=True)
+            while c.recv("HEARTBEAT", timeout_s=0.5) is None:
+                self._check_alive("before its first HEARTBEAT")
+                if time.monotonic() > deadline:
+                    raise AssertionError(f"no HEARTBEAT on the push port\n{self.output()}")
         return self.endpoints
+
+    def _check_alive(self, when: str) -> None:
+        if self.proc.poll() is not None:
+            raise AssertionError(
+                f"cosim serve exited with {self.proc.returncode} {when}\n"
+                f"{' '.join(self.cmd)}\n{self.output()}"
+            )
 
     def vehicle_port(self, i: int) -> int:
         return self.vehicle_base + i
@@ -330,16 +341,14 @@ class Client:
         frame: int = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
     ):  # fmt: skip
         self.send(
-            mav.MAVLink_command_int_message(target, 1, frame, command, 0, 0, p1, p2, p3, p4, x, y, z)
+            mav.MAVLink_command_int_message(
+                target, 1, frame, command, 0, 0, p1, p2, p3, p4, x, y, z
+            )
         )
 
     def acks(self, command: int, window_s: float) -> list[Received]:
         """COMMAND_ACKs of `command` received during window_s."""
-        return [
-            r
-            for r in self.capture(window_s, "COMMAND_ACK")
-            if r.msg.command == command
-        ]
+        return [r for r in self.capture(window_s, "COMMAND_ACK") if r.msg.command == command]
 
     def command(self, target: int, command: int, *params: float, timeout_s: float = 1.0):
         """COMMAND_LONG, then the first COMMAND_ACK of that command (None if none)."""
@@ -434,3 +443,80 @@ def wait_for(client: Client, kind: str, cond, timeout_s: float, what: str):
         if cond(m):
             return m
     raise AssertionError(f"{what}: not seen within {timeout_s} s; last {kind}: {last}")
+
+
+# ----------------------------------------------------------------------------- jobs
+
+
+class Job(threading.Thread):
+    """A slow client script (flights, floods, pacing) run in a background thread, so that
+    scripts bound by the simulated clock overlap. Its `part`s record their outcome; the
+    tests re-raise them (`outcome`), with the script's own traceback."""
+
+    def __init__(self, name: str, fn, root: Path) -> None:
+        super().__init__(name=f"job-{name}", daemon=True)
+        self.fn, self.root = fn, Path(root)
+        self.parts: dict[str, BaseException | None] = {}
+        self.error: BaseException | None = None
+        self.servers: list[Server] = []
+        self.abort = threading.Event()
+        self.t0 = self.t1 = None
+
+    def server(self, scenario: str, name: str = "server", **kw) -> Server:
+        s = Server(scenario, self.root / name, **kw)
+        self.servers.append(s)
+        return s
+
+    @contextlib.contextmanager
+    def part(self, name: str):
+        try:
+            yield
+        except Exception as exc:
+            self.parts[name] = exc
+        else:
+            self.parts[name] = None
+
+    def run(self) -> None:
+        self.t0 = time.monotonic()
+        try:
+            self.fn(self)
+        except BaseException as exc:
+            self.error = exc
+        finally:
+            for s in self.servers:
+                s.stop()
+            self.t1 = time.monotonic()
+
+    def outcome(self, part: str = "main", timeout_s: float = 120.0) -> None:
+        """Wait for the job; raise what its `part` raised (or what stopped the job)."""
+        self.join(timeout_s)
+        if self.is_alive():
+            raise AssertionError(f"{self.name} still running after {timeout_s} s")
+        if part in self.parts:
+            if self.parts[part] is not None:
+                raise self.parts[part]
+            return
+        if self.error is not None:
+            raise self.error
+        raise AssertionError(f"{self.name}: part {part!r} never ran")
+
+    def stop(self, timeout_s: float = 30.0) -> None:
+        self.abort.set()
+        self.join(timeout_s)
+        for s in self.servers:
+            s.stop()
+
+
+def udp_socket_stats(port: int, host: str = "127.0.0.1") -> tuple[int, int] | None:
+    """(bytes queued, datagrams the kernel dropped) of the UDP socket bound to host:port,
+    from /proc/net/udp (Linux); None if not found."""
+    want = f"{socket.inet_aton(host)[::-1].hex().upper()}:{port:04X}"
+    try:
+        lines = Path("/proc/net/udp").read_text().splitlines()[1:]
+    except OSError:
+        return None
+    for line in lines:
+        f = line.split()
+        if f[1] == want:
+            return int(f[4].split(":")[1], 16), int(f[-1])
+    return None

@@ -54,13 +54,17 @@ CAPABILITIES = (
     | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
 )
+#: the parameters a vehicle exposes (PX4 names and defaults; MAV_SYS_ID and
+#: COM_OF_LOSS_T are filled in per vehicle and from the scenario)
 PARAMS = {
     "MAV_SYS_ID": 1.0,
     "COM_OF_LOSS_T": 1.0,
     "MIS_TAKEOFF_ALT": TAKEOFF_ALT_M,
-    "MPC_XY_VEL_MAX": 0.0,
+    "RTL_RETURN_ALT": 30.0,
+    "MPC_XY_VEL_MAX": 12.0,
     "NAV_RCL_ACT": 0.0,
 }
+GRAVITY_MPS2 = 9.81
 
 STREAMED = {
     name: BatchCodec(getattr(mav, f"MAVLink_{name}_message"))
@@ -150,11 +154,15 @@ class Px4Fleet:
         self.vz_mps = np.zeros(n)
         self.z_target_m = self.z_m.copy()
         self.yaw_rad = np.zeros(n)
-        self.landed_since_s = np.full(n, -math.inf if self.airborne else 0.0)
+        #: when the vehicle touched down (+inf: in the air); auto-disarm 2 s later
+        self.landed_since_s = np.full(n, math.inf if self.airborne else 0.0)
         self.hold_xy = np.full((n, 2), np.nan)
         self.home_xy = np.full((n, 2), np.nan)  # set at the first step (the start position)
         self.client: list[ClientSetpoint | None] = [None] * n
-        self.loss_s = self.params.offboard_loss_s
+        self.param_values = [
+            {**PARAMS, "MAV_SYS_ID": float(s), "COM_OF_LOSS_T": self.params.offboard_loss_s}
+            for s in self.sysids
+        ]
         self.interval_s: dict[str, dict[str, np.ndarray]] = {}
         self.next_s: dict[str, dict[str, np.ndarray]] = {}
         self.seq = {kind: np.zeros(n, dtype=np.int64) for kind in KINDS}
@@ -209,7 +217,7 @@ class Px4Fleet:
 
     def _client_fresh(self, i: int, t_s: float) -> bool:
         c = self.client[i]
-        return c is not None and t_s - c.t_s <= self.loss_s
+        return c is not None and t_s - c.t_s <= self.param_values[i]["COM_OF_LOSS_T"]
 
     def enter_offboard(self, i: int, t_s: float, q: np.ndarray) -> int:
         """DO_SET_MODE OFFBOARD: a fresh client stream → CLIENT; none, in a swarm → back to
@@ -253,9 +261,10 @@ class Px4Fleet:
         if kind == "PARAM_SET":
             if not (self._for_me(i, msg) and msg.param_id in PARAMS):
                 return []
-            if msg.param_id == "COM_OF_LOSS_T" and msg.param_value > 0:  # fleet-wide here
-                self.loss_s = float(msg.param_value)
-            return self._params(i, link, [msg.param_id])
+            value = float(msg.param_value)
+            if math.isfinite(value) and msg.param_id != "MAV_SYS_ID":  # the id stays i + 1
+                self.param_values[i][msg.param_id] = value
+            return self._params(i, link, [msg.param_id])  # PX4 echoes the value it now has
         if kind == "MISSION_REQUEST_LIST":
             if not self._for_me(i, msg):
                 return []
@@ -276,9 +285,7 @@ class Px4Fleet:
     def _params(self, i: int, link, names: list[str]) -> list[Reply]:
         out, all_names = [], list(PARAMS)
         for name in names:
-            value = float(self.sysids[i]) if name == "MAV_SYS_ID" else PARAMS[name]
-            if name == "COM_OF_LOSS_T":
-                value = self.loss_s
+            value = self.param_values[i][name]
             pv = mav.MAVLink_param_value_message(
                 name.encode(),
                 value,
@@ -343,16 +350,21 @@ class Px4Fleet:
         if cmd == mav.MAV_CMD_NAV_TAKEOFF:
             if not self.armed[i]:
                 return mav.MAV_RESULT_TEMPORARILY_REJECTED
-            alt = p7 if math.isfinite(p7) and p7 > 0 else TAKEOFF_ALT_M
+            # param7 is an altitude AMSL (QGroundControl sends home + height); NaN: default
+            height = p7 - self.params.home_alt_m if math.isfinite(p7) else math.nan
+            alt = height if height > 0 else self.param_values[i]["MIS_TAKEOFF_ALT"]
             self.set_mode(i, MAIN_AUTO, SUB_TAKEOFF, t_s, q)
             self.z_target_m[i] = -alt
             return ACK
         if cmd == mav.MAV_CMD_NAV_LAND:
             self.set_mode(i, MAIN_AUTO, SUB_LAND, t_s, q)
             return ACK
+        if cmd == mav.MAV_CMD_DO_REPOSITION:
+            return self._reposition(i, msg, t_s, q)
         if cmd == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self.set_mode(i, MAIN_AUTO, SUB_RTL, t_s, q)
             self.hold_xy[i] = self.home_xy[i]
+            self.z_target_m[i] = min(self.z_m[i], -self.param_values[i]["RTL_RETURN_ALT"])
             return ACK
         if cmd in (mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAV_CMD_REQUEST_MESSAGE):
             if not math.isfinite(p[0]):
@@ -361,6 +373,30 @@ class Px4Fleet:
                 return self._interval(i, int(p[0]), p[1], link)
             return self._requested(i, int(p[0]), link, t_s, q)
         return mav.MAV_RESULT_UNSUPPORTED
+
+    def _reposition(self, i: int, msg, t_s: float, q: np.ndarray):
+        """DO_REPOSITION (MAVSDK's goto_location): hold at a latitude, longitude, altitude
+        AMSL (NaN: keep that coordinate); COMMAND_INT carries degE7 in x and y."""
+        if not self.armed[i] or not self.in_air[i]:
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED
+        if msg.get_type() == "COMMAND_INT":
+            lat, lon, alt = msg.x * 1e-7, msg.y * 1e-7, float(msg.z)
+        else:
+            lat, lon, alt = float(msg.param5), float(msg.param6), float(msg.param7)
+        x, y = self.local_xy(lat, lon)
+        self.set_mode(i, MAIN_AUTO, SUB_LOITER, t_s, q)
+        self.hold_xy[i] = [x if math.isfinite(x) else q[i, 0], y if math.isfinite(y) else q[i, 1]]
+        if math.isfinite(alt):
+            self.z_target_m[i] = -(alt - self.params.home_alt_m)
+        return ACK
+
+    def local_xy(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """Local NED x (north), y (east) of a latitude and longitude (flat earth at home)."""
+        prm = self.params
+        x = math.radians(lat_deg - prm.home_lat_deg) * EARTH_RADIUS_M
+        coslat = math.cos(math.radians(prm.home_lat_deg))
+        y = math.radians(lon_deg - prm.home_lon_deg) * EARTH_RADIUS_M * coslat
+        return x, y
 
     def _arm(self, i: int, arm: bool, force: bool, t_s: float, q: np.ndarray):
         if arm:
@@ -389,7 +425,7 @@ class Px4Fleet:
                 return mav.MAV_RESULT_TEMPORARILY_REJECTED
             self.set_mode(i, main, sub, t_s, q)
             if sub == SUB_TAKEOFF:
-                self.z_target_m[i] = -TAKEOFF_ALT_M
+                self.z_target_m[i] = -self.param_values[i]["MIS_TAKEOFF_ALT"]
             if sub == SUB_RTL:
                 self.hold_xy[i] = self.home_xy[i]
             return ACK
@@ -412,6 +448,8 @@ class Px4Fleet:
         if kind == "gcs":
             seconds = max(seconds, 1.0 / GCS_MAX_HZ)
         self.interval_s[kind][name][i] = seconds
+        if math.isfinite(seconds):  # a stream turned back on starts at the next tick
+            self.next_s[kind][name][i] = 0.0
         return ACK
 
     def _requested(self, i: int, msgid: int, link, t_s: float, q: np.ndarray):
@@ -484,14 +522,16 @@ class Px4Fleet:
             (self.main == MAIN_AUTO) & (self.sub == SUB_LAND), LAND_MPS, DESCENT_MPS
         )
         vz = np.clip(2.0 * err, -CLIMB_MPS, down_limit)
+        falling = ~self.armed & (self.z_m < 0)  # disarmed in the air (a kill): free fall
+        vz[falling] = self.vz_mps[falling] + GRAVITY_MPS2 * dt_s
         vz[on_ground] = 0.0
         self.vz_mps = vz
         self.z_m = np.minimum(self.z_m + vz * dt_s, 0.0)
         landing = (self.main == MAIN_AUTO) & (self.sub == SUB_LAND) & (self.z_m >= -0.01)
-        for i in np.flatnonzero(landing & np.isinf(self.landed_since_s)):
+        for i in np.flatnonzero(landing & np.isposinf(self.landed_since_s)):
             self.landed_since_s[i] = t_s
         airborne = self.z_m < -0.05
-        self.landed_since_s[airborne] = -math.inf
+        self.landed_since_s[airborne] = math.inf
         due = self.armed & ~airborne & (t_s - self.landed_since_s >= DISARM_AFTER_LAND_S)
         for i in np.flatnonzero(due & (self.main == MAIN_AUTO) & (self.sub == SUB_LAND)):
             self.armed[i] = False

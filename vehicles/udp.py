@@ -65,7 +65,6 @@ class UdpEdge:
         self.counters: list[Counter[str]] = [Counter() for _ in range(self.n)]
         self.selector = selectors.DefaultSelector()
         self.sockets: list[socket.socket] = []
-        self.parsers = []
         self.packers = []
         try:
             for i, port in enumerate(self.ports):
@@ -74,9 +73,6 @@ class UdpEdge:
             self.close()
             raise
         for sysid in sysids:
-            parser = mav.MAVLink(None)
-            parser.robust_parsing = True
-            self.parsers.append(parser)
             self.packers.append(mav.MAVLink(None, srcSystem=int(sysid), srcComponent=1))
         self.taps: list[Callable[[list[bytes]], None]] = []
 
@@ -150,17 +146,23 @@ class UdpEdge:
         if len(data) > MAX_DATAGRAM:
             c["dropped: oversize datagram"] += 1
             return []
+        parser = mav.MAVLink(None)  # a datagram holds whole frames: nothing carries over
+        parser.robust_parsing = True
         try:
-            msgs = self.parsers[i].parse_buffer(data) or []
+            msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some malformed input even when robust
             c["dropped: undecodable"] += 1
-            self.parsers[i].buf = bytearray()
-            self.parsers[i].buf_index = 0
             return []
+        if parser.buf_len() > 0:
+            c["dropped: truncated frame"] += 1
         out = []
         for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
                 c["dropped: bad data or checksum"] += 1
+                continue
+            if kind.startswith("UNKNOWN_"):  # pymavlink cannot check an unknown id's CRC
+                c["dropped: unknown message id"] += 1
                 continue
             if self.verifier is not None:
                 reason = self.verifier.check(bytes(msg.get_msgbuf()))

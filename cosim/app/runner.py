@@ -189,6 +189,7 @@ def run_scenario(
     started = False
     t0 = time.perf_counter()
     load_s = 0.0
+    sim = None
     if tlog is not None and mode not in ("cosim", "serve"):
         raise ScenarioError("--tlog needs --mode cosim: the kernel sends no MAVLink frames")
     try:
@@ -227,7 +228,8 @@ def run_scenario(
         with _signals_deferred(redeliver=False):
             _close_all(obs, writer)
             if out_dir is not None and started:
-                summary = partial_summary(scenario, seed, mode, collector, t0, exc, load_s)
+                stats = sim.stats_so_far() if hasattr(sim, "stats_so_far") else {}
+                summary = partial_summary(scenario, seed, mode, collector, t0, exc, load_s, stats)
                 _add_tlog(summary, writer, tlog)
                 write_summary(out_dir / "summary.json", summary)
         raise
@@ -257,11 +259,12 @@ def partial_summary(
     t0: float,
     exc: BaseException,
     load_s: float = 0.0,
+    stats: dict | None = None,
 ) -> dict[str, Any]:
     """summary.json of a run that stopped early: what was sampled, and why it stopped."""
     wall = time.perf_counter() - t0
     samples = collector.samples
-    result = RunResult(samples, collector.world, wall, 0, {}, list(collector.events))
+    result = RunResult(samples, collector.world, wall, 0, stats or {}, list(collector.events))
     summary = make_summary(scenario, seed, mode, result, wall, load_s)
     summary["interrupted"] = True
     summary["interruption"] = getattr(exc, "reason", None) or type(exc).__name__

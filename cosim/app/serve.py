@@ -227,13 +227,17 @@ class Served:
         finally:
             self.edge.close()
         wall = time.monotonic() - wall0
-        stats = {
-            **sim._stats(),
+        return RunResult(samples, sim.world, wall, self.params.n_steps, self.stats_so_far(),
+                         sim.events)  # fmt: skip
+
+    def stats_so_far(self) -> dict:
+        """The co-simulation's counters plus the edge's and the PX4 layer's, up to now."""
+        return {
+            **self.sim.stats_so_far(),
             "udp": self.udp_counters(),
             "px4": dict(self.px4.counters),
             "modes": self.modes(),
         }
-        return RunResult(samples, sim.world, wall, self.params.n_steps, stats, sim.events)
 
     def _check_lag(self, wall0: float, speed: float) -> None:
         behind_s = (time.monotonic() - wall0) * speed - self.sim.env.now / US

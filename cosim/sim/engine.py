@@ -392,6 +392,10 @@ class CoSimulation:
         wall = time.perf_counter() - t0
         return RunResult(samples, self.world, wall, self.params.n_steps, self._stats(), self.events)
 
+    def stats_so_far(self) -> dict:
+        """The run's counters up to now (an interrupted run's summary keeps them)."""
+        return self._stats()
+
     def _stats(self) -> dict:
         c = self.endpoint.counters
         radio = self.medium.counters.totals()
