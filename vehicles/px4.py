@@ -231,6 +231,7 @@ class Px4Fleet:
             self.z_target_m[i] = -self.params.h
             if was != COMPANION:
                 self._event(t_s, "handback", i, to="controller")
+                self.statustext(i, "Offboard: back to the MAP controller", mav.MAV_SEVERITY_NOTICE)
         else:
             return mav.MAV_RESULT_TEMPORARILY_REJECTED
         return ACK
@@ -238,6 +239,7 @@ class Px4Fleet:
     def _take(self, i: int, t_s: float) -> None:
         if self.owner[i] != CLIENT:
             self._event(t_s, "takeover", i)
+            self.statustext(i, "Offboard: flown by a client", mav.MAV_SEVERITY_NOTICE)
         self.main[i], self.sub[i] = MAIN_OFFBOARD, 0
         self.owner[i] = CLIENT
 
@@ -512,7 +514,7 @@ class Px4Fleet:
                 self.z_target_m[i] = 0.0
             rtl = self.main[i] == MAIN_AUTO and self.sub[i] == SUB_RTL
             if rtl and np.hypot(*(q[i] - self.home_xy[i])) < 1.0:
-                    self.set_mode(int(i), MAIN_AUTO, SUB_LAND, t_s, q)
+                self.set_mode(int(i), MAIN_AUTO, SUB_LAND, t_s, q)
 
     def _vertical(self, t_s: float, dt_s: float) -> None:
         """First-order climb and descent toward z_target, rate-limited; landing detection."""

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
+from cosim.mavlink.codec import FrameBatch
+
 log = logging.getLogger(__name__)
 
 MAX_DATAGRAM = 2048  # bytes; a MAVLink 2 frame is at most 280
@@ -197,6 +199,12 @@ class UdpEdge:
                     self.counters[i]["send errors"] += 1
         for tap in self.taps:
             tap(frames)
+
+    def send(self, batch: FrameBatch, link: np.ndarray) -> None:
+        """`vehicles.transport.Transport`: frame k to every peer of vehicle link[k]."""
+        for frame, i in zip(batch.frames(), np.asarray(link).tolist(), strict=True):
+            peers = [p for kind in ("api", "gcs", "peer") for p in self.peers(i, kind)]
+            self.send_frames(i, peers, [frame])
 
     def pack(self, i: int, msg: mav.MAVLink_message, seq: int) -> bytes:
         """One message of vehicle i as a MAVLink 2 frame with the given sequence number."""

@@ -177,13 +177,12 @@ class Served:
         for i, peer, name in px4.requested():
             batch = px4.pack(peer.kind, name, np.array([i]), q, p, t_s)
             edge.send_frames(i, [peer], batch.frames.frames())
-        for i, msg in px4.texts():
-            for kind in KINDS:
-                peers = edge.peers(i, kind)
-                if peers:
-                    frame = edge.pack(i, msg, int(px4.seq[kind][i]))
-                    px4.seq[kind][i] += 1
-                    edge.send_frames(i, peers, [frame])
+        texts = px4.texts()
+        if texts:  # STATUSTEXT to every link of the vehicle, through the Transport protocol
+            frames = [edge.pack(i, msg, int(px4.seq["api"][i])) for i, msg in texts]
+            for i, _ in texts:
+                px4.seq["api"][i] += 1
+            edge.send(FrameBatch.from_frames(frames), np.array([i for i, _ in texts]))
 
     def _inbound(self, timeout_s: float) -> None:
         """Datagrams that arrived: handled by the PX4 layer at the current time, answered."""
