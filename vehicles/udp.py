@@ -170,6 +170,9 @@ class UdpEdge:
                 reason = self.verifier.check(bytes(msg.get_msgbuf()))
                 if reason is not None:
                     c[f"dropped: {reason}"] += 1
+                    if c[f"dropped: {reason}"] == 1:  # logged once per vehicle and reason
+                        log.warning("vehicle %d: %s from %s:%d dropped: %s (counted from now "
+                                    "on)", i, msg.get_type(), *addr, reason)  # fmt: skip
                     continue
             c["accepted"] += 1
             out.append((i, self._peer_of(i, addr), msg))
