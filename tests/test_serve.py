@@ -424,6 +424,19 @@ def test_mission_request_list_empty(client):
     assert mc.count == 0 and (mc.target_system, mc.target_component) == (255, 190), mc
 
 
+def test_ftp_requests_are_refused_at_once(client):
+    """MAVFTP is not offered: an OpenFileRO (MAVProxy's parameter download) gets a NAK
+    with FileNotFound, the next sequence number and the request's opcode, so ground
+    stations fall back to PARAM_REQUEST_LIST without waiting for a timeout."""
+    client.drain()
+    request = [7, 0, 3, 4, 0, 0, 0, 0, 0, 0, 0, 0] + [0] * 239  # seq 7, session 3, open RO
+    client.send(mav.MAVLink_file_transfer_protocol_message(0, 1, 1, request))
+    nak = client.recv("FILE_TRANSFER_PROTOCOL", 1.0)
+    assert nak is not None, "no FILE_TRANSFER_PROTOCOL answer to an FTP request"
+    head = list(nak.payload[:13])
+    assert head[:6] == [8, 0, 3, 129, 1, 4] and head[12] == 10, head  # NAK, FileNotFound
+
+
 def test_truncated_datagram_does_not_swallow_next_command(idle, client):
     """UDP carries whole frames: a datagram cut short by one client must not eat the next
     datagram of another (issue 9: truncated frames are dropped and counted, the vehicle

@@ -65,6 +65,8 @@ PARAMS = {
     "NAV_RCL_ACT": 0.0,
 }
 GRAVITY_MPS2 = 9.81
+FTP_NAK, FTP_UNKNOWN_COMMAND, FTP_FILE_NOT_FOUND = 129, 7, 10  # MAVFTP opcode, error codes
+FTP_OPENS = (4, 6, 11)  # OpenFileRO, CreateFile, OpenFileWO
 
 STREAMED = {
     name: BatchCodec(getattr(mav, f"MAVLink_{name}_message"))
@@ -274,8 +276,27 @@ class Px4Fleet:
                 msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
             )
             return [Reply(i, link, count)]
+        if kind == "FILE_TRANSFER_PROTOCOL":
+            return self._ftp_nak(i, msg, link)
         self._count(f"ignored {kind}")
         return []
+
+    def _ftp_nak(self, i: int, msg, link) -> list[Reply]:
+        """MAVFTP is not offered: NAK each request (FileNotFound for an open, else
+        UnknownCommand), so MAVProxy and QGroundControl fall back to PARAM_REQUEST_LIST
+        at once instead of waiting for a timeout."""
+        if msg.target_system not in (0, int(self.sysids[i])) or len(msg.payload) < 12:
+            return []
+        req = bytes(msg.payload[:12])
+        seq = (int.from_bytes(req[0:2], "little") + 1) & 0xFFFF
+        opcode = req[3]
+        error = FTP_FILE_NOT_FOUND if opcode in FTP_OPENS else FTP_UNKNOWN_COMMAND
+        payload = [*seq.to_bytes(2, "little"), req[2], FTP_NAK, 1, opcode, 0, 0, 0, 0, 0, 0, error]
+        nak = mav.MAVLink_file_transfer_protocol_message(
+            0, msg.get_srcSystem(), msg.get_srcComponent(), payload + [0] * (251 - len(payload))
+        )
+        self._count("ftp requests refused")
+        return [Reply(i, link, nak)]
 
     def _for_me(self, i: int, msg) -> bool:
         sys_ok = msg.target_system in (0, int(self.sysids[i]))
