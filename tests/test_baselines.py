@@ -32,8 +32,10 @@ def assert_contains(points, c, r, tol=1e-9):
 def brute_force_circle(p):
     """Smallest among all circles on 2 points (diameter) or 3 points (circumcircle)
     that contain every point: the minimal enclosing circle is one of them."""
-    cands = [((p[i] + p[j]) / 2, np.hypot(*(p[i] - p[j])) / 2)
-             for i, j in itertools.combinations(range(len(p)), 2)]
+    cands = [
+        ((p[i] + p[j]) / 2, np.hypot(*(p[i] - p[j])) / 2)
+        for i, j in itertools.combinations(range(len(p)), 2)
+    ]
     for i, j, k in itertools.combinations(range(len(p)), 3):
         a, b, c = p[i], p[j], p[k]
         # solve 2(b−a)·x = |b|²−|a|², 2(c−a)·x = |c|²−|a|²
@@ -65,9 +67,9 @@ def test_acute_triangle_gives_its_circumcircle():
     # circumcentre: equidistant from all three
     d = np.hypot(*(p - c).T)
     assert np.allclose(d, r, atol=1e-12)
-    # the known circumcentre of this triangle: x = 2, y from |c−a| = |c−(1.5,3)|
-    yc = (1.5**2 + 9 - 4 + 2 * 2 * 0 - 2 * 1.5 * 2) / 6 + 0.0
-    yc = ((2 - 1.5) ** 2 + 9 - 4) / 6
+    # by hand: x = 2 (on the perpendicular bisector of the base); |c| = |c − (1.5, 3)|
+    # gives 4 + y² = 0.25 + (3 − y)², so y = 5.25 / 6
+    yc = 5.25 / 6
     assert np.allclose(c, [2.0, yc])
 
 
@@ -121,8 +123,9 @@ def test_large_set_is_contained_and_deterministic():
 
 # ------------------------------------------------------------------------- p-median
 
-#: measured worst heuristic/MILP ratio over the instances below is ≤ 1 (the continuous
-#: heuristic beats the discrete optimum); the test allows 5 %
+#: heuristic cost ≤ MILP cost × (1 + GAP). Measured heuristic/MILP ratios: clustered
+#: instances below 0.980–0.992 (default 8 restarts); uniform instances (40 seeds, n 20–60,
+#: L 2–10) at most 1.064 with 8 restarts, 1.021 with 32 — k-medians' local minima
 GAP = 0.05
 
 
@@ -146,7 +149,7 @@ def test_milp_is_the_optimum_over_candidates():
     y = rng.uniform(0, 100, size=(14, 2))
     cand = rng.uniform(0, 100, size=(9, 2))
     best = min(p_median_cost(y, cand[list(s)]) for s in itertools.combinations(range(9), 3))
-    q, cost = p_median_milp(y, cand, 3)
+    _, cost = p_median_milp(y, cand, 3)
     assert cost == pytest.approx(best, rel=1e-9)
 
 
@@ -159,6 +162,16 @@ def test_heuristic_is_near_the_milp(seed):
     _, opt = p_median_milp(y, y, L)  # discrete optimum ≥ the continuous one
     q = p_median(y, L, np.random.default_rng(seed))
     assert q.shape == (L, 2)
+    assert p_median_cost(y, q) <= opt * (1 + GAP)
+
+
+@pytest.mark.parametrize("seed", range(0, 40, 4))
+def test_heuristic_is_near_the_milp_on_uniform_points(seed):
+    rng = np.random.default_rng(seed)
+    n, L = int(rng.integers(20, 61)), int(rng.integers(2, 11))
+    y = rng.uniform(0, 300, size=(n, 2))
+    _, opt = p_median_milp(y, y, L)
+    q = p_median(y, L, np.random.default_rng(seed), restarts=32)
     assert p_median_cost(y, q) <= opt * (1 + GAP)
 
 
@@ -176,16 +189,19 @@ def test_heuristic_is_deterministic_and_handles_coincident_points():
 # -------------------------------------------------------------------- circle packing
 
 
-def lattice_count(spacing, radius):
-    """Hexagonal lattice points (one at the origin) within `radius − spacing/2`."""
-    lim = radius - spacing / 2
-    if lim < 0:
-        return 0
-    k = int(np.ceil(2 * lim / spacing)) + 2
+def lattice_norms(spacing, reach):
+    """Sorted distances from the origin of the hexagonal lattice points (one at the
+    origin, spacing `spacing`) up to `reach`, built from basis (1, 0), (1/2, √3/2)."""
+    k = int(np.ceil(2 * reach / spacing)) + 2
     i, j = np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1))
-    x = spacing * (i + 0.5 * j)
-    yy = spacing * (np.sqrt(3) / 2 * j)
-    return int((np.hypot(x, yy) <= lim + 1e-12 * radius).sum())
+    r = np.hypot(spacing * (i + 0.5 * j), spacing * (np.sqrt(3) / 2 * j)).ravel()
+    return np.sort(r[r <= reach])
+
+
+def lattice_count(spacing, radius):
+    """Lattice points whose radius-spacing/2 circle lies inside the radius-`radius` one."""
+    lim = radius - spacing / 2
+    return 0 if lim < 0 else len(lattice_norms(spacing, lim + 1e-12 * radius))
 
 
 @pytest.mark.parametrize("L", [1, 2, 3, 7, 10, 19, 20, 40, 100, 140])
@@ -208,7 +224,7 @@ def test_circle_packing(L):
     assert np.hypot(*(q[0] - c)) < 1e-9
     # the L nearest lattice points: any lattice point nearer c than the farthest chosen
     assert lattice_count(s, R) >= L
-    assert (rad <= rad.max() + 1e-9).all()
+    assert np.allclose(np.sort(rad), lattice_norms(s, R)[:L], atol=1e-9)
     # optimality: a larger spacing leaves fewer than L lattice points inside
     assert lattice_count(s * (1 + 1e-9), R) < L
 

@@ -110,7 +110,7 @@ def p_median(
     y_m = np.asarray(y, dtype=np.float64).reshape(-1, 2)
     if L < 1 or len(y_m) == 0:
         raise ValueError(f"p_median needs L ≥ 1 and at least one point (L={L}, n={len(y_m)})")
-    if L >= len(y_m):
+    if len(y_m) <= L:
         return y_m[np.arange(L) % len(y_m)].copy()
     best_q, best_cost = None, np.inf
     for _ in range(max(1, restarts)):
