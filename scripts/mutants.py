@@ -173,6 +173,13 @@ MUTANTS: tuple[Mutant, ...] = (
       "    served[msd[order][rank > params.n_max]] = False", "test_figures", "test_record"),
     m("paper-navigation-gain", "cosim/core/params.py",
       '    c1: float = Field(0.2, ge=0.0,', '    c1: float = Field(0.05, ge=0.0,', "test_paper"),
+    # --- baselines (SPEC §12)
+    m("baseline-packing-spacing", "cosim/swarm/baselines.py",
+      "    spacing_m = region_m / (rho_L + 0.5)", "    spacing_m = region_m / (rho_L + 0.25)",
+      "test_baselines"),
+    m("baseline-weiszfeld-weights", "cosim/swarm/baselines.py",
+      "    w = np.where(coincide, 0.0, 1.0 / np.where(coincide, 1.0, d))",
+      "    w = np.where(coincide, 0.0, np.where(coincide, 1.0, d))", "test_baselines"),
     # --- cosim serve: the PX4 layer and the UDP edge
     m("px4-armed-flag", "vehicles/px4.py", "np.where(self.armed[ids], 128, 0)",
       "np.where(self.armed[ids], 0, 128)", "test_serve"),
