@@ -105,6 +105,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="parameter for links (r, d, eps, gamma, n_max, h…); repeatable",
     )
     _serve_parser(sub)
+    pl = sub.add_parser("place", help="place MAPs by proposed, p-median or circle-packing")
+    pl.add_argument("method", help="proposed, p-median or circle-packing")
+    pl.add_argument("scenario", help="a scenario file (.toml) or a built-in name")
+    pl.add_argument("--seed", type=int, default=None, help="seed (default: scenario's or 0)")
+    pl.add_argument("--out", type=Path, default=None, help="output dir (out/place-METHOD-L)")
+    pl.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="override a scenario key (value in TOML syntax), e.g. --set L=40; repeatable",
+    )  # fmt: skip
     plot = sub.add_parser("plot", help="(re)draw metrics.png and snapshots.png of a run directory")
     plot.add_argument("dir", type=Path, help="a run's output directory")
     sub.add_parser("scenarios", help="list the built-in scenarios")
@@ -295,6 +304,23 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_place(args: argparse.Namespace) -> int:
+    from cosim.app.place import METHODS, write_placement
+
+    if args.method not in METHODS:
+        raise ScenarioError(f"place: method {args.method!r}: one of {', '.join(METHODS)}")
+    scenario = load(args.scenario, args.overrides)
+    seed = args.seed if args.seed is not None else (scenario.seed or 0)
+    out = args.out or Path("out") / f"place-{args.method}-{scenario.params.L}"
+    d = write_placement(out, args.method, scenario.params, seed)
+    sys.stdout.write(
+        f"{args.method}, L = {d['L']}: coverage {d['coverage']:.3f}, information penetration "
+        f"{d['info_penetration']:.3f}, Fiedler {d['fiedler']:.4f}, {d['components']} "
+        f"component(s); {out}/placement.json, placement.png\n"
+    )
+    return EXIT_OK
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from cosim.observe.record import RecordingError
     from cosim.observe.replay import ReplayError, replay
@@ -380,4 +406,7 @@ def _install_sigterm():
         return None
 
 
-COMMANDS = {"run": _cmd_run, "serve": _cmd_serve, "replay": _cmd_replay, "plot": _cmd_plot}
+COMMANDS = {
+    "run": _cmd_run, "serve": _cmd_serve, "place": _cmd_place, "replay": _cmd_replay,
+    "plot": _cmd_plot,
+}  # fmt: skip
