@@ -114,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
         help="override a scenario key (value in TOML syntax), e.g. --set L=40; repeatable",
     )  # fmt: skip
+    _sweep_parser(sub)
     plot = sub.add_parser("plot", help="(re)draw metrics.png and snapshots.png of a run directory")
     plot.add_argument("dir", type=Path, help="a run's output directory")
     sub.add_parser("scenarios", help="list the built-in scenarios")
@@ -155,6 +156,20 @@ def _serve_parser(sub) -> None:
     )  # fmt: skip
     for flag, kwargs in SERVE_FLAGS:
         s.add_argument(flag, **kwargs)
+
+
+def _sweep_parser(sub) -> None:
+    """`cosim sweep`'s flags."""
+    sw = sub.add_parser("sweep", help="run a sweep file (grid × modes × seeds) in parallel")
+    sw.add_argument("file", type=Path, help="a sweep file (.toml)")
+    sw.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
+    where = sw.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="a dask.distributed scheduler, e.g. tcp://host:8786")  # fmt: skip
+    where.add_argument("--local-cluster", action="store_true",
+                       help="run on a dask LocalCluster started in process")  # fmt: skip
+    sw.add_argument("--out", type=Path, default=None, help="output dir (default out/sweep-NAME)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
 
 
 class Progress:
@@ -321,6 +336,13 @@ def _cmd_place(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from cosim.app.sweep import sweep_file_main
+
+    return sweep_file_main(args.file, args.out, args.workers, args.scheduler,
+                           args.local_cluster, args.quiet)  # fmt: skip
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from cosim.observe.record import RecordingError
     from cosim.observe.replay import ReplayError, replay
@@ -408,5 +430,5 @@ def _install_sigterm():
 
 COMMANDS = {
     "run": _cmd_run, "serve": _cmd_serve, "place": _cmd_place, "replay": _cmd_replay,
-    "plot": _cmd_plot,
+    "plot": _cmd_plot, "sweep": _cmd_sweep,
 }  # fmt: skip

@@ -4,6 +4,13 @@
 
 Each seed is an independent process (the machine's cores in parallel); the table
 reports per-seed final metrics, their medians and how many seeds end connected.
+
+    cosim sweep SWEEP.toml [--workers N] [--scheduler ADDRESS | --local-cluster] [--out DIR]
+
+runs a sweep file (`cosim.app.sweepfile`): grid × modes × seeds, one task per run on a
+local process pool or a dask.distributed cluster, one result file per run
+(DIR/runs/<hash>.json, so a restarted sweep skips finished runs), failures in
+DIR/failures.json, and the tables DIR/samples.{parquet,csv} and DIR/runs.{parquet,csv}.
 """
 
 from __future__ import annotations
@@ -11,14 +18,21 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import statistics
 import sys
+import time
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import as_completed as pool_completed
 from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
 from cosim.app.runner import MODES
+from cosim.app.sweepfile import Run, SweepPlan, load_sweep
 from cosim.core.errors import ScenarioError
+from cosim.core.types import Sample
 from scenarios import load
 
 log = logging.getLogger(__name__)
@@ -107,6 +121,250 @@ def main(argv: list[str] | None = None) -> int:
         f"{m['connected_seeds']}/{m['seeds']}\n"
     )
     return 0
+
+
+# ---------------------------------------------------------------- sweep files
+
+
+def run_task(scenario: str, overrides: tuple[str, ...], mode: str, seed: int) -> dict[str, Any]:
+    """One run of a sweep file (in a worker): final metrics, every sample, parameters."""
+    sc = load(scenario, overrides)
+    result = MODES[mode](sc.params, seed, []).run(None, None)
+    rows = [asdict(x) for x in result.samples]
+    return {
+        "params": sc.params.model_dump(mode="json"),
+        "wall_s": result.wall_s,
+        "steps": result.steps,
+        "final": rows[-1] if rows else {},
+        "stats": {k: v for k, v in result.stats.items() if isinstance(v, int | float)},
+        "samples": {c: [r[c] for r in rows] for c in Sample.columns()},
+    }
+
+
+Task = Callable[[str, tuple[str, ...], str, int], dict[str, Any]]
+
+
+def _write_json(path: Path, data: Any) -> None:
+    """Atomically: a temporary file in the same directory, then a rename over `path`."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=1, allow_nan=True) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _record(run: Run, out: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "run": run.hash, "scenario": run.scenario, "mode": run.mode, "seed": run.seed,
+        "grid": run.grid, "overrides": list(run.overrides), "finished_unix": time.time(),
+        **out,
+    }  # fmt: skip
+
+
+def _error_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or "(no message)"
+    return f"{type(exc).__name__}: {text}"
+
+
+def _describe(run: Run) -> str:
+    grid = " ".join(f"{k}={json.dumps(v)}" for k, v in run.grid.items())
+    return f"run {run.hash} mode={run.mode} seed={run.seed}" + (f" {grid}" if grid else "")
+
+
+def _pool_results(runs: list[Run], workers: int, task: Task) -> Iterator[tuple[Run, Any]]:
+    """(run, result dict or exception) as each finishes, on a local process pool."""
+    pool = ProcessPoolExecutor(max_workers=workers)
+    try:
+        futures = {pool.submit(task, r.scenario, r.overrides, r.mode, r.seed): r for r in runs}
+        for fut in pool_completed(futures):
+            exc = fut.exception()
+            yield futures[fut], exc if exc is not None else fut.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _dask_results(
+    runs: list[Run], task: Task, scheduler: str | None, workers: int
+) -> Iterator[tuple[Run, Any]]:
+    """The same on dask.distributed: a scheduler's address, or a LocalCluster in process."""
+    from distributed import Client, LocalCluster, as_completed
+
+    quiet_logs = logging.getLogger("distributed")
+    level = quiet_logs.level
+    quiet_logs.setLevel(max(logging.WARNING, logging.getLogger().getEffectiveLevel()))
+    cluster = None
+    try:
+        if scheduler is None:
+            cluster = LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True,
+                scheduler_kwargs={"dashboard": False}, silence_logs=logging.WARNING,
+            )  # fmt: skip
+            client = Client(cluster)
+        else:
+            client = Client(scheduler, timeout="10s")
+    except (OSError, TimeoutError) as exc:
+        if cluster is not None:
+            cluster.close()
+        quiet_logs.setLevel(level)
+        raise ScenarioError(
+            f"--scheduler {scheduler}: cannot connect: {_error_line(exc)}"
+        ) from None
+    try:
+        futures = {}
+        for r in runs:
+            fut = client.submit(task, r.scenario, r.overrides, r.mode, r.seed,
+                                key=f"cosim-run-{r.hash}", pure=False)  # fmt: skip
+            futures[fut.key] = (fut, r)
+        for fut in as_completed([f for f, _ in futures.values()]):
+            run = futures[fut.key][1]
+            try:
+                res: Any = fut.result()
+            except Exception as exc:  # the run's own error, or a lost worker's
+                res = exc
+            yield run, res
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+        quiet_logs.setLevel(level)
+
+
+def _progress(total: int, initial: int, quiet: bool):
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total, initial=initial, unit="run", desc="sweep", file=sys.stderr,
+        disable=quiet or not sys.stderr.isatty(),
+    )  # fmt: skip
+
+
+def run_sweep(
+    plan: SweepPlan,
+    out: Path,
+    workers: int = 2,
+    scheduler: str | None = None,
+    local_cluster: bool = False,
+    quiet: bool = True,
+    task: Task = run_task,
+) -> dict[str, Any]:
+    """Run every unfinished run of the plan, then write the tables; returns a report."""
+    if workers < 1:
+        raise ScenarioError(f"--workers {workers}: must be ≥ 1")
+    runs_dir = out / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    todo = [r for r in plan.runs if not (runs_dir / f"{r.hash}.json").is_file()]
+    skipped = len(plan.runs) - len(todo)
+    failures: list[dict[str, Any]] = []
+    bar = _progress(len(plan.runs), skipped, quiet)
+    bar.set_postfix(failed=0)
+    t0 = time.perf_counter()
+    try:
+        if not todo:
+            results: Iterator[tuple[Run, Any]] = iter(())
+        elif scheduler is not None or local_cluster:
+            results = _dask_results(todo, task, scheduler, workers)
+        else:
+            results = _pool_results(todo, workers, task)
+        for run, res in results:
+            if isinstance(res, BaseException):
+                failures.append({"run": run.hash, "mode": run.mode, "seed": run.seed,
+                                 "grid": run.grid, "overrides": list(run.overrides),
+                                 "error": _error_line(res)})  # fmt: skip
+                bar.set_postfix(failed=len(failures))
+            else:
+                _write_json(runs_dir / f"{run.hash}.json", _record(run, res))
+            bar.update(1)
+    finally:
+        bar.close()
+        failures.sort(key=lambda f: f["run"])
+        _write_json(out / "failures.json", failures)
+    records = []
+    for r in plan.runs:
+        path = runs_dir / f"{r.hash}.json"
+        if path.is_file():
+            records.append(json.loads(path.read_text(encoding="utf-8")))
+    tables = write_tables(plan, records, out)
+    return {
+        "runs": len(plan.runs), "skipped": skipped, "ran": len(todo) - len(failures),
+        "failed": failures, "wall_s": time.perf_counter() - t0, "tables": tables,
+    }  # fmt: skip
+
+
+def _cell(value: Any) -> Any:
+    """A grid value as a table cell: scalars as they are, lists and tables as JSON text."""
+    return value if isinstance(value, bool | int | float | str) else json.dumps(value)
+
+
+def _order(value: Any) -> tuple:
+    """Sort key of a grid value: numbers, then strings, then anything else by its JSON."""
+    if isinstance(value, bool | int | float):
+        return (0, float(value), "")
+    if isinstance(value, str):
+        return (1, 0.0, value)
+    return (2, 0.0, json.dumps(value, sort_keys=True))
+
+
+def write_tables(plan: SweepPlan, records: list[dict[str, Any]], out: Path) -> list[Path]:
+    """samples.{parquet,csv} (a row per run and sample) and runs.{parquet,csv} (a row per run),
+    sorted by grid values, mode, seed; grid keys as columns after the run hash."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    keys = list(plan.grid)
+    records = sorted(records, key=lambda r: (
+        tuple(_order(r["grid"][k]) for k in keys), r["mode"], r["seed"]))  # fmt: skip
+    metrics = Sample.columns()
+    head = ["run", *keys, "mode", "seed"]
+    samples: dict[str, list] = {c: [] for c in [*head, *metrics]}
+    finals: dict[str, list] = {c: [] for c in [*head, *metrics, "wall_s"]}
+    for rec in records:
+        n = len(rec["samples"]["t_s"])
+        ident = {"run": rec["run"], "mode": rec["mode"], "seed": rec["seed"],
+                 **{k: _cell(rec["grid"][k]) for k in keys}}  # fmt: skip
+        for c in head:
+            samples[c] += [ident[c]] * n
+            finals[c].append(ident[c])
+        for c in metrics:
+            samples[c] += rec["samples"][c]
+            finals[c].append(rec["final"].get(c))
+        finals["wall_s"].append(rec["wall_s"])
+    written = []
+    for name, cols in (("samples", samples), ("runs", finals)):
+        table = pa.table({c: pa.array(v) for c, v in cols.items()})
+        for suffix, write in ((".parquet", pq.write_table), (".csv", pacsv.write_csv)):
+            path = out / f"{name}{suffix}"
+            tmp = path.with_name(f".{path.name}.tmp")
+            write(table, str(tmp))
+            os.replace(tmp, path)
+            written.append(path)
+    return written
+
+
+def default_out(plan: SweepPlan) -> Path:
+    return Path("out") / f"sweep-{plan.name}"
+
+
+def sweep_file_main(
+    path: Path,
+    out: Path | None = None,
+    workers: int = 2,
+    scheduler: str | None = None,
+    local_cluster: bool = False,
+    quiet: bool = False,
+    task: Task = run_task,
+) -> int:
+    """`cosim sweep`: run a sweep file, print failures and a summary; 1 if any run failed."""
+    plan = load_sweep(path)
+    out = out if out is not None else default_out(plan)
+    rep = run_sweep(plan, out, workers, scheduler, local_cluster, quiet, task)
+    by_hash = {r.hash: r for r in plan.runs}
+    for f in rep["failed"]:
+        sys.stderr.write(f"cosim sweep: failed: {_describe(by_hash[f['run']])}: {f['error']}\n")
+    if not quiet:
+        sys.stdout.write(
+            f"{plan.name}: {rep['runs']} runs ({rep['skipped']} already done, {rep['ran']} run, "
+            f"{len(rep['failed'])} failed) in {rep['wall_s']:.1f} s; tables in {out}/\n"
+        )
+    return 1 if rep["failed"] else 0
 
 
 if __name__ == "__main__":
