@@ -145,6 +145,8 @@ class Px4Fleet:
     companions: bool  # MAP controllers exist (a swarm scenario)
     events: list[dict] = field(default_factory=list)
     counters: dict[str, int] = field(default_factory=dict)
+    _pending: list = field(default_factory=list)  # (vehicle, link, message) asked for
+    _texts: list = field(default_factory=list)  # (vehicle, STATUSTEXT) to send
 
     def __post_init__(self) -> None:
         n, h = self.n, self.params.h
@@ -561,17 +563,15 @@ class Px4Fleet:
             self._event(t_s, "disarmed", int(i), reason="landed")
         # takeoff done → hold there
         done = (self.main == MAIN_AUTO) & (self.sub == SUB_TAKEOFF) & (np.abs(err) < 0.05)
-        for i in np.flatnonzero(done):
+        for i in np.flatnonzero(done):  # hold where the climb ended (z target kept)
             self.main[i], self.sub[i] = MAIN_AUTO, SUB_LOITER
+            self._event(t_s, "mode", int(i), mode="AUTO.LOITER")
 
     def flying(self, idx: np.ndarray) -> np.ndarray:
         """The vehicles among idx whose horizontal motion is simulated (off the ground)."""
         return idx[self.armed[idx] & (self.z_m[idx] < -0.05)]
 
     # ------------------------------------------------------------------ messages out
-
-    _pending: list = field(default_factory=list)
-    _texts: list = field(default_factory=list)
 
     def statustext(self, i: int, text: str, severity: int) -> None:
         """Queue a STATUSTEXT of vehicle i for every link."""
