@@ -115,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a scenario key (value in TOML syntax), e.g. --set L=40; repeatable",
     )  # fmt: skip
     _sweep_parser(sub)
+    _reproduce_parser(sub)
     plot = sub.add_parser("plot", help="(re)draw metrics.png and snapshots.png of a run directory")
     plot.add_argument("dir", type=Path, help="a run's output directory")
     sub.add_parser("scenarios", help="list the built-in scenarios")
@@ -170,6 +171,21 @@ def _sweep_parser(sub) -> None:
                        help="run on a dask LocalCluster started in process")  # fmt: skip
     sw.add_argument("--out", type=Path, default=None, help="output dir (default out/sweep-NAME)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+
+
+def _reproduce_parser(sub) -> None:
+    """`cosim reproduce`'s flags."""
+    rp = sub.add_parser("reproduce", help="the paper's figures and claims table → REPRODUCTION.md")
+    rp.add_argument("--out", type=Path, default=Path("out/reproduce"),
+                    help="output dir (default out/reproduce)")  # fmt: skip
+    rp.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 (default 10; quick 2)")
+    rp.add_argument("--quick", action="store_true", help="test-sized: 2 seeds, L = 10, 40, 80")
+    rp.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
+    where = rp.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="run the sweeps on a dask.distributed scheduler")  # fmt: skip
+    where.add_argument("--local-cluster", action="store_true",
+                       help="run the sweeps on a dask LocalCluster started in process")  # fmt: skip
 
 
 class Progress:
@@ -343,6 +359,22 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                            args.local_cluster, args.quiet)  # fmt: skip
 
 
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from cosim.app.reproduce import Config, reproduce
+
+    if args.seeds is not None and args.seeds < 2:
+        raise ScenarioError(f"--seeds {args.seeds}: must be ≥ 2 (for a confidence interval)")
+    if args.workers < 1:
+        raise ScenarioError(f"--workers {args.workers}: must be ≥ 1")
+    cfg = Config.quick(args.seeds) if args.quick else Config(seeds=args.seeds or 10)
+    rep = reproduce(args.out, cfg, args.workers, args.scheduler, args.local_cluster)
+    for row in rep["claims"]:
+        sys.stdout.write(f"{row['verdict']:>10}  {row['claim']}: {row['measured']}\n")
+    sys.stdout.write(f"{len(rep['figures'])} figures and {rep['markdown']} in "
+                     f"{rep['wall_s']:.1f} s\n")  # fmt: skip
+    return EXIT_OK
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from cosim.observe.record import RecordingError
     from cosim.observe.replay import ReplayError, replay
@@ -431,4 +463,5 @@ def _install_sigterm():
 COMMANDS = {
     "run": _cmd_run, "serve": _cmd_serve, "place": _cmd_place, "replay": _cmd_replay,
     "plot": _cmd_plot, "sweep": _cmd_sweep,
+    "reproduce": _cmd_reproduce,
 }  # fmt: skip

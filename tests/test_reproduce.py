@@ -1,0 +1,110 @@
+"""`cosim reproduce`: the quick run writes every figure and the claims table; the
+confidence bands and the verdict rules behave as stated."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from cosim.app import reproduce as rp
+from cosim.app.cli import main
+
+FIGURES = [f"resilience-{m}.png" for m in ("coverage", "info_penetration", "fiedler")] + [
+    f"comparison-{m}.png" for m in ("coverage", "fiedler", "info_penetration")
+]
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "--quick", "--out", str(out)]) == 0
+    return out
+
+
+def test_quick_run_writes_every_figure_and_the_claims_table(quick):
+    for name in FIGURES:
+        assert (quick / name).stat().st_size > 20_000, name
+    md = (quick / "REPRODUCTION.md").read_text(encoding="utf-8")
+    rows = json.loads((quick / "claims.json").read_text())["claims"]
+    assert len(rows) == 12
+    for row in rows:
+        assert row["verdict"] in ("reproduced", "partly", "not")
+        assert f"| {row['claim']} |" in md
+    for name in FIGURES:
+        assert f"]({name})" in md
+    for claim in ("Fiedler value spike near t = 4.8 s", "p-median never connected"):
+        assert claim in md
+    # the sweeps went through the sweep-file machinery: tables exist
+    for sub in ("resilience", "comparison"):
+        assert (quick / sub / "samples.parquet").is_file()
+
+
+def test_rerun_reuses_finished_sweep_runs(quick, capsys):
+    before = {p: p.stat().st_mtime_ns for p in (quick / "resilience" / "runs").glob("*.json")}
+    assert main(["reproduce", "--quick", "--out", str(quick)]) == 0
+    after = {p: p.stat().st_mtime_ns for p in (quick / "resilience" / "runs").glob("*.json")}
+    assert before == after and before
+
+
+def test_bad_seeds_exit_2(tmp_path, capsys):
+    assert main(["reproduce", "--quick", "--seeds", "1", "--out", str(tmp_path)]) == 2
+    assert "--seeds" in capsys.readouterr().err
+
+
+def test_ci_band_contains_the_mean_and_matches_student_t():
+    rng = np.random.default_rng(1)
+    v = rng.normal(size=(7, 30))
+    m, lo, hi = rp.mean_ci(v)
+    assert np.all(lo <= m) and np.all(m <= hi) and np.all(hi > lo)
+    from scipy import stats
+
+    col = v[:, 0]
+    half = stats.t.ppf(0.975, 6) * col.std(ddof=1) / math.sqrt(7)
+    assert lo[0] == pytest.approx(col.mean() - half) and hi[0] == pytest.approx(col.mean() + half)
+    m1, lo1, hi1 = rp.mean_ci([0.5])  # one sample: the band is the mean
+    assert lo1 == m1 == hi1 == 0.5
+
+
+def test_smallest_l_rules():
+    Ls = [10, 20, 30, 40]
+    assert rp.smallest_l_reaching(Ls, [0.5, 0.96, 0.94, 0.99], 0.95) == 20
+    assert rp.smallest_l_reaching(Ls, [0.5, 0.6, 0.7, 0.8], 0.95) is None
+    assert rp.smallest_l_connected_from(Ls, [1.0, 0.5, 1.0, 1.0]) == 30
+    assert rp.smallest_l_connected_from(Ls, [1.0, 1.0, 1.0, 0.9]) is None
+
+
+def test_verdict_rules_on_hand_made_numbers():
+    assert rp.verdict_near(20, 20, 10, 20) == "reproduced"
+    assert rp.verdict_near(40, 20, 10, 20) == "partly"
+    assert rp.verdict_near(80, 20, 10, 20) == "not"
+    assert rp.verdict_near(None, 20, 10, 20) == "not"
+    assert rp.verdict_above(None, 100, 80) == "reproduced"  # never reached within the grid
+    assert rp.verdict_above(90, 100, 80) == "partly"
+    assert rp.verdict_above(40, 100, 80) == "not"
+    assert rp.verdict_never(0.0) == "reproduced"
+    assert rp.verdict_never(0.2) == "partly"
+    assert rp.verdict_never(0.6) == "not"
+    assert rp.verdict_share(0.9) == "reproduced" and rp.verdict_share(None) == "not"
+    assert rp.verdict_fewer(20, [60, None]) == "reproduced"
+    assert rp.verdict_fewer(20, [10, None]) == "partly"
+    assert rp.verdict_fewer(80, [60, 70]) == "not"
+    restored = {0.1: 1.0, 0.2: 0.99, 0.3: 0.985, 0.4: 0.9}
+    assert rp.verdict_except_last(restored, 0.98, 0.98) == "reproduced"
+    assert rp.verdict_except_last({**restored, 0.4: 0.99}, 0.98, 0.98) == "partly"
+    assert rp.verdict_except_last({**restored, 0.2: 0.5, 0.4: 0.99}, 0.98, 0.98) == "not"
+    conn = {0.1: 1.0, 0.2: 0.9, 0.3: 0.8, 0.4: 0.1}
+    assert rp.verdict_except_last(conn, 0.8, 0.5) == "reproduced"
+    assert rp.verdict_all_at_least([0.97, 0.95], 0.94) == "reproduced"
+    assert rp.verdict_all_at_least([0.97, 0.90], 0.94) == "partly"
+    assert rp.verdict_all_at_least([0.80, 0.90], 0.94) == "not"
+
+
+def test_recovery_ratio_is_last_window_over_window_before_failure():
+    t = np.round(np.arange(0, 20.01, 0.1), 9)
+    v = np.where(t < 10, 1.0, 0.5)[None, :].repeat(2, axis=0)
+    v[1] *= 2
+    r = rp.recovery_ratios(t, v, 10.0, 5.0)
+    assert r == pytest.approx([0.5, 0.5])
