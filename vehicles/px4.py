@@ -568,8 +568,8 @@ class Px4Fleet:
             self._event(t_s, "mode", int(i), mode="AUTO.LOITER")
 
     def flying(self, idx: np.ndarray) -> np.ndarray:
-        """The vehicles among idx whose horizontal motion is simulated (off the ground)."""
-        return idx[self.armed[idx] & (self.z_m[idx] < -0.05)]
+        """Which of the vehicles idx move horizontally (armed and off the ground), as a mask."""
+        return self.armed[idx] & (self.z_m[idx] < -0.05)
 
     # ------------------------------------------------------------------ messages out
 
@@ -750,8 +750,11 @@ class Px4Dynamics:
 
     def step(self, q, p, sp: Setpoints, idx: np.ndarray, t_s: float, dt_s: float) -> None:
         self.px4.step(sp, q, p, t_s, dt_s)
-        fly = self.px4.flying(np.asarray(idx))
-        grounded = np.setdiff1d(idx, fly)
-        p[grounded] = 0.0
-        if len(fly):
-            self.inner.step(q, p, sp, fly, t_s, dt_s)
+        idx = np.asarray(idx)
+        moving = self.px4.flying(idx)
+        if moving.all():  # the swarm's usual case: no copies
+            self.inner.step(q, p, sp, idx, t_s, dt_s)
+            return
+        p[idx[~moving]] = 0.0
+        if moving.any():
+            self.inner.step(q, p, sp, idx[moving], t_s, dt_s)

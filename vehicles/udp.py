@@ -64,6 +64,7 @@ class UdpEdge:
         self.api = [Peer((host, api_base_port + i), "api") for i in range(self.n)]
         self.gcs = Peer(gcs, "gcs") if gcs is not None else None
         self.learned: list[dict[tuple[str, int], Peer]] = [{} for _ in range(self.n)]
+        self.has_peer = np.zeros(self.n, dtype=bool)  # vehicles with a learned peer
         self.counters: list[Counter[str]] = [Counter() for _ in range(self.n)]
         self.selector = selectors.DefaultSelector()
         self.sockets: list[socket.socket] = []
@@ -121,6 +122,7 @@ class UdpEdge:
             if len(peers) >= MAX_PEERS:
                 peers.pop(next(iter(peers)))
             peer = peers[addr] = Peer(addr, "peer")
+            self.has_peer[i] = True
             log.info("vehicle %d: new peer %s:%d", i, *addr)
         return peer
 

@@ -222,9 +222,7 @@ def _cmd_keys() -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     scenario = load(args.scenario, args.overrides)
-    seed = args.seed if args.seed is not None else (scenario.seed or 0)
-    if seed < 0:
-        raise ScenarioError(f"--seed {seed}: must be ≥ 0")
+    seed = _seed(args, scenario)
     if args.rrd is not None and args.rrd.is_dir():
         raise ScenarioError(f"--rrd {args.rrd}: is a directory; give a file name")
     out = args.out if args.out is not None else Path("out") / scenario.name
@@ -250,6 +248,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.rrd is not None:
             sys.stdout.write(f"  rerun recording: {args.rrd}\n")
     return EXIT_OK
+
+
+def _seed(args: argparse.Namespace, scenario) -> int:
+    """--seed, else the scenario's own seed, else 0 (negative: one line, exit 2)."""
+    seed = args.seed if args.seed is not None else (scenario.seed or 0)
+    if seed < 0:
+        raise ScenarioError(f"--seed {seed}: must be ≥ 0")
+    return seed
 
 
 def _recording(args: argparse.Namespace, scenario, seed: int, mode: str) -> list:
@@ -290,7 +296,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from cosim.app.serve import Served, ServeOptions, parse_gcs
 
     scenario = _serve_scenario(args)
-    seed = args.seed if args.seed is not None else (scenario.seed or 0)
+    seed = _seed(args, scenario)
     key = None
     if args.signing_key is not None:
         from cosim.mavlink.signing import SigningError, load_key
@@ -341,7 +347,7 @@ def _cmd_place(args: argparse.Namespace) -> int:
     if args.method not in METHODS:
         raise ScenarioError(f"place: method {args.method!r}: one of {', '.join(METHODS)}")
     scenario = load(args.scenario, args.overrides)
-    seed = args.seed if args.seed is not None else (scenario.seed or 0)
+    seed = _seed(args, scenario)
     out = args.out or Path("out") / f"place-{args.method}-{scenario.params.L}"
     d = write_placement(out, args.method, scenario.params, seed)
     sys.stdout.write(

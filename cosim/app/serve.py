@@ -166,7 +166,7 @@ class Served:
                 continue
             active = alive.copy()
             if kind == "peer":
-                active &= np.array([bool(edge.learned[i]) for i in range(edge.n)])
+                active &= edge.has_peer
             queued: dict[int, list[bytes]] = {}
             for name, ids in px4.due(kind, t_s, active).items():
                 batch = px4.pack(kind, name, ids, q, p, t_s)
@@ -188,7 +188,10 @@ class Served:
         """Datagrams that arrived: handled by the PX4 layer at the current time, answered."""
         sim, px4, edge = self.sim, self.px4, self.edge
         t_s = sim.env.now / US
-        for i, peer, msg in edge.poll(timeout_s):
+        arrived = edge.poll(timeout_s)
+        if not arrived:
+            return
+        for i, peer, msg in arrived:
             if not sim.world.alive[i]:  # a failed MAP neither sends nor receives
                 continue
             try:
@@ -201,6 +204,8 @@ class Served:
                 frame = edge.pack(i, reply.msg, int(px4.seq[peer.kind][i]))
                 px4.seq[peer.kind][i] += 1
                 edge.send_frames(i, [reply.link], [frame])
+        # only messages move a vehicle to or from its controller (a lost stream goes to hold:
+        # blocked either way)
         sim.endpoint.blocked[:] = px4.blocked()
 
     # ------------------------------------------------------------------ the loop
