@@ -12,8 +12,10 @@ import pytest
 from cosim.app import reproduce as rp
 from cosim.app.cli import main
 
-FIGURES = [f"resilience-{m}.png" for m in ("coverage", "info_penetration", "fiedler")] + [
-    f"comparison-{m}.png" for m in ("coverage", "fiedler", "info_penetration")
+FIGURES = [
+    *(f"resilience-{m}.png" for m in ("coverage", "info_penetration", "fiedler")),
+    *(f"comparison-{m}.png" for m in ("coverage", "fiedler", "info_penetration")),
+    "configurations-L80.png",
 ]
 
 
@@ -37,9 +39,72 @@ def test_quick_run_writes_every_figure_and_the_claims_table(quick):
         assert f"]({name})" in md
     for claim in ("Fiedler value spike near t = 4.8 s", "p-median never connected"):
         assert claim in md
-    # the sweeps went through the sweep-file machinery: tables exist
-    for sub in ("resilience", "comparison"):
-        assert (quick / sub / "samples.parquet").is_file()
+    # the sweeps went through the sweep-file machinery, one pair per variant
+    for v in rp.VARIANTS:
+        for kind in ("resilience", "comparison"):
+            assert (quick / v.dir(kind) / "samples.parquet").is_file()
+    modes = {
+        json.loads(p.read_text())["mode"]
+        for p in (quick / "comparison-cosim" / "runs").glob("*.json")
+    }
+    assert modes == {"cosim"}
+    lattice = next((quick / "resilience-lattice" / "runs").glob("*.json"))
+    assert json.loads(lattice.read_text())["params"]["pair_force"] == "lattice"
+
+
+def test_every_variant_has_the_claims_and_our_additions(quick):
+    data = json.loads((quick / "claims.json").read_text())
+    assert list(data["variants"]) == [v.name for v in rp.VARIANTS]
+    main_claims = [r["claim"] for r in data["claims"]]
+    for rows in data["variants"].values():
+        assert [r["claim"] for r in rows] == main_claims
+    # the variants are different runs: their measured values are not all the same
+    measured = {n: [r["measured"] for r in rows] for n, rows in data["variants"].items()}
+    assert measured["repulsive"] != measured["lattice"] != measured["cosim"]
+    for name, rows in data["additions"].items():
+        assert [r["failure"] for r in rows] == ["20 %", "20 % targeted"], name
+    md = (quick / "REPRODUCTION.md").read_text(encoding="utf-8")
+    assert "## The same claims for every variant" in md and "targeted against random" in md
+    conf = data["configurations"]
+    assert set(conf) == {"proposed", "p-median", "circle-packing"}
+    assert all(0 < c["coverage"] <= 1 for c in conf.values())
+
+
+def failing_task(scenario, overrides, mode, seed):
+    """A sweep task that fails on seed 1 (runs in a worker process)."""
+    from cosim.app.sweep import run_task
+
+    if seed == 1:
+        raise ValueError("injected\nfailure")
+    return run_task(scenario, overrides, mode, seed)
+
+
+def test_a_failed_run_stops_the_reproduction_with_one_line(tmp_path, capsys, monkeypatch):
+    text = rp._sweep_toml({"L": [10]}, {"M": 100, "duration_s": 0.5}, 2, "kernel")
+    opts = {"workers": 1, "scheduler": None, "local_cluster": False, "quiet": True,
+            "task": failing_task}  # fmt: skip
+    with pytest.raises(rp.ReproduceError) as err:
+        rp._run_sweep_file(tmp_path, "x", text, opts)
+    msg = str(err.value)
+    assert "\n" not in msg and "1 of 2 run(s) failed" in msg and "seed 1" in msg
+    assert "ValueError: injected failure" in msg and "failures.json" in msg
+    assert len(list((tmp_path / "x" / "runs").glob("*.json"))) == 1  # seed 0 kept
+
+    def broken(*a, **k):
+        raise rp.ReproduceError("sweep x: 1 of 2 run(s) failed")
+
+    monkeypatch.setattr(rp, "reproduce", broken)
+    assert main(["reproduce", "--quick", "--out", str(tmp_path)]) == 1
+    err_text = capsys.readouterr().err
+    assert err_text == "cosim reproduce: error: sweep x: 1 of 2 run(s) failed\n"
+
+
+def test_baselines_on_a_local_cluster_equal_the_pool():
+    cfg = rp.Config(seeds=2, Ls=(10, 20))
+    pool = rp.run_baselines(cfg, {"workers": 2, "scheduler": None, "local_cluster": False})
+    dask = rp.run_baselines(cfg, {"workers": 2, "scheduler": None, "local_cluster": True})
+    assert len(pool) == 2 * 2 + 2 and pool == dask
+    assert {r["method"] for r in pool} == {"p-median", "circle-packing"}
 
 
 def test_rerun_reuses_finished_sweep_runs(quick, capsys):
@@ -95,6 +160,12 @@ def test_verdict_rules_on_hand_made_numbers():
     assert rp.verdict_except_last(restored, 0.98, 0.98) == "reproduced"
     assert rp.verdict_except_last({**restored, 0.4: 0.99}, 0.98, 0.98) == "partly"
     assert rp.verdict_except_last({**restored, 0.2: 0.5, 0.4: 0.99}, 0.98, 0.98) == "not"
+    bands = {0.1: (0.99, 1.01), 0.2: (0.985, 1.0), 0.3: (0.981, 0.99), 0.4: (0.95, 0.97)}
+    assert rp.verdict_except_last_ci(bands, 0.98) == "reproduced"
+    assert rp.verdict_except_last_ci({**bands, 0.4: (0.974, 0.986)}, 0.98) == "partly"
+    assert rp.verdict_except_last_ci({**bands, 0.3: (0.97, 0.99)}, 0.98) == "partly"
+    assert rp.verdict_except_last_ci({**bands, 0.3: (0.97, 0.99), 0.4: (0.97, 0.99)},
+                                     0.98) == "not"  # fmt: skip
     conn = {0.1: 1.0, 0.2: 0.9, 0.3: 0.8, 0.4: 0.1}
     assert rp.verdict_except_last(conn, 0.8, 0.5) == "reproduced"
     assert rp.verdict_all_at_least([0.97, 0.95], 0.94) == "reproduced"

@@ -178,3 +178,34 @@ def test_tables_one_row_per_run_and_sample_with_grid_columns(tmp_path):
 def test_workers_must_be_positive(tmp_path):
     with pytest.raises(ScenarioError, match="--workers"):
         run_sweep(load_sweep(_file(tmp_path, TINY.format(seeds="[0]"))), tmp_path / "o", 0)
+
+
+def test_sweep_killed_half_way_resumes_and_skips_finished_runs(tmp_path):
+    """A real `cosim sweep` process, SIGKILLed once some runs are written, then restarted."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    text = TINY.format(seeds='"0-9"').replace("duration_s = 1.0", "duration_s = 4.0")
+    path = _file(tmp_path, text)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "cosim", "sweep", str(path), "--out", str(out), "--quiet",
+           "--workers", "1"]  # fmt: skip
+    proc = subprocess.Popen(cmd, start_new_session=True, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list((out / "runs").glob("*.json"))) < 3:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    done = {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")}
+    assert 3 <= len(done) < 40, len(done)  # killed half-way
+    for p in (out / "runs").glob("*.json"):  # every file written is whole (atomic rename)
+        assert json.loads(p.read_text())["samples"]["t_s"][-1] == pytest.approx(4.0)
+    assert not (out / "runs.parquet").exists()  # the tables come at the end
+    rep = run_sweep(load_sweep(path), out, workers=2)
+    assert (rep["skipped"], rep["ran"], rep["failed"]) == (len(done), 40 - len(done), [])
+    after = {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")}
+    assert len(after) == 40 and all(after[n] == t for n, t in done.items())
+    assert pq.read_table(out / "runs.parquet").num_rows == 40

@@ -67,14 +67,21 @@ def write_placement(out_dir: Path, method: str, params: Params, seed: int) -> di
 
 
 def draw(path: Path, q: np.ndarray, y: np.ndarray, params: Params, data: dict) -> None:
-    """Top view: MSDs, MAPs, their coverage discs of radius r and the links a_ij > 0."""
+    """Top view of one placement into a PNG (`draw_on`)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.collections import LineCollection
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(6.5, 6.5), dpi=110)
     FigureCanvasAgg(fig)
-    ax = fig.subplots()
+    draw_on(fig.subplots(), q, y, params, data)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def draw_on(ax, q: np.ndarray, y: np.ndarray, params: Params, data: dict) -> None:
+    """Top view: MSDs, MAPs, their coverage discs of radius r and the links a_ij > 0."""
+    from matplotlib.collections import LineCollection
+
     ax.plot(*y.T, ls="", marker=".", ms=1.5, color="#5aaaff", label="MSD")
     i, j, a = link_pairs(q, np.ones(len(q), dtype=bool), params)
     ax.add_collection(LineCollection(np.stack([q[i], q[j]], axis=1), colors="#303030",
@@ -87,13 +94,11 @@ def draw(path: Path, q: np.ndarray, y: np.ndarray, params: Params, data: dict) -
     ax.set_ylabel("y [m]")
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title(
-        f"{data['method']} · L = {data['L']} · coverage {data['coverage']:.3f} · "
+        f"{data['method']} · L = {data['L']}\ncoverage {data['coverage']:.3f} · "
         f"penetration {data['info_penetration']:.3f} · λ2 {data['fiedler']:.4f} · "
         f"{data['components']} component(s)",
-        fontsize=8,
+        fontsize=9,
     )
-    fig.tight_layout()
-    fig.savefig(path)
 
 
 def _disc(x: float, y: float, r: float):

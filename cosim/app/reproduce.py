@@ -3,21 +3,29 @@
     cosim reproduce [--out DIR] [--seeds N] [--quick] [--workers N]
                     [--scheduler ADDRESS | --local-cluster]
 
-Writes into DIR (default out/reproduce):
+Everything is done for three variants of the proposed method (`VARIANTS`): the kernel
+under each `pair_force` reading (repulsive, the default, and lattice) and the method
+co-simulated with the bump radio and autopilot vehicles. Writes into DIR (default
+out/reproduce):
 
 * resilience: `resilience-{coverage,info_penetration,fiedler}.png` — each metric against
   time for 0/10/20/30/40 % random MAP failure (and 20 % targeted, dashed) at t = 10 s,
-  kernel mode, seeds 0..N−1; mean line and 95 % confidence band (Student t over seeds).
-  Run as a sweep file (`DIR/sweeps/resilience.toml` → `DIR/resilience/`, through
-  `cosim.app.sweep.run_sweep`, so `--scheduler`/`--local-cluster` apply);
+  seeds 0..N−1, a panel per variant; mean line and 95 % confidence band (Student t over
+  seeds). Run as sweep files (`DIR/sweeps/resilience[-VARIANT].toml` →
+  `DIR/resilience[-VARIANT]/`, through `cosim.app.sweep.run_sweep`);
 * comparison: `comparison-{coverage,fiedler,info_penetration}.png` — each metric
-  against L for the proposed method (a sweep over L with static MSDs, `DIR/comparison/`),
-  p-median (seeds 0..N−1) and circle packing (deterministic, seed 0's MSDs), via
-  `cosim.app.place.place` + `evaluate` on a local process pool (`DIR/baselines.json`);
+  against L for the proposed method (sweeps over L with static MSDs,
+  `DIR/comparison[-VARIANT]/`, a line per variant), p-median (seeds 0..N−1) and circle
+  packing (deterministic, seed 0's MSDs), via `cosim.app.place.place` + `evaluate`
+  (`DIR/baselines.json`); and `configurations-L80.png`, the three methods' final
+  placements side by side at L = 80;
 * `claims.json` and `REPRODUCTION.md`: the figures and the claims table, each verdict
-  computed by the rule functions below (`RULES` in the Markdown states them).
+  computed by the rule functions below (the Markdown states each rule), for every
+  variant; and our additions (targeted against random failure).
 
-Finished sweep runs are kept (DIR/*/runs/), so a rerun only redoes the baselines.
+Sweeps and baselines run on a local process pool, or on dask.distributed with
+`--scheduler`/`--local-cluster` (one LocalCluster for the whole reproduction). Finished
+sweep runs are kept (DIR/*/runs/), so a rerun only redoes the baselines.
 """
 
 from __future__ import annotations
@@ -26,7 +34,6 @@ import json
 import math
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,9 +57,38 @@ CONNECTED_OK, CONNECTED_NOT = 0.8, 0.5  # fraction of seeds connected at the end
 SPIKE_T, SPIKE_OK, SPIKE_PARTLY = 4.8, 1.0, 2.5
 
 
+class ReproduceError(Exception):
+    """A reproduction that cannot finish (a run failed); the message is one line."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One way of running the proposed method: its mode and its fixed scenario keys."""
+
+    name: str
+    label: str
+    mode: str
+    fixed: tuple[tuple[str, Any], ...] = ()
+
+    def dir(self, kind: str) -> str:
+        """The sweep's directory name (the default variant's keeps the bare name)."""
+        return kind if self.name == VARIANTS[0].name else f"{kind}-{self.name}"
+
+
+VARIANTS = (
+    Variant("repulsive", "kernel · Ψ repulsive (default)", "kernel",
+            (("pair_force", "repulsive"),)),
+    Variant("lattice", "kernel · Ψ lattice", "kernel", (("pair_force", "lattice"),)),
+    Variant("cosim", "co-simulated · bump radio · autopilot vehicles", "cosim",
+            (("pair_force", "repulsive"), ("radio_model", "bump"),
+             ("vehicle_model", "autopilot"))),
+)  # fmt: skip
+CONFIG_L = 80  # the side-by-side configurations figure
+
+
 @dataclass(frozen=True)
 class Config:
-    """What to run: seeds, the L grid, the failure time and the recovery window."""
+    """What to run: seeds, the L grid, the failure time, the recovery window, the variants."""
 
     seeds: int = 10
     Ls: tuple[int, ...] = tuple(range(10, 141, 10))
@@ -61,11 +97,15 @@ class Config:
     window_s: float = 5.0
     targeted: float = 0.2
     fractions: tuple[float, ...] = field(default=RANDOM_FRACTIONS)
+    variants: tuple[str, ...] = tuple(v.name for v in VARIANTS)
 
     @classmethod
     def quick(cls, seeds: int | None = None) -> Config:
         return cls(seeds=seeds or 2, Ls=(10, 40, 80), duration_s=12.0, t_fail_s=6.0,
                    window_s=3.0)  # fmt: skip
+
+    def chosen(self) -> list[Variant]:
+        return [v for v in VARIANTS if v.name in self.variants]
 
 
 # ---------------------------------------------------------------- statistics
@@ -158,6 +198,17 @@ def verdict_except_last(values: dict[float, float], ok: float, bad: float) -> st
     return "reproduced" if holds and fails else "partly" if holds or fails else "not"
 
 
+def verdict_except_last_ci(bands: dict[float, tuple[float, float]], threshold: float) -> str:
+    """The same claim judged on 95 % intervals (low, high) by failure fraction: it holds
+    at f if low ≥ threshold, fails at 40 % if high < threshold; an interval across the
+    threshold decides neither. Both parts → reproduced; one of them → partly."""
+    low = [bands[f] for f in sorted(bands) if 0 < f < 0.4 - 1e-9]
+    last = bands.get(0.4, (math.nan, math.nan))
+    holds = bool(low) and all(lo >= threshold for lo, _ in low)
+    fails = not math.isnan(last[1]) and last[1] < threshold
+    return "reproduced" if holds and fails else "partly" if holds or fails else "not"
+
+
 def verdict_all_at_least(values: Sequence[float], ok: float) -> str:
     """All ≥ ok → reproduced, some → partly, none → not."""
     hit = [v >= ok for v in values if not math.isnan(v)]
@@ -182,8 +233,8 @@ def _failure_values(cfg: Config) -> list[tuple[str, list[dict[str, Any]]]]:
     return out
 
 
-def _sweep_toml(grid: dict[str, list], fixed: dict[str, Any], seeds: int) -> str:
-    lines = ['scenario = "paper"', 'mode = "kernel"', f'seeds = "0-{seeds - 1}"', "[set]"]
+def _sweep_toml(grid: dict[str, list], fixed: dict[str, Any], seeds: int, mode: str) -> str:
+    lines = ['scenario = "paper"', f'mode = "{mode}"', f'seeds = "0-{seeds - 1}"', "[set]"]
     lines += [f"{k} = {toml_literal(v)}" for k, v in fixed.items()]
     lines.append("[grid]")
     lines += [f"{k} = {toml_literal(v)}" for k, v in grid.items()]
@@ -200,8 +251,12 @@ def _run_sweep_file(out: Path, name: str, text: str, opts: dict[str, Any]) -> li
     plan = load_sweep(path)
     rep = run_sweep(plan, out / name, **opts)
     if rep["failed"]:
-        raise RuntimeError(f"sweep {name}: {len(rep['failed'])} run(s) failed: "
-                           f"{rep['failed'][0]['error']}")  # fmt: skip
+        first = rep["failed"][0]
+        raise ReproduceError(
+            f"sweep {name}: {len(rep['failed'])} of {rep['runs']} run(s) failed, first "
+            f"seed {first['seed']} {json.dumps(first['grid'])}: {first['error']} "
+            f"(all in {out / name / 'failures.json'}; finished runs are kept)"
+        )
     runs = out / name / "runs"
     return [json.loads((runs / f"{r.hash}.json").read_text(encoding="utf-8")) for r in plan.runs]
 
@@ -215,12 +270,56 @@ def _baseline_task(method: str, L: int, seed: int) -> dict[str, Any]:
     return {"method": method, "L": L, "seed": seed, **evaluate(q, y, params)}
 
 
-def run_baselines(cfg: Config, workers: int) -> list[dict[str, Any]]:
-    """p-median over seeds, circle packing once (seed 0), at every L."""
-    tasks = [("p-median", L, s) for L in cfg.Ls for s in range(cfg.seeds)]
-    tasks += [("circle-packing", L, 0) for L in cfg.Ls]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(_baseline_task, *zip(*tasks, strict=True)))
+def run_baselines(cfg: Config, opts: dict[str, Any]) -> list[dict[str, Any]]:
+    """p-median over seeds, circle packing once (seed 0), at every L; on the local pool or
+    the dask cluster of `opts` (as the sweeps)."""
+    from cosim.app.sweep import map_tasks
+
+    calls = [("p-median", L, s) for L in cfg.Ls for s in range(cfg.seeds)]
+    calls += [("circle-packing", L, 0) for L in cfg.Ls]
+    keys = [f"cosim-baseline-{m}-{L}-{s}" for m, L, s in calls]
+    out: list[Any] = [None] * len(calls)
+    for k, res in map_tasks(_baseline_task, calls, keys, opts["workers"], opts["scheduler"],
+                            opts["local_cluster"]):  # fmt: skip
+        if isinstance(res, BaseException):
+            m, L, s = calls[k]
+            raise ReproduceError(f"baseline {m} L={L} seed {s} failed: "
+                                 f"{type(res).__name__}: {res}")  # fmt: skip
+        out[k] = res
+    return out
+
+
+def run_variant(cfg: Config, v: Variant, out: Path, opts: dict[str, Any]):
+    """The resilience and comparison sweeps of one variant: (records, records, timings)."""
+    fixed: dict[str, Any] = {"window_s": cfg.window_s, **dict(v.fixed)}
+    if cfg.duration_s is not None:
+        fixed["duration_s"] = cfg.duration_s
+    t = time.perf_counter()
+    res = _run_sweep_file(
+        out, v.dir("resilience"),
+        _sweep_toml({"failures": [f for _, f in _failure_values(cfg)]}, fixed, cfg.seeds,
+                    v.mode), opts)  # fmt: skip
+    t_res = time.perf_counter() - t
+    comp = _run_sweep_file(
+        out, v.dir("comparison"),
+        _sweep_toml({"L": list(cfg.Ls)}, {**fixed, "mobility": "static", "failures": []},
+                    cfg.seeds, v.mode), opts)  # fmt: skip
+    return res, comp, {f"{v.dir('resilience')}_s": t_res,
+                       f"{v.dir('comparison')}_s": time.perf_counter() - t - t_res}  # fmt: skip
+
+
+def configurations(cfg: Config) -> dict[str, dict[str, Any]]:
+    """The three methods' placements at L = CONFIG_L on seed 0's static MSDs, evaluated."""
+    from cosim.app.place import METHODS, evaluate, place
+    from scenarios import load
+
+    sets = [f"L={CONFIG_L}"] + ([f"duration_s={cfg.duration_s}"] if cfg.duration_s else [])
+    params = load("paper", sets).params
+    out = {}
+    for method in METHODS:
+        q, y = place(method, params, 0)
+        out[method] = {"q": q, "y": y, "params": params, **evaluate(q, y, params)}
+    return out
 
 
 def resilience_data(cfg: Config, records: list[dict]) -> dict[str, dict[str, Any]]:
@@ -354,15 +453,17 @@ def claims(cfg: Config, res: dict, comp: dict) -> list[dict[str, str]]:
                                     cfg.window_s) for f in fr if lab[f] in res}
              for m in ("coverage", "info_penetration")}  # fmt: skip
     cov = {f: float(np.nanmean(v)) for f, v in ratio["coverage"].items()}
+    bands = {f: (float(mean_ci(v)[1]), float(mean_ci(v)[2])) for f, v in ratio["coverage"].items()}
     rows.append({"claim": "after failure coverage is restored, except at 40 %",
                  "measured": "coverage recovery ratio: " + ", ".join(
                      f"{lab[f]}: {cov[f]:.3f}" for f in cov),
                  "ci": "; ".join(f"{lab[f]}: {_ci_text(v)}" for f, v in ratio["coverage"].items()),
-                 "verdict": verdict_except_last(cov, RESTORED, RESTORED),
+                 "verdict": verdict_except_last_ci(bands, RESTORED),
                  "rule": f"ratio = mean of last {cfg.window_s:g} s / mean of the "
-                         f"{cfg.window_s:g} s "
-                         f"before the failure; restored if ≥ {RESTORED}; reproduced if restored "
-                         "at 10–30 % and not at 40 %, partly if one of the two"})  # fmt: skip
+                         f"{cfg.window_s:g} s before the failure; restored if its 95 % CI is "
+                         f"all ≥ {RESTORED}, not restored if all < {RESTORED} (a CI across "
+                         "it decides neither); reproduced if restored at 10–30 % and not at "
+                         "40 %, partly if one of the two"})  # fmt: skip
     ip = {f: float(np.nanmean(v)) for f, v in ratio["info_penetration"].items()}
     rows.append({"claim": "information penetration recovers to ~97 % of its pre-failure value",
                  "measured": "recovery ratio: " + ", ".join(f"{lab[f]}: {ip[f]:.3f}" for f in ip),
@@ -400,40 +501,65 @@ def claims(cfg: Config, res: dict, comp: dict) -> list[dict[str, str]]:
     return rows
 
 
+def additions(cfg: Config, res: dict) -> list[dict[str, str]]:
+    """Our additions (no claim of the paper): targeted against random failure of the same
+    fraction — recovery ratios with their CIs and the seeds connected at the end."""
+    pct = round(100 * cfg.targeted)
+    rows = []
+    for lab in (f"{pct} %", f"{pct} % targeted"):
+        if lab not in res:
+            continue
+        d = res[lab]
+        ratios = {m: recovery_ratios(d["t"], d[m], cfg.t_fail_s, cfg.window_s)
+                  for m in ("coverage", "info_penetration")}  # fmt: skip
+        rows.append({"failure": lab,
+                     "coverage_ratio": _ci_text(ratios["coverage"]),
+                     "info_penetration_ratio": _ci_text(ratios["info_penetration"]),
+                     "connected_at_end": f"{int(np.sum(d['components'][:, -1] == 1))}"
+                                         f"/{len(d['seeds'])}",
+                     "fiedler_at_end": _ci_text(d["fiedler"][:, -1])})  # fmt: skip
+    return rows
+
+
 # ---------------------------------------------------------------- figures
 
 
-def _figure(width: float = 7.0, height: float = 4.2):
+def _figure(width: float = 7.0, height: float = 4.2, cols: int = 1, sharey: bool = True):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(width, height), dpi=110)
     FigureCanvasAgg(fig)
-    return fig, fig.subplots()
+    axes = fig.subplots(1, cols, sharey=sharey, squeeze=False)[0]
+    return fig, axes if cols > 1 else axes[0]
 
 
-def plot_resilience(res: dict, cfg: Config, out: Path) -> list[Path]:
+def plot_resilience(res: dict[str, dict], cfg: Config, out: Path) -> list[Path]:
+    """A figure per metric, a panel per variant: the metric's mean and 95 % band against
+    time for each failure fraction."""
     from matplotlib import colormaps
 
     cmap = colormaps["viridis"]
+    variants = [v for v in cfg.chosen() if v.name in res]
     paths = []
     for metric in METRICS:
-        fig, ax = _figure()
-        for k, (lab, d) in enumerate(res.items()):
-            m, lo, hi = mean_ci(d[metric])
-            targeted = "targeted" in lab
-            color = "#d73027" if targeted else cmap(k / max(1, len(cfg.fractions) - 1) * 0.9)
-            ax.plot(
-                d["t"], m, color=color, lw=1.3, ls="--" if targeted else "-", label=f"{lab} failure"
-            )
-            ax.fill_between(d["t"], lo, hi, color=color, alpha=0.2, lw=0)
-        ax.axvline(cfg.t_fail_s, color="#7f7f7f", lw=0.8, ls=":")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel(LABELS[metric])
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        ax.set_title(f"{LABELS[metric]} after MAP failure at t = {cfg.t_fail_s:g} s "
-                     f"(mean, 95 % CI, {cfg.seeds} seeds)", fontsize=9)  # fmt: skip
+        fig, axes = _figure(5.2 * len(variants), 4.4, cols=max(2, len(variants)))
+        for ax, v in zip(axes, variants, strict=False):
+            for k, (lab, d) in enumerate(res[v.name].items()):
+                m, lo, hi = mean_ci(d[metric])
+                targeted = "targeted" in lab
+                color = "#d73027" if targeted else cmap(k / max(1, len(cfg.fractions) - 1) * 0.9)
+                ax.plot(d["t"], m, color=color, lw=1.3, ls="--" if targeted else "-",
+                        label=f"{lab} failure")  # fmt: skip
+                ax.fill_between(d["t"], lo, hi, color=color, alpha=0.2, lw=0)
+            ax.axvline(cfg.t_fail_s, color="#7f7f7f", lw=0.8, ls=":")
+            ax.set_xlabel("t [s]")
+            ax.grid(alpha=0.3)
+            ax.set_title(v.label, fontsize=9)
+        axes[0].set_ylabel(LABELS[metric])
+        axes[0].legend(fontsize=7)
+        fig.suptitle(f"{LABELS[metric]} after MAP failure at t = {cfg.t_fail_s:g} s "
+                     f"(mean, 95 % CI, {cfg.seeds} seeds)", fontsize=10)  # fmt: skip
         fig.tight_layout()
         path = out / f"resilience-{metric}.png"
         fig.savefig(path)
@@ -441,22 +567,36 @@ def plot_resilience(res: dict, cfg: Config, out: Path) -> list[Path]:
     return paths
 
 
-def plot_comparison(comp: dict, cfg: Config, out: Path) -> list[Path]:
+VARIANT_STYLES = {"repulsive": ("-", "#1a9850"), "lattice": ("--", "#66bd63"),
+                  "cosim": (":", "#00441b")}  # fmt: skip
+
+
+def _band(ax, cells: dict, metric: str, color: str, ls: str, label: str) -> None:
+    Ls = np.array(list(cells))
+    stats = [mean_ci(cells[L][metric]) for L in Ls]
+    m, lo, hi = (np.array(a, dtype=float) for a in zip(*stats, strict=True))
+    ax.plot(Ls, m, marker="o", ms=3, color=color, lw=1.3, ls=ls, label=label)
+    ax.fill_between(Ls, lo, hi, color=color, alpha=0.15, lw=0)
+
+
+def plot_comparison(comp: dict[str, dict], cfg: Config, out: Path) -> list[Path]:
+    """A figure per metric against L: the baselines and a line per variant of ours."""
+    first = next(iter(comp.values()))
     paths = []
     for metric in ("coverage", "fiedler", "info_penetration"):
-        fig, ax = _figure()
-        for method, cells in comp.items():
-            Ls = np.array(list(cells))
-            stats = [mean_ci(cells[L][metric]) for L in Ls]
-            m, lo, hi = (np.array(a, dtype=float) for a in zip(*stats, strict=True))
-            c = METHOD_COLORS[method]
-            ax.plot(Ls, m, marker="o", ms=3, color=c, lw=1.3, label=method)
-            ax.fill_between(Ls, lo, hi, color=c, alpha=0.2, lw=0)
+        fig, ax = _figure(7.5, 4.6)
+        for v in cfg.chosen():
+            if v.name in comp:
+                ls, color = VARIANT_STYLES[v.name]
+                _band(ax, comp[v.name]["proposed"], metric, color, ls, f"proposed: {v.label}")
+        for method in ("p-median", "circle-packing"):
+            _band(ax, first[method], metric, METHOD_COLORS[method], "-", method)
         ax.set_xlabel("number of MAPs L")
         ax.set_ylabel(LABELS[metric])
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        ax.set_title(f"{LABELS[metric]} against L, static MSDs (mean, 95 % CI)", fontsize=9)
+        ax.legend(fontsize=7)
+        ax.set_title(f"{LABELS[metric]} against L, static MSDs (mean, 95 % CI, "
+                     f"{cfg.seeds} seeds)", fontsize=9)  # fmt: skip
         fig.tight_layout()
         path = out / f"comparison-{metric}.png"
         fig.savefig(path)
@@ -464,23 +604,59 @@ def plot_comparison(comp: dict, cfg: Config, out: Path) -> list[Path]:
     return paths
 
 
+def plot_configurations(configs: dict[str, dict[str, Any]], out: Path) -> Path:
+    """The final placements of the three methods side by side, at L = CONFIG_L."""
+    from cosim.app.place import draw_on
+
+    fig, axes = _figure(16.5, 5.8, cols=len(configs), sharey=False)
+    for ax, (method, c) in zip(axes, configs.items(), strict=True):
+        draw_on(ax, c["q"], c["y"], c["params"], {"method": method, "L": CONFIG_L, **c})
+    fig.suptitle(f"final configurations at L = {CONFIG_L}, static MSDs, seed 0", fontsize=10)
+    fig.tight_layout()
+    path = out / f"configurations-L{CONFIG_L}.png"
+    fig.savefig(path)
+    return path
+
+
 # ---------------------------------------------------------------- report
 
 
-def write_markdown(out: Path, rows: list[dict], figures: list[Path], cfg: Config,
+def _table(head: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return lines + ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in rows]
+
+
+def write_markdown(out: Path, report: dict[str, Any], figures: list[Path], cfg: Config,
                    wall_s: float) -> Path:  # fmt: skip
+    """REPRODUCTION.md: the claims table of the default variant, every variant's verdicts,
+    our additions, the figures."""
+    variants = [v for v in cfg.chosen() if v.name in report["claims"]]
+    main = report["claims"][variants[0].name]
     lines = ["# Reproduction of the paper's results", "",
              f"Seeds 0..{cfg.seeds - 1}, L = {', '.join(map(str, cfg.Ls))}, failure at "
              f"t = {cfg.t_fail_s:g} s, recovery window {cfg.window_s:g} s, duration "
              f"{cfg.duration_s if cfg.duration_s is not None else 'scenario default'}; "
-             f"kernel mode; wall time {wall_s:.1f} s. Bands: 95 % Student-t intervals over "
-             "seeds (circle packing: one deterministic placement, no band).", "",
-             "## Claims", "",
-             "| claim | measured | CI (95 %) | verdict | rule |",
-             "|---|---|---|---|---|"]  # fmt: skip
-    for r in rows:
-        cells = [r[k].replace("|", "\\|") for k in ("claim", "measured", "ci", "verdict", "rule")]
-        lines.append("| " + " | ".join(cells) + " |")
+             f"wall time {wall_s:.1f} s. Bands: 95 % Student-t intervals over seeds (circle "
+             "packing: one deterministic placement, no band). Variants: "
+             + "; ".join(f"**{v.name}** = {v.label}" for v in variants) + ".", "",
+             f"## Claims ({variants[0].label})", ""]  # fmt: skip
+    lines += _table(["claim", "measured", "CI (95 %)", "verdict", "rule"],
+                    [[r[k] for k in ("claim", "measured", "ci", "verdict", "rule")]
+                     for r in main])  # fmt: skip
+    lines += ["", "## The same claims for every variant", ""]
+    lines += _table(["claim", *(v.name for v in variants)],
+                    [[row["claim"], *(f"**{report['claims'][v.name][k]['verdict']}**: "
+                                      f"{report['claims'][v.name][k]['measured']}"
+                                      for v in variants)]
+                     for k, row in enumerate(main)])  # fmt: skip
+    lines += ["", "## Our additions: targeted against random failure", "",
+              f"Targeted: the {round(100 * cfg.targeted)} % best-connected MAPs fail at "
+              f"t = {cfg.t_fail_s:g} s (SPEC §9). Ratios as in the claims table.", ""]  # fmt: skip
+    lines += _table(["variant", "failure", "coverage ratio", "information penetration ratio",
+                     "connected at the end", "λ₂ at the end"],
+                    [[v.name, r["failure"], r["coverage_ratio"], r["info_penetration_ratio"],
+                      r["connected_at_end"], r["fiedler_at_end"]]
+                     for v in variants for r in report["additions"][v.name]])  # fmt: skip
     lines += ["", "## Figures", ""]
     for p in figures:
         lines += [f"### {p.stem}", "", f"![{p.stem}]({p.name})", ""]
@@ -491,41 +667,41 @@ def write_markdown(out: Path, rows: list[dict], figures: list[Path], cfg: Config
 
 def reproduce(out: Path, cfg: Config, workers: int = 2, scheduler: str | None = None,
               local_cluster: bool = False, quiet: bool = True) -> dict[str, Any]:  # fmt: skip
-    """Run everything, write figures, claims.json and REPRODUCTION.md; return a report."""
+    """Run everything, write figures, claims.json and REPRODUCTION.md; return a report.
+    With `local_cluster`, one LocalCluster serves every sweep and the baselines."""
+    if local_cluster:
+        from cosim.app.sweep import dask_client
+
+        with dask_client(None, workers) as client:
+            return reproduce(out, cfg, workers, client.scheduler.address, False, quiet)
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    opts = {"workers": workers, "scheduler": scheduler, "local_cluster": local_cluster,
-            "quiet": quiet}  # fmt: skip
-    fixed: dict[str, Any] = {"window_s": cfg.window_s}
-    if cfg.duration_s is not None:
-        fixed["duration_s"] = cfg.duration_s
-    timings = {}
+    opts = {"workers": workers, "scheduler": scheduler, "local_cluster": False, "quiet": quiet}
+    timings: dict[str, float] = {}
+    res, comp_records = {}, {}
+    for v in cfg.chosen():
+        r, c, tv = run_variant(cfg, v, out, opts)
+        res[v.name], comp_records[v.name] = resilience_data(cfg, r), c
+        timings.update(tv)
     t = time.perf_counter()
-    res_records = _run_sweep_file(
-        out,
-        "resilience",
-        _sweep_toml({"failures": [v for _, v in _failure_values(cfg)]}, fixed, cfg.seeds),
-        opts,
-    )
-    timings["resilience_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    prop_records = _run_sweep_file(
-        out, "comparison",
-        _sweep_toml({"L": list(cfg.Ls)}, {**fixed, "mobility": "static", "failures": []},
-                    cfg.seeds), opts)  # fmt: skip
-    timings["proposed_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    baselines = run_baselines(cfg, workers)
+    baselines = run_baselines(cfg, opts)
     timings["baselines_s"] = time.perf_counter() - t
     (out / "baselines.json").write_text(json.dumps(baselines, indent=1) + "\n", encoding="utf-8")
-    res = resilience_data(cfg, res_records)
-    comp = comparison_data(cfg, prop_records, baselines)
-    figures = plot_resilience(res, cfg, out) + plot_comparison(comp, cfg, out)
-    rows = claims(cfg, res, comp)
+    t = time.perf_counter()
+    configs = configurations(cfg)
+    timings["configurations_s"] = time.perf_counter() - t
+    comp = {name: comparison_data(cfg, recs, baselines) for name, recs in comp_records.items()}
+    figures = [*plot_resilience(res, cfg, out), *plot_comparison(comp, cfg, out),
+               plot_configurations(configs, out)]  # fmt: skip
+    report = {"claims": {n: claims(cfg, res[n], comp[n]) for n in res},
+              "additions": {n: additions(cfg, res[n]) for n in res}}  # fmt: skip
+    main = report["claims"][cfg.chosen()[0].name]
     wall = time.perf_counter() - t0
-    (out / "claims.json").write_text(json.dumps({"config": asdict(cfg), "claims": rows,
-                                                 "timings": timings, "wall_s": wall},
-                                                indent=1) + "\n", encoding="utf-8")  # fmt: skip
-    md = write_markdown(out, rows, figures, cfg, wall)
-    return {"figures": figures, "markdown": md, "claims": rows, "wall_s": wall,
-            "timings": timings}  # fmt: skip
+    placed = {m: {k: c[k] for k in (*METRICS, "components")} for m, c in configs.items()}
+    (out / "claims.json").write_text(json.dumps(
+        {"config": asdict(cfg), "claims": main, "variants": report["claims"],
+         "additions": report["additions"], "configurations": placed, "timings": timings,
+         "wall_s": wall}, indent=1) + "\n", encoding="utf-8")  # fmt: skip
+    md = write_markdown(out, report, figures, cfg, wall)
+    return {"figures": figures, "markdown": md, "claims": main, "variants": report["claims"],
+            "wall_s": wall, "timings": timings}  # fmt: skip

@@ -25,6 +25,7 @@ import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures import as_completed as pool_completed
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -169,11 +170,11 @@ def _describe(run: Run) -> str:
     return f"run {run.hash} mode={run.mode} seed={run.seed}" + (f" {grid}" if grid else "")
 
 
-def _pool_results(runs: list[Run], workers: int, task: Task) -> Iterator[tuple[Run, Any]]:
-    """(run, result dict or exception) as each finishes, on a local process pool."""
+def pool_map(fn: Callable[..., Any], calls: list[tuple], workers: int) -> Iterator[tuple[int, Any]]:
+    """(index, result or exception) of fn(*calls[index]) as each finishes, on a local pool."""
     pool = ProcessPoolExecutor(max_workers=workers)
     try:
-        futures = {pool.submit(task, r.scenario, r.overrides, r.mode, r.seed): r for r in runs}
+        futures = {pool.submit(fn, *args): k for k, args in enumerate(calls)}
         for fut in pool_completed(futures):
             exc = fut.exception()
             yield futures[fut], exc if exc is not None else fut.result()
@@ -181,50 +182,70 @@ def _pool_results(runs: list[Run], workers: int, task: Task) -> Iterator[tuple[R
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _dask_results(
-    runs: list[Run], task: Task, scheduler: str | None, workers: int
-) -> Iterator[tuple[Run, Any]]:
-    """The same on dask.distributed: a scheduler's address, or a LocalCluster in process."""
-    from distributed import Client, LocalCluster, as_completed
+@contextmanager
+def dask_client(scheduler: str | None, workers: int) -> Iterator[Any]:
+    """A dask.distributed client: of the scheduler at `scheduler`, or of a LocalCluster of
+    `workers` one-thread processes started here (None); a one-line error if unreachable."""
+    from distributed import Client, LocalCluster
 
     quiet_logs = logging.getLogger("distributed")
     level = quiet_logs.level
     quiet_logs.setLevel(max(logging.WARNING, logging.getLogger().getEffectiveLevel()))
     cluster = None
     try:
-        if scheduler is None:
-            cluster = LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True,
-                scheduler_kwargs={"dashboard": False}, silence_logs=logging.WARNING,
-            )  # fmt: skip
-            client = Client(cluster)
-        else:
-            client = Client(scheduler, timeout="10s")
-    except (OSError, TimeoutError) as exc:
+        try:
+            if scheduler is None:
+                cluster = LocalCluster(
+                    n_workers=workers, threads_per_worker=1, processes=True,
+                    scheduler_kwargs={"dashboard": False}, silence_logs=logging.WARNING,
+                )  # fmt: skip
+                client = Client(cluster)
+            else:
+                client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise ScenarioError(
+                f"--scheduler {scheduler}: cannot connect: {_error_line(exc)}"
+            ) from None
+        try:
+            yield client
+        finally:
+            client.close()
+    finally:
         if cluster is not None:
             cluster.close()
         quiet_logs.setLevel(level)
-        raise ScenarioError(
-            f"--scheduler {scheduler}: cannot connect: {_error_line(exc)}"
-        ) from None
-    try:
+
+
+def dask_map(
+    fn: Callable[..., Any], calls: list[tuple], keys: list[str], scheduler: str | None,
+    workers: int,
+) -> Iterator[tuple[int, Any]]:  # fmt: skip
+    """The same as `pool_map` on dask.distributed (`dask_client`), task keys `keys`."""
+    from distributed import as_completed
+
+    with dask_client(scheduler, workers) as client:
         futures = {}
-        for r in runs:
-            fut = client.submit(task, r.scenario, r.overrides, r.mode, r.seed,
-                                key=f"cosim-run-{r.hash}", pure=False)  # fmt: skip
-            futures[fut.key] = (fut, r)
+        for k, (args, key) in enumerate(zip(calls, keys, strict=True)):
+            fut = client.submit(fn, *args, key=key, pure=False)
+            futures[fut.key] = (fut, k)
         for fut in as_completed([f for f, _ in futures.values()]):
-            run = futures[fut.key][1]
             try:
                 res: Any = fut.result()
-            except Exception as exc:  # the run's own error, or a lost worker's
+            except Exception as exc:  # the task's own error, or a lost worker's
                 res = exc
-            yield run, res
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-        quiet_logs.setLevel(level)
+            yield futures[fut.key][1], res
+
+
+def map_tasks(
+    fn: Callable[..., Any], calls: list[tuple], keys: list[str], workers: int = 2,
+    scheduler: str | None = None, local_cluster: bool = False,
+) -> Iterator[tuple[int, Any]]:  # fmt: skip
+    """(index, result or exception) of every call, on the pool or on dask as asked."""
+    if not calls:
+        return iter(())
+    if scheduler is not None or local_cluster:
+        return dask_map(fn, calls, keys, scheduler, workers)
+    return pool_map(fn, calls, workers)
 
 
 def _progress(total: int, initial: int, quiet: bool):
@@ -257,13 +278,10 @@ def run_sweep(
     bar.set_postfix(failed=0)
     t0 = time.perf_counter()
     try:
-        if not todo:
-            results: Iterator[tuple[Run, Any]] = iter(())
-        elif scheduler is not None or local_cluster:
-            results = _dask_results(todo, task, scheduler, workers)
-        else:
-            results = _pool_results(todo, workers, task)
-        for run, res in results:
+        calls = [(r.scenario, r.overrides, r.mode, r.seed) for r in todo]
+        keys = [f"cosim-run-{r.hash}" for r in todo]
+        for k, res in map_tasks(task, calls, keys, workers, scheduler, local_cluster):
+            run = todo[k]
             if isinstance(res, BaseException):
                 failures.append({"run": run.hash, "mode": run.mode, "seed": run.seed,
                                  "grid": run.grid, "overrides": list(run.overrides),
