@@ -16,8 +16,9 @@ from __future__ import annotations
 import numpy as np
 from scipy import sparse
 from scipy.optimize import Bounds, LinearConstraint, milp
+from scipy.spatial import cKDTree
 
-from cosim.swarm.clustering import kmeans_pp, nearest_label
+from cosim.swarm.clustering import kmeans_pp
 
 # --------------------------------------------------------------------------- p-median
 
@@ -67,26 +68,34 @@ def _weiszfeld_step(y_m: np.ndarray, label: np.ndarray, q_m: np.ndarray) -> np.n
     return out
 
 
+def _nearest(y_m: np.ndarray, q_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(distance to the nearest centre [m], its index) of every point, by a KD-tree over
+    the centres: O(n log L), where the dense n × L matrix was the k-medians' cost."""
+    return cKDTree(q_m).query(y_m)
+
+
 def _k_medians(y_m: np.ndarray, q_m: np.ndarray, iters: int) -> tuple[np.ndarray, float]:
     """Alternate nearest-centre assignment and one Weiszfeld step from centres `q_m`.
 
     An empty cluster is reseated on the point farthest from its centre (it can only
     lower the cost). Stops early when the cost no longer falls by a relative 1e-12.
-    Returns the best centres seen and their cost.
+    One nearest-centre search per round gives both the assignment and the cost of the
+    centres. Returns the best centres seen and their cost.
     """
-    best_q, best_cost = q_m.copy(), p_median_cost(y_m, q_m)
+    q_m = q_m.copy()
+    d_own, label = _nearest(y_m, q_m)
+    best_q, best_cost = q_m.copy(), float(d_own.sum())
     for _ in range(iters):
-        label = nearest_label(y_m, q_m)
         counts = np.bincount(label, minlength=len(q_m))
         if (counts == 0).any():
-            d_own = _distances_m(y_m, q_m).min(axis=1)
             for j in np.flatnonzero(counts == 0):
                 far = int(np.argmax(d_own))
                 q_m[j] = y_m[far]
                 d_own[far] = 0.0
-            label = nearest_label(y_m, q_m)
+            d_own, label = _nearest(y_m, q_m)
         q_m = _weiszfeld_step(y_m, label, q_m)
-        cost = p_median_cost(y_m, q_m)
+        d_own, label = _nearest(y_m, q_m)
+        cost = float(d_own.sum())
         improved = cost < best_cost * (1.0 - 1e-12)
         if cost < best_cost:
             best_q, best_cost = q_m.copy(), cost
