@@ -614,7 +614,7 @@ def plot_configurations(configs: dict[str, dict[str, Any]], out: Path) -> Path:
     fig.suptitle(f"final configurations at L = {CONFIG_L}, static MSDs, seed 0", fontsize=10)
     fig.tight_layout()
     path = out / f"configurations-L{CONFIG_L}.png"
-    fig.savefig(path)
+    fig.savefig(path, dpi=80)  # 6 000 MSD dots: a smaller raster keeps the file small
     return path
 
 
