@@ -61,7 +61,8 @@ def run_once(L: int, mode: str, duration_s: float) -> tuple[float, float]:
         if proc.returncode != 0:
             raise SystemExit(f"bench_scale: {' '.join(cmd)} exited {proc.returncode}")
         summary = json.loads((Path(tmp) / "summary.json").read_text())
-        return summary["wall_time_s"], usage.ru_maxrss / 1024  # KiB on Linux
+        peak_b = summary.get("peak_rss_bytes") or usage.ru_maxrss * 1024  # ru_maxrss: KiB
+        return summary["wall_time_s"], peak_b / 2**20
 
 
 def measure(L: int, mode: str, repeat: int) -> dict[str, float]:

@@ -1,76 +1,152 @@
 """The D2D medium between MAPs: it alone decides who receives a broadcast, and when.
 
-Senders hand it a batch of frames (one per sending MAP). For every alive receiver it
-asks the loss model, adds a delay of latency + frame bits / bitrate, optionally
-flips bits (a corrupted copy is parsed for real and fails its CRC), counts every
-link, and hands each batch's bytes — parsed once, not once per receiver — to the
-delivery callback when the delay has passed.
+Senders hand it a batch of frames (one per sending MAP). The loss model lists the
+round's links — only the pairs in reach, found with a neighbour grid, unless the model
+is the all-pairs ideal one — and which delivered; the medium adds a delay of latency +
+frame bits / bitrate, optionally flips bits (a corrupted copy is parsed for real and
+fails its CRC), counts every link (sparse `LinkCounters`), and hands each batch's
+bytes — parsed once, not once per receiver — to the delivery callback when the delay has passed.
+
+With a fuzzer (`fuzz_fraction`), some copies are damaged as they arrive at their
+receivers: those are parsed apart and handed on after the intact frames, each frame to
+its one receiver. The link counters keep the channel's outcome; what the receiving side
+refuses (bit-error and damaged copies the parser refuses) is counted in `rejected`, by
+the reason the injected classifier names.
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from cosim.core.jit import jit
 from cosim.core.params import Params
 from cosim.mavlink.codec import BatchCodec, FrameBatch, ParsedBatch
-from radio.models import LossModel
+from radio.models import Links, LossModel
 
 #: (parsed frames, sender per frame, receiver ids, delivered[frame, receiver]).
 DeliveryHandler = Callable[[ParsedBatch, np.ndarray, np.ndarray, np.ndarray], None]
 #: schedule(delay_us, callback): run callback after delay in the radio-receive phase.
 Scheduler = Callable[[int, Callable[[], None]], None]
+#: classify(batch, valid, codec): why the parser refused each frame ("" if it did not).
+Classifier = Callable[[FrameBatch, np.ndarray, BatchCodec], np.ndarray]
 
 
-@jit
-def distance_matrix(pos: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """‖pos[rows[a]] − pos[cols[b]]‖ for every (a, b)."""
-    out = np.empty((rows.shape[0], cols.shape[0]))
-    for a in range(rows.shape[0]):
-        for b in range(cols.shape[0]):
-            dx = pos[rows[a], 0] - pos[cols[b], 0]
-            dy = pos[rows[a], 1] - pos[cols[b], 1]
-            out[a, b] = math.sqrt(dx * dx + dy * dy)
-    return out
+class CopyFuzzer(Protocol):
+    """Damages some delivered copies on their way into their receivers."""
+
+    def hit_copies(self, delivered: np.ndarray) -> np.ndarray:
+        """Which delivered copies (frame × receiver) get damaged."""
+        ...
+
+    def damage(self, batch: FrameBatch, idx: np.ndarray) -> FrameBatch:
+        """A damaged copy of each frame idx of `batch`."""
+        ...
 
 
-@jit
-def count_round(sent, delivered, corrupted, dropped, senders, receivers, reach, ok, bad):
-    """Add one round's outcomes (rows: senders, columns: receivers) to the link counters.
-
-    A receiver listed twice counts twice (a sender appears once per round).
-    """
-    for a in range(senders.shape[0]):
-        s = senders[a]
-        for b in range(receivers.shape[0]):
-            r = receivers[b]
-            sent[s, r] += reach[a, b]
-            delivered[s, r] += ok[a, b]
-            corrupted[s, r] += bad[a, b]
-            dropped[s, r] += reach[a, b] and not ok[a, b] and not bad[a, b]
+def _invalid(batch: FrameBatch, valid: np.ndarray, codec: BatchCodec) -> np.ndarray:
+    """The classifier without one: every refused frame is just "invalid"."""
+    return np.where(valid, "", "invalid")
 
 
-@dataclass
 class LinkCounters:
-    """Per directed link (sender, receiver) counts, L×L."""
+    """Per directed link (sender, receiver) counts, kept sparse: sorted link keys
+    sender · n + receiver and their (sent, delivered, dropped, corrupted) counts.
 
-    sent: np.ndarray
-    delivered: np.ndarray
-    dropped: np.ndarray
-    corrupted: np.ndarray
+    Rounds are appended as they come and merged (np.unique) only once the pending
+    entries outnumber the stored links, so adding a round costs O(its links) amortised.
+    The dense L×L views (`sent`, …) are built on request, for small swarms and tests.
+    """
+
+    FIELDS = ("sent", "delivered", "dropped", "corrupted")
+
+    def __init__(self, n_maps: int) -> None:
+        self.n_maps = n_maps
+        self._keys = np.empty(0, dtype=np.int64)
+        self._counts = np.empty((0, 4), dtype=np.int64)
+        self._pending: list[tuple[np.ndarray, np.ndarray]] = []
+        self._n_pending = 0
+        self._totals = np.zeros(4, dtype=np.int64)
 
     @staticmethod
     def zeros(n: int) -> LinkCounters:
-        return LinkCounters(*(np.zeros((n, n), dtype=np.int64) for _ in range(4)))
+        return LinkCounters(n)
+
+    def add(self, sender_ids, receiver_ids, delivered, corrupted) -> None:
+        """Count one round's links (every listed link was sent) by their outcome."""
+        keys = np.asarray(sender_ids, dtype=np.int64) * self.n_maps + receiver_ids
+        counts = np.empty((len(keys), 4), dtype=np.int64)
+        counts[:, 0] = 1
+        counts[:, 1] = delivered
+        counts[:, 2] = ~delivered & ~corrupted
+        counts[:, 3] = corrupted
+        self._totals += counts.sum(axis=0)
+        if not self._add_known(keys, counts):
+            self._pending.append((keys, counts))
+            self._n_pending += len(keys)
+            if self._n_pending > max(len(self._keys), 4096):
+                self._merge()
+
+    def _add_known(self, keys: np.ndarray, counts: np.ndarray) -> bool:
+        """Add in place when the round's keys are distinct and all already stored (a
+        formed swarm: the same links round after round); False if not done."""
+        if self._pending or not len(self._keys) or (len(keys) > 1 and keys[0] >= keys[-1]):
+            return False
+        if len(keys) > 1 and not (keys[1:] > keys[:-1]).all():
+            return False
+        at = np.minimum(np.searchsorted(self._keys, keys), len(self._keys) - 1)
+        if not (self._keys[at] == keys).all():
+            return False
+        self._counts[at] += counts
+        return True
+
+    def _merge(self) -> None:
+        """Fold the pending rounds into the sorted key array."""
+        if not self._pending:
+            return
+        keys = np.concatenate([self._keys, *(k for k, _ in self._pending)])
+        counts = np.concatenate([self._counts, *(c for _, c in self._pending)])
+        self._keys, inverse = np.unique(keys, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        self._counts = np.stack(
+            [np.bincount(inverse, counts[:, f], len(self._keys)) for f in range(4)], axis=1
+        ).astype(np.int64)
+        self._pending, self._n_pending = [], 0
+
+    def pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(sender, receiver, counts[k, FIELDS]) of every link counted at least once."""
+        self._merge()
+        sender, receiver = np.divmod(self._keys, self.n_maps)
+        return sender, receiver, self._counts
+
+    def dense(self, field: str) -> np.ndarray:
+        """One count as an L×L matrix (rows: senders), zero where nothing was sent."""
+        sender, receiver, counts = self.pairs()
+        out = np.zeros((self.n_maps, self.n_maps), dtype=np.int64)
+        out[sender, receiver] = counts[:, self.FIELDS.index(field)]
+        return out
+
+    @property
+    def sent(self) -> np.ndarray:
+        return self.dense("sent")
+
+    @property
+    def delivered(self) -> np.ndarray:
+        return self.dense("delivered")
+
+    @property
+    def dropped(self) -> np.ndarray:
+        return self.dense("dropped")
+
+    @property
+    def corrupted(self) -> np.ndarray:
+        return self.dense("corrupted")
 
     def totals(self) -> dict[str, int]:
-        return {
-            k: int(getattr(self, k).sum()) for k in ("sent", "delivered", "dropped", "corrupted")
-        }
+        return {k: int(v) for k, v in zip(self.FIELDS, self._totals, strict=True)}
 
 
 class Medium:
@@ -83,15 +159,22 @@ class Medium:
         codec: BatchCodec,
         rng: np.random.Generator,
         schedule: Scheduler,
+        *,
+        fuzzer: CopyFuzzer | None = None,
+        classify: Classifier = _invalid,
     ) -> None:
         self.model = model
         self.codec = codec
         self.rng = rng
         self.schedule = schedule
+        self.fuzzer = fuzzer
+        self.classify = classify
         self.latency_s = params.latency_s
         self.bitrate_bps = params.bitrate_bps
         self.ber = params.bit_error_rate
-        self.counters = LinkCounters.zeros(params.L)
+        self.counters = LinkCounters(params.L)
+        #: copies the receiving side refused, by reason (`stats["rejected"]["radio"]`)
+        self.rejected: Counter[str] = Counter()
 
     def delay_us(self, frame_len: np.ndarray) -> np.ndarray:
         """Latency plus airtime of each frame, in whole microseconds."""
@@ -117,51 +200,81 @@ class Medium:
             return
         if len(np.unique(senders)) != len(senders):
             raise ValueError("a broadcast round carries at most one frame per sender")
-        dist = distance_matrix(
-            np.ascontiguousarray(pos, dtype=np.float64),
-            np.asarray(senders, dtype=np.intp),
-            np.asarray(receivers, dtype=np.intp),
-        )
-        reach, delivered = self.model.deliver(dist, senders, receivers, pos, t_s, self.rng)
-        delivered &= reach
-        corrupted = self._corrupt(batch, delivered)
-        delivered &= ~corrupted
-        self._count(senders, receivers, reach, delivered, corrupted)
+        senders = np.asarray(senders, dtype=np.intp)
+        receivers = np.asarray(receivers, dtype=np.intp)
+        pos = np.ascontiguousarray(pos, dtype=np.float64)
+        links = self.model.links(pos, senders, receivers, t_s, self.rng)
+        corrupted = self._corrupt(batch, links)
+        links.delivered &= ~corrupted
+        self.counters.add(senders[links.row], receivers[links.col], links.delivered, corrupted)
         delays = self.delay_us(batch.lengths())
         for delay in np.unique(delays):
             rows = np.flatnonzero(delays == delay)
-            self._schedule_rows(int(delay), batch, rows, senders, receivers, delivered, on_deliver)
+            self._schedule_rows(int(delay), batch, rows, senders, receivers, links, on_deliver)
 
-    def _schedule_rows(self, delay, batch, rows, senders, receivers, delivered, on_deliver):
-        sub = batch if len(rows) == len(batch) else batch.select(rows)
-        got = delivered[rows]
+    def _schedule_rows(self, delay, batch, rows, senders, receivers, links: Links, on_deliver):
+        """Hand frames `rows` and their delivered copies on after `delay` µs; the dense
+        frames × receivers mask of the callback's contract is built only then."""
+        whole = len(rows) == len(batch)
+        sub = batch if whole else batch.select(rows)
+        local = np.full(len(batch), -1, dtype=np.intp)
+        local[rows] = np.arange(len(rows))
+        pick = links.delivered & (local[links.row] >= 0)
+        frame, col = local[links.row[pick]], links.col[pick]
 
         def deliver() -> None:
+            got = np.zeros((len(rows), len(receivers)), dtype=bool)
+            got[frame, col] = True
+            hit = None if self.fuzzer is None else self.fuzzer.hit_copies(got)
+            intact = got if hit is None else got & ~hit
             parsed = self.codec.parse(sub)
-            ok = got & parsed.valid[:, None]
+            if not parsed.valid.all():
+                self._refused(sub, parsed.valid, np.count_nonzero(intact, axis=1))
+            ok = intact if parsed.valid.all() else intact & parsed.valid[:, None]
             on_deliver(parsed, senders[rows], receivers, ok)
+            if hit is not None and hit.any():
+                self._deliver_damaged(sub, hit, senders[rows], receivers, on_deliver)
 
         self.schedule(delay, deliver)
 
-    def _corrupt(self, batch: FrameBatch, delivered: np.ndarray) -> np.ndarray:
-        """Copies hit by at least one bit error: flipped, parsed, counted if the CRC fails."""
-        corrupted = np.zeros_like(delivered)
+    def _deliver_damaged(self, batch, hit, senders, receivers, on_deliver) -> None:
+        """Damaged copies (hit[frame, receiver]), each parsed and handed on to its receiver."""
+        frame, col = np.nonzero(hit)
+        copies = self.fuzzer.damage(batch, frame)
+        parsed = self.codec.parse(copies)
+        self._refused(copies, parsed.valid, np.ones(len(frame), dtype=np.int64))
+        to = np.zeros((len(frame), len(receivers)), dtype=bool)
+        to[np.arange(len(frame)), col] = parsed.valid
+        on_deliver(parsed, senders[frame], receivers, to)
+
+    def _refused(self, batch: FrameBatch, valid: np.ndarray, copies: np.ndarray) -> None:
+        """Count the refused frames of a delivery, once per copy that reached a receiver."""
+        reasons = self.classify(batch, valid, self.codec)
+        names, inverse = np.unique(reasons, return_inverse=True)
+        totals = np.bincount(inverse.reshape(-1), weights=copies, minlength=len(names))
+        for name, total in zip(names.tolist(), totals.tolist(), strict=True):
+            if name and total:
+                self.rejected[name] += int(total)
+
+    def _corrupt(self, batch: FrameBatch, links: Links) -> np.ndarray:
+        """Delivered links hit by at least one bit error: flipped, parsed, and corrupted
+        (per link) if the CRC then fails; one uniform per link, then one bit per hit."""
+        corrupted = np.zeros(len(links.row), dtype=bool)
         if self.ber <= 0:
             return corrupted
         bits = 8 * batch.lengths()
         p_hit = -np.expm1(bits * math.log1p(-self.ber))
-        hit = (self.rng.random(delivered.shape) < p_hit[:, None]) & delivered
-        for k, r in zip(*np.nonzero(hit), strict=True):
-            frame = bytearray(batch.frame(int(k)))
+        hit = (self.rng.random(len(links.row)) < p_hit[links.row]) & links.delivered
+        refused = []
+        for n in np.flatnonzero(hit).tolist():
+            k = int(links.row[n])
+            frame = bytearray(batch.frame(k))
             bit = int(self.rng.integers(bits[k]))
             frame[bit // 8] ^= 1 << (bit % 8)
-            corrupted[k, r] = not self.codec.parse(FrameBatch.from_frames([bytes(frame)])).valid[0]
+            corrupted[n] = not self.codec.parse(FrameBatch.from_frames([bytes(frame)])).valid[0]
+            if corrupted[n]:
+                refused.append(bytes(frame))
+        if refused:
+            copies = FrameBatch.from_frames(refused)
+            self._refused(copies, np.zeros(len(refused), dtype=bool), np.ones(len(refused)))
         return corrupted
-
-    def _count(self, senders, receivers, reach, delivered, corrupted) -> None:
-        c = self.counters
-        count_round(
-            c.sent, c.delivered, c.corrupted, c.dropped,
-            np.asarray(senders, dtype=np.intp), np.asarray(receivers, dtype=np.intp),
-            reach, delivered, corrupted,
-        )  # fmt: skip

@@ -12,12 +12,12 @@ import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args, get_origin
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from cosim.core.errors import ScenarioError
-from cosim.core.params import Params
+from cosim.core.params import RULES, Params
 
 BUILTIN_DIR = Path(__file__).resolve().parent
 META_KEYS = ("description", "extends", "seed")
@@ -135,8 +135,42 @@ def load(spec: str, overrides: Sequence[str] = ()) -> Scenario:
 
 
 def describe_keys() -> list[str]:
-    """One line per parameter key: name, default and help text (for --help-keys)."""
+    """One line per parameter key: name, default, help text and what is allowed (`cosim keys`)."""
     lines = []
     for name, field in Params.model_fields.items():
-        lines.append(f"{name:20s} default {field.default!r:14}  {field.description or ''}")
+        text = f"{name:20s} default {field.default!r:14}  {field.description or ''}"
+        lines.append(f"{text}; allowed: {key_limits(name)}")
     return lines
+
+
+BOUNDS = (("gt", ">"), ("ge", "≥"), ("lt", "<"), ("le", "≤"))  # pydantic's Field(gt=…) metadata
+
+
+def key_limits(name: str, model: type[BaseModel] = Params) -> str:
+    """What a key accepts, e.g. "finite, > 0" or "integer, ≥ 1" (with cross-key rules);
+    for a list of events, what each event's keys accept."""
+    field = model.model_fields[name]
+    annotation = field.annotation
+    args = get_args(annotation)
+    parts = []
+    if get_origin(annotation) is Literal:
+        parts.append("one of " + ", ".join(repr(v) for v in args))
+    elif annotation is bool:
+        parts.append("true or false")
+    elif annotation is int:
+        parts.append("integer")
+    elif args and isinstance(args[0], type) and issubclass(args[0], BaseModel):
+        event = args[0]
+        inner = "; ".join(f"{k}: {key_limits(k, event)}" for k in event.model_fields)
+        parts.append(f"each {{{inner}}}")
+    elif "float" in str(annotation) and not any(
+        getattr(m, "allow_inf_nan", False) for m in field.metadata
+    ):
+        parts.append("finite")
+    for attr, sign in BOUNDS:
+        parts += [f"{sign} {getattr(m, attr):g}" for m in field.metadata if hasattr(m, attr)]
+    if model is Params and name in RULES:
+        parts.append(RULES[name])
+    if type(None) in args:
+        parts.append("or unset")
+    return ", ".join(parts) or "any"

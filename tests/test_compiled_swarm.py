@@ -17,7 +17,6 @@ from cosim.swarm.clustering import LloydTracker
 from cosim.swarm.grid import neighbor_pairs, pairs_within
 from cosim.swarm.matching import count_assigned
 from cosim.swarm.nearest import NearestTracker
-from radio.medium import distance_matrix
 from tests.reference import controller as ref_controller
 from tests.reference import law as ref_law
 from tests.reference.nearest import NumpyNearestTracker
@@ -197,13 +196,8 @@ def test_radio_matrices_equal_numpy(law):
     rows, cols = np.array([3, 0, 17, 29]), np.arange(30)
     diff = pos[rows][:, None, :] - pos[cols][None, :, :]
     want = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
-    dist = distance_matrix(pos, rows, cols)
-    np.testing.assert_array_equal(dist, want)
-    strength = swarm_law.strength_matrix(dist, params.law_record)
+    strength = swarm_law.pair_strength(want, params)
     np.testing.assert_array_equal(strength, ref_law.pair_strength(want, params))
-    np.testing.assert_array_equal(
-        swarm_law.pair_strength(want, params), ref_law.pair_strength(want, params)
-    )
     assert 0 < np.count_nonzero(strength) < strength.size
 
 

@@ -9,7 +9,6 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.params import Params
 from cosim.mavlink.messages import SETPOINT, sysid_of
-from radio.medium import count_round
 from tests.reference.vehicles import NumpyAutopilot, NumpyEndpoint
 from vehicles.dynamics import AutopilotDynamics, Setpoints
 from vehicles.endpoint import FleetEndpoint
@@ -88,24 +87,6 @@ def test_setpoint_receive_compiled_equals_numpy(seed):
         np.testing.assert_array_equal(got, want)
     assert fast[6] == slow[6] and fast[7] == slow[7]
     assert 0 < fast[0].sum() < n
-
-
-def test_count_round_equals_index_grid_add():
-    rng = np.random.default_rng(5)
-    senders, receivers = np.array([4, 0, 7]), np.array([1, 2, 3, 5, 7, 0])
-    shape = (len(senders), len(receivers))
-    reach, ok, bad = (rng.random(shape) < 0.6 for _ in range(3))
-    ok &= reach
-    bad &= reach & ~ok
-    fast = [np.zeros((8, 8), dtype=np.int64) for _ in range(4)]
-    slow = [np.zeros((8, 8), dtype=np.int64) for _ in range(4)]
-    for _ in range(2):
-        count_round(*fast, senders, receivers, reach, ok, bad)
-        ix = np.ix_(senders, receivers)
-        for arr, add in zip(slow, (reach, ok, bad, reach & ~ok & ~bad), strict=True):
-            arr[ix] += add
-    for got, want in zip(fast, slow, strict=True):
-        np.testing.assert_array_equal(got, want)
 
 
 @pytest.mark.parametrize("subset", [False, True])

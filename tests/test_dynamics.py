@@ -91,8 +91,9 @@ def test_ideal_dynamics_acceleration_is_the_exact_zoh_over_many_steps():
     for _ in range(n):
         IdealDynamics().step(q, p, sp, np.array([0]), 0.0, DT)
     t = n * DT
-    np.testing.assert_allclose(q[0], [1.0 - t + 0.25 * t * t, 2.0 + 0.5 * t - 0.125 * t * t],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        q[0], [1.0 - t + 0.25 * t * t, 2.0 + 0.5 * t - 0.125 * t * t], atol=1e-12
+    )
     np.testing.assert_allclose(p[0], [-1.0 + 0.5 * t, 0.5 - 0.25 * t], atol=1e-12)
 
 
@@ -102,9 +103,16 @@ KP, KV = 4.0, 3.0
 
 
 def autopilot(n: int = 3, **over) -> AutopilotDynamics:
-    kw = {"vehicle_model": "autopilot", "autopilot_kp": KP, "autopilot_kv": KV,
-          "autopilot_tau_s": 0.0, "max_speed_mps": 1e6, "max_accel_mps2": 1e6,
-          "gust_std_mps2": 0.0, **over}
+    kw = {
+        "vehicle_model": "autopilot",
+        "autopilot_kp": KP,
+        "autopilot_kv": KV,
+        "autopilot_tau_s": 0.0,
+        "max_speed_mps": 1e6,
+        "max_accel_mps2": 1e6,
+        "gust_std_mps2": 0.0,
+        **over,
+    }
     prm = Params(**kw)
     return AutopilotDynamics(prm, n, [np.random.default_rng(100 + i) for i in range(n)])
 
@@ -236,5 +244,4 @@ def test_autopilot_gusts_come_from_each_vehicles_own_stream():
 def test_make_dynamics_picks_the_model():
     assert isinstance(make_dynamics(Params(vehicle_model="ideal"), 2, []), IdealDynamics)
     rngs = [np.random.default_rng(0)] * 2
-    assert isinstance(make_dynamics(Params(vehicle_model="autopilot"), 2, rngs),
-                      AutopilotDynamics)
+    assert isinstance(make_dynamics(Params(vehicle_model="autopilot"), 2, rngs), AutopilotDynamics)

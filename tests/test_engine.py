@@ -44,8 +44,11 @@ def header(batch: FrameBatch) -> tuple[np.ndarray, np.ndarray]:
     """(sysid, msgid) of every frame, read from the MAVLink 2 header bytes."""
     starts = batch.offsets[:-1]
     b = batch.buf
-    msgid = b[starts + 7].astype(np.int64) | (b[starts + 8].astype(np.int64) << 8) | (
-        b[starts + 9].astype(np.int64) << 16)
+    msgid = (
+        b[starts + 7].astype(np.int64)
+        | (b[starts + 8].astype(np.int64) << 8)
+        | (b[starts + 9].astype(np.int64) << 16)
+    )
     return b[starts + 5].astype(np.int64), msgid
 
 
@@ -66,8 +69,17 @@ def f32(x) -> np.ndarray:
 
 def test_phase_enum_order():
     assert [p.name for p in sorted(Phase)] == [
-        "MSD_MOVE", "VEHICLE_STEP", "FAIL", "TELEMETRY", "RADIO_TX", "RADIO_RX",
-        "GROUND_TX", "GROUND_RX", "CONTROL", "SAMPLE"]
+        "MSD_MOVE",
+        "VEHICLE_STEP",
+        "FAIL",
+        "TELEMETRY",
+        "RADIO_TX",
+        "RADIO_RX",
+        "GROUND_TX",
+        "GROUND_RX",
+        "CONTROL",
+        "SAMPLE",
+    ]
     assert Phase.VEHICLE_STEP < Phase.TELEMETRY < Phase.RADIO_TX < Phase.RADIO_RX
     assert Phase.RADIO_RX < Phase.CONTROL and Phase.GROUND_RX < Phase.CONTROL
 
@@ -75,9 +87,15 @@ def test_phase_enum_order():
 def test_wake_orders_same_instant_events_by_phase_then_insertion():
     env = simpy.Environment()
     seen = []
-    plan = [(5, Phase.CONTROL, "c"), (5, Phase.TELEMETRY, "t1"), (3, Phase.SAMPLE, "s"),
-            (5, Phase.VEHICLE_STEP, "v"), (5, Phase.RADIO_RX, "rx"), (5, Phase.TELEMETRY, "t2"),
-            (7, Phase.MSD_MOVE, "m")]
+    plan = [
+        (5, Phase.CONTROL, "c"),
+        (5, Phase.TELEMETRY, "t1"),
+        (3, Phase.SAMPLE, "s"),
+        (5, Phase.VEHICLE_STEP, "v"),
+        (5, Phase.RADIO_RX, "rx"),
+        (5, Phase.TELEMETRY, "t2"),
+        (7, Phase.MSD_MOVE, "m"),
+    ]
     for delay, phase, tag in plan:
         wake(env, delay, phase).callbacks.append(lambda _e, tag=tag: seen.append((env.now, tag)))
     env.run()
@@ -92,10 +110,20 @@ def test_one_tick_runs_step_then_telemetry_then_radio_then_control():
 
     def tap(t_us, link, batch):
         for _, msgid in zip(*header(batch), strict=True):
-            log.append((t_us, {"vehicle": {LOCAL_POSITION_ID: "telemetry", SETPOINT_ID: "setpoint",
-                                           HEARTBEAT_ID: "heartbeat"},
-                               "radio": {DEBUG_ARRAY_ID: "beacon"},
-                               "ground": {DEBUG_ARRAY_ID: "centres"}}[link][int(msgid)]))
+            log.append(
+                (
+                    t_us,
+                    {
+                        "vehicle": {
+                            LOCAL_POSITION_ID: "telemetry",
+                            SETPOINT_ID: "setpoint",
+                            HEARTBEAT_ID: "heartbeat",
+                        },
+                        "radio": {DEBUG_ARRAY_ID: "beacon"},
+                        "ground": {DEBUG_ARRAY_ID: "centres"},
+                    }[link][int(msgid)],
+                )
+            )
 
     sim = CoSimulation(prm, 3, taps=[tap])
     wrap(sim.dynamics, "step", lambda *a: log.append((sim.env.now, "step")))
@@ -146,9 +174,14 @@ def record_control(sim: CoSimulation) -> dict[int, dict]:
 
     def control(ids, t_us):
         u = inner(ids, t_us)
-        calls[t_us] = {"ids": ids.copy(), "u": u.copy(), "q": bank.own_q[ids].copy(),
-                       "p": bank.own_p[ids].copy(), "n_users": bank.own_users.copy(),
-                       "centers": bank.centers[ids].copy()}
+        calls[t_us] = {
+            "ids": ids.copy(),
+            "u": u.copy(),
+            "q": bank.own_q[ids].copy(),
+            "p": bank.own_p[ids].copy(),
+            "n_users": bank.own_users.copy(),
+            "centers": bank.centers[ids].copy(),
+        }
         return u
 
     bank.control = control
@@ -194,8 +227,9 @@ def test_setpoint_frames_carry_the_controllers_u(control_period):
             assert (m.afx, m.afy, m.afz) == (f32(u.real), f32(u.imag), 0.0)
             pos = q + T * p + 0.5 * T * T * u
             vel = p + T * u
-            np.testing.assert_array_max_ulp(f32([m.x, m.y, m.vx, m.vy]),
-                                            f32([pos.real, pos.imag, vel.real, vel.imag]), 1)
+            np.testing.assert_array_max_ulp(
+                f32([m.x, m.y, m.vx, m.vy]), f32([pos.real, pos.imag, vel.real, vel.imag]), 1
+            )
             assert m.z == -prm.h and m.vz == 0.0
             assert m.time_boot_ms == t_us // 1000 + round(T * 1000)
             n_checked += 1
@@ -229,8 +263,7 @@ def test_controller_u_in_ideal_mode_is_the_spec_law(ref):
 def test_beacon_and_centres_layout_read_by_pymavlink():
     ids = np.array([0, 7])
     q, p, nu = np.array([1.5 - 2j, -30 + 4.25j]), np.array([0.5 + 1j, -1 - 0.25j]), [3, 81]
-    batch = DEBUG_ARRAY.pack(beacon_fields(ids, q, p, np.array(nu), 777), sysid=ids + 1,
-                             compid=191)
+    batch = DEBUG_ARRAY.pack(beacon_fields(ids, q, p, np.array(nu), 777), sysid=ids + 1, compid=191)
     for m, i, qq, pp, n in zip(parse_all(batch), ids, q, p, nu, strict=True):
         assert m.name == "BEACON" and m.array_id == i and m.time_usec == 777
         assert m.get_srcSystem() == i + 1
@@ -250,9 +283,11 @@ def _debug_array(sysid: int, name: bytes, array_id: int, data) -> bytes:
 
 def test_controller_reads_pymavlink_beacons_and_centres():
     bank = ControllerBank(Params(L=4, k=2), 4)
-    frames = [_debug_array(2, b"BEACON", 1, [10.0, -5.0, 0.5, 0.25, 12.0]),
-              _debug_array(4, b"BEACON", 3, [-1.0, 2.0, 3.0, -4.0, 90.0]),
-              _debug_array(4, b"OTHER", 2, [99.0, 99.0])]  # not a beacon: ignored
+    frames = [
+        _debug_array(2, b"BEACON", 1, [10.0, -5.0, 0.5, 0.25, 12.0]),
+        _debug_array(4, b"BEACON", 3, [-1.0, 2.0, 3.0, -4.0, 90.0]),
+        _debug_array(4, b"OTHER", 2, [99.0, 99.0]),
+    ]  # not a beacon: ignored
     parsed = DEBUG_ARRAY.parse(FrameBatch.from_frames(frames))
     receivers = np.array([0, 2])
     delivered = np.array([[True, False], [True, True], [True, True]])
@@ -262,8 +297,12 @@ def test_controller_reads_pymavlink_beacons_and_centres():
     assert bank.heard_us[0, 1] == bank.heard_us[0, 3] == bank.heard_us[2, 3] == 4242
     assert bank.heard_us[2, 1] == NEVER_US  # not delivered to MAP 2
     assert (bank.heard_us[:, 2] == NEVER_US).all()
-    bank.on_centers(DEBUG_ARRAY.parse(FrameBatch.from_frames(
-        [_debug_array(255, b"CENTERS", 2, [1.0, 2.0, -3.0, 4.5])])), np.array([1, 3]))
+    bank.on_centers(
+        DEBUG_ARRAY.parse(
+            FrameBatch.from_frames([_debug_array(255, b"CENTERS", 2, [1.0, 2.0, -3.0, 4.5])])
+        ),
+        np.array([1, 3]),
+    )
     assert bank.has_centers.tolist() == [False, True, False, True]
     assert bank.centers[1].tolist() == [1 + 2j, -3 + 4.5j]
 
@@ -393,8 +432,9 @@ def failure_run():
 
     def hook(snap):
         bank = sim.controllers
-        snaps.append({"t_us": sim.env.now, "q": snap.world.q.copy(),
-                      "age_us": sim.env.now - bank.heard_us})
+        snaps.append(
+            {"t_us": sim.env.now, "q": snap.world.q.copy(), "age_us": sim.env.now - bank.heard_us}
+        )
 
     res = sim.run(on_sample=hook)
     (event,) = [e for e in res.events if e["kind"] == "failure"]
@@ -417,8 +457,12 @@ def test_failed_maps_go_silent(failure_run):
             for m in parse_all(batch.select(np.flatnonzero(msgid == SETPOINT_ID))):
                 assert m.target_system not in victim_sysids
     # before the failure they did send all four kinds
-    for kind in [("vehicle", LOCAL_POSITION_ID), ("vehicle", HEARTBEAT_ID),
-                 ("vehicle", SETPOINT_ID), ("radio", DEBUG_ARRAY_ID)]:
+    for kind in [
+        ("vehicle", LOCAL_POSITION_ID),
+        ("vehicle", HEARTBEAT_ID),
+        ("vehicle", SETPOINT_ID),
+        ("radio", DEBUG_ARRAY_ID),
+    ]:
         assert before[kind] > 0, kind
     assert not sim.world.alive[victims].any()
 
@@ -473,9 +517,11 @@ def _trajectory(mode_cls, prm: Params, seed: int):
 
 @pytest.mark.parametrize(
     "overrides",
-    [["duration_s=3"],
-     ["duration_s=2", "failures=[{t_s=1.0, fraction=0.2}]"],
-     ["duration_s=2", "failures=[{t_s=1.0, fraction=0.2, kind='targeted'}]"]],
+    [
+        ["duration_s=3"],
+        ["duration_s=2", "failures=[{t_s=1.0, fraction=0.2}]"],
+        ["duration_s=2", "failures=[{t_s=1.0, fraction=0.2, kind='targeted'}]"],
+    ],
     ids=["no failure", "random failure", "targeted failure"],
 )
 def test_ideal_cosimulation_equals_kernel(overrides):
@@ -507,15 +553,28 @@ def test_cli_cosim_and_kernel_write_the_same_core_metrics(tmp_path):
     tables = {}
     for mode in ("cosim", "kernel"):
         out = tmp_path / mode
-        rc = cli_main(["run", "paper-ideal", "--mode", mode, "--set", "duration_s=2",
-                       "--out", str(out), "--quiet", "--no-figures"])
+        rc = cli_main(
+            [
+                "run",
+                "paper-ideal",
+                "--mode",
+                mode,
+                "--set",
+                "duration_s=2",
+                "--out",
+                str(out),
+                "--quiet",
+                "--no-figures",
+            ]
+        )
         assert rc == 0
         tables[mode] = _read_csv(out / "metrics.csv")
     c, k = tables["cosim"], tables["kernel"]
     assert len(c["t_s"]) == len(k["t_s"]) == 21
     for col in core:
-        np.testing.assert_allclose(np.array(c[col], float), np.array(k[col], float),
-                                   atol=1e-9, rtol=0, err_msg=col)
+        np.testing.assert_allclose(
+            np.array(c[col], float), np.array(k[col], float), atol=1e-9, rtol=0, err_msg=col
+        )
     assert "pdr" in c and "pdr" not in k
 
 

@@ -30,6 +30,7 @@ def pair_accel(dq, dp, n_users, prm: Params) -> np.ndarray:
         [pair_term(*dq[k], *dp[k], float(n_users[k]), prm.law_record[0]) for k in range(len(dq))]
     )
 
+
 PARAMS = Params()
 REPULSIVE = Params(pair_force="repulsive")
 LATTICE = Params(pair_force="lattice")

@@ -60,7 +60,7 @@ def _interrupted_run(tmp: Path, sig: int) -> tuple[int, str, Path]:
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     deadline = time.monotonic() + 120
-    while _rows(out / "metrics.csv") < 50 and proc.poll() is None:  # the CSV flushes per 50
+    while _rows(out / "metrics.csv") < 50 and proc.poll() is None:  # 5 s: written each second
         assert time.monotonic() < deadline, "the run never wrote samples"
         time.sleep(0.05)
     assert proc.poll() is None, "the run finished before it could be interrupted"

@@ -43,8 +43,13 @@ class Harness:
 
     def __init__(self, params: Params, model, seed: int = 1) -> None:
         self.queue: list[tuple[int, object]] = []
-        self.medium = Medium(params, model, DEBUG_ARRAY, np.random.default_rng(seed),
-                             lambda delay, cb: self.queue.append((delay, cb)))
+        self.medium = Medium(
+            params,
+            model,
+            DEBUG_ARRAY,
+            np.random.default_rng(seed),
+            lambda delay, cb: self.queue.append((delay, cb)),
+        )
         self.got = np.zeros((params.L, params.L), dtype=np.int64)
         self.delays: list[int] = []
         self.last: np.ndarray | None = None
@@ -58,8 +63,9 @@ class Harness:
     def broadcast(self, t_s, batch, senders, receivers, pos) -> np.ndarray:
         """One round; runs the scheduled deliveries; returns delivered[frame, receiver]."""
         self.last = np.zeros((len(senders), len(receivers)), dtype=bool)
-        self.medium.broadcast(t_s, batch, np.asarray(senders), np.asarray(receivers), pos,
-                              self._on_deliver)
+        self.medium.broadcast(
+            t_s, batch, np.asarray(senders), np.asarray(receivers), pos, self._on_deliver
+        )
         for delay, cb in self.queue:
             self.delays.append(delay)
             cb()
@@ -130,8 +136,9 @@ def test_bump_counters_add_up(bump_run):
     np.testing.assert_array_equal(c.sent, c.delivered + c.dropped + c.corrupted)
     assert c.corrupted.sum() == 0
     np.testing.assert_array_equal(h.got, c.delivered)
-    assert c.totals() == {k: int(getattr(c, k).sum())
-                          for k in ("sent", "delivered", "dropped", "corrupted")}
+    assert c.totals() == {
+        k: int(getattr(c, k).sum()) for k in ("sent", "delivered", "dropped", "corrupted")
+    }
 
 
 def test_bump_losses_are_independent_packet_to_packet(bump_run):
@@ -150,11 +157,21 @@ def test_delay_is_latency_plus_airtime(bump_run):
     prm, h, _ = bump_run
     frame_len = len(beacon_frames([0]).frame(0))
     assert set(h.delays) == {round((prm.latency_s + 8 * frame_len / prm.bitrate_bps) * 1e6)}
-    m = Medium(Params(latency_s=0.003, bitrate_bps=math.inf), IdealLoss(), DEBUG_ARRAY,
-               np.random.default_rng(0), lambda d, cb: None)
+    m = Medium(
+        Params(latency_s=0.003, bitrate_bps=math.inf),
+        IdealLoss(),
+        DEBUG_ARRAY,
+        np.random.default_rng(0),
+        lambda d, cb: None,
+    )
     assert m.delay_us(np.array([10, 300])).tolist() == [3000, 3000]
-    m = Medium(Params(latency_s=0.0, bitrate_bps=250_000.0), IdealLoss(), DEBUG_ARRAY,
-               np.random.default_rng(0), lambda d, cb: None)
+    m = Medium(
+        Params(latency_s=0.0, bitrate_bps=250_000.0),
+        IdealLoss(),
+        DEBUG_ARRAY,
+        np.random.default_rng(0),
+        lambda d, cb: None,
+    )
     assert m.delay_us(np.array([10, 300])).tolist() == [320, 9600]
 
 
@@ -219,8 +236,13 @@ def test_gilbert_elliott_losses_come_in_bursts():
     so P(loss) is tested on every 25th packet only (ρ²⁵ ≈ 2e-5: independent draws, as an
     exact binomial interval needs); the conditional ratios are exact as they stand."""
     p_gb, p_bg = 0.05, 0.3
-    prm = Params(L=N_SENDERS + 40, radio_model="gilbert-elliott", ge_p_good_bad=p_gb,
-                 ge_p_bad_good=p_bg, ge_bad_pdr=0.0)
+    prm = Params(
+        L=N_SENDERS + 40,
+        radio_model="gilbert-elliott",
+        ge_p_good_bad=p_gb,
+        ge_p_bad_good=p_bg,
+        ge_bad_pdr=0.0,
+    )
     seq = _ge_sequences(prm, 3.0, 420)  # 2 000 links
     lost = ~seq[20:]  # skip the start (all links begin good)
     prev, cur = lost[:-1].ravel(), lost[1:].ravel()

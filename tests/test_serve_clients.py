@@ -334,8 +334,6 @@ def test_mavsdk_single_takeoff_and_land(serve):
         assert tel.landed_state() == telemetry.LandedState.ON_GROUND
 
 
-
-
 def test_mavsdk_set_takeoff_altitude(serve):
     """MAVSDK's set_takeoff_altitude (PARAM_SET MIS_TAKEOFF_ALT, expects the new value
     echoed in PARAM_VALUE), then takeoff climbs to it."""

@@ -38,8 +38,9 @@ def _frames(n: int) -> list[bytes]:
         if i % 2:
             out.append(link.heartbeat_encode(2, 0, 0, 0, 4).pack(link))
         else:
-            out.append(link.local_position_ned_encode(i, 1.0 * i, 2.0, -20.0, 0.5, 0.0, 0.0)
-                       .pack(link))
+            out.append(
+                link.local_position_ned_encode(i, 1.0 * i, 2.0, -20.0, 0.5, 0.0, 0.0).pack(link)
+            )
     return out
 
 
@@ -48,8 +49,8 @@ def test_tlog_records_layout():
     data = tlog_records(0x0102030405060708, FrameBatch.from_frames(frames))
     pos = 0
     for f in frames:
-        assert data[pos:pos + 8] == struct.pack(">Q", 0x0102030405060708)
-        assert data[pos + 8:pos + 8 + len(f)] == f
+        assert data[pos : pos + 8] == struct.pack(">Q", 0x0102030405060708)
+        assert data[pos + 8 : pos + 8 + len(f)] == f
         pos += 8 + len(f)
     assert pos == len(data)
     assert tlog_records(5, FrameBatch.from_frames([])) == b""
@@ -73,8 +74,9 @@ def test_writer_and_reader_round_trip(tmp_path):
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """A short co-simulated paper run written through TlogWriter, with a recording tap."""
-    prm = scenarios.load("paper", ["duration_s=1.0", "M=300", "L=12",
-                                   "failures=[{t_s=0.5, fraction=0.25}]"]).params
+    prm = scenarios.load(
+        "paper", ["duration_s=1.0", "M=300", "L=12", "failures=[{t_s=0.5, fraction=0.25}]"]
+    ).params
     path = tmp_path_factory.mktemp("tlog") / "run.tlog"
     writer = TlogWriter(path)
     seen: list[tuple[int, str, bytes]] = []
@@ -101,8 +103,12 @@ def test_tlog_read_by_mavutil_matches_what_was_sent(recorded):
         assert m.get_type() == ref.get_type()
         assert m.to_dict() == ref.to_dict()
     types = {m.get_type() for m in msgs}
-    assert types == {"HEARTBEAT", "LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED",
-                     "DEBUG_FLOAT_ARRAY"}
+    assert types == {
+        "HEARTBEAT",
+        "LOCAL_POSITION_NED",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "DEBUG_FLOAT_ARRAY",
+    }
     stamps = [m._timestamp for m in msgs]
     assert stamps == sorted(stamps) and stamps[0] == 0.0
     assert stamps[-1] == pytest.approx(prm.duration_s)
@@ -131,9 +137,23 @@ def test_tlog_content_is_the_simulated_state(recorded):
 
 def _cli(out: Path, seed: int, *extra: str) -> None:
     out.mkdir()  # the tlog goes inside --out, which the runner creates only after opening it
-    rc = cli_main(["run", "paper", "--set", "duration_s=2", "--seed", str(seed),
-                   "--out", str(out), "--tlog", str(out / "run.tlog"), "--quiet",
-                   "--no-figures", *extra])
+    rc = cli_main(
+        [
+            "run",
+            "paper",
+            "--set",
+            "duration_s=2",
+            "--seed",
+            str(seed),
+            "--out",
+            str(out),
+            "--tlog",
+            str(out / "run.tlog"),
+            "--quiet",
+            "--no-figures",
+            *extra,
+        ]
+    )
     assert rc == 0
 
 
@@ -173,8 +193,21 @@ def test_cli_tlog_is_complete_and_in_simulated_time(cli_runs):
 
 
 def test_kernel_mode_refuses_tlog(tmp_path, capsys):
-    rc = cli_main(["run", "paper", "--mode", "kernel", "--set", "duration_s=0.1",
-                   "--out", str(tmp_path), "--tlog", str(tmp_path / "k.tlog"), "--quiet",
-                   "--no-figures"])
+    rc = cli_main(
+        [
+            "run",
+            "paper",
+            "--mode",
+            "kernel",
+            "--set",
+            "duration_s=0.1",
+            "--out",
+            str(tmp_path),
+            "--tlog",
+            str(tmp_path / "k.tlog"),
+            "--quiet",
+            "--no-figures",
+        ]
+    )
     assert rc == 2
     assert "--tlog" in capsys.readouterr().err

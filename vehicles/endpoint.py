@@ -9,6 +9,11 @@ and leave as `FrameBatch`es through an injected transport; the codec is the batc
 one, byte-identical to pymavlink. Setpoints are checked and stored, and telemetry is
 packed, by compiled loops straight from and into the frame bytes. No controller logic
 lives here.
+
+Every refused frame is counted twice: by the human-readable reason it is logged with
+(`counters["refused: …"]`, the events) and by the machine reason `stats["rejected"]`
+reports for every receiver (`rejected`: `vehicles.transport.refusal_reasons` for bad
+frames, then the verdicts' own names).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from cosim.mavlink import wire
 from cosim.mavlink.codec import FrameBatch, check_uint32, split_by_msgid
 from cosim.mavlink.messages import (
     AUTOPILOT_COMPID,
+    COMPANION_COMPID,
     FORCE_BIT,
     HEARTBEAT,
     LOCAL_POSITION,
@@ -35,10 +41,14 @@ from cosim.mavlink.messages import (
     sysid_of,
 )
 from vehicles.dynamics import Setpoints
+from vehicles.transport import WRONG_TARGET, count_reasons, refusal_reasons
 
 log = logging.getLogger(__name__)
 
 MAX_LOGGED_REFUSALS = 5
+#: refusals of one reason that become events; later ones are counted only (a damaged or
+#: hostile link must not flood the event log, summary.json or the recording)
+MAX_REFUSAL_EVENTS = 20
 #: refusal reasons of `receive_setpoint_rows`, in the order the checks run (verdict k + 1)
 VERDICTS = (
     "bad frame or checksum",
@@ -50,6 +60,22 @@ VERDICTS = (
 )
 #: the last verdict is counted, not logged as an event (it repeats every tick of a takeover)
 QUIET_VERDICT = len(VERDICTS)
+#: machine reason (`rejected`) per verdict, 0 accepted; verdict 1 is told apart by the
+#: framing check that failed (`refusal_reasons`)
+VERDICT_REASONS = ("", "", WRONG_TARGET, WRONG_TARGET, "wrong_frame", "force_setpoint",
+                   "not_in_control")  # fmt: skip
+BAD_FRAME_VERDICT = 1
+NOT_MAVLINK2 = "not a MAVLink 2 frame"
+
+
+def _other_reason(msgid: int) -> str:
+    """The logged reason for frames of a message the vehicle does not take (msgid −1: no
+    MAVLink 2 header); ids outside the dialect share one reason, not one each."""
+    if msgid < 0:
+        return NOT_MAVLINK2
+    if msgid in mav.mavlink_map:
+        return f"unsupported message id {msgid}"
+    return "unknown message id"
 
 
 class SetpointRules(NamedTuple):
@@ -67,7 +93,7 @@ RULES = record(SetpointRules(AUTOPILOT_COMPID, mav.MAV_FRAME_LOCAL_NED, FORCE_BI
 def receive_setpoint_rows(
     valid, rows, payload_len, at_rec, link, sysids, rules_rec, blocked, sp_pos, sp_vel, sp_acc, use,
     t_target,
-):
+):  # fmt: skip
     """Check every setpoint frame, then store the accepted ones (a later frame wins),
     reading the fields straight from the frame bytes.
 
@@ -146,7 +172,10 @@ class FleetEndpoint:
         self.setpoints = Setpoints(n)
         self.tx_seq = np.zeros(n, dtype=np.int64)
         self.counters: Counter[str] = Counter()
-        self.refusals: list[dict] = []  # every refusal, drained into the run's events
+        #: frames refused by machine reason (`stats["rejected"]["vehicle"]`)
+        self.rejected: Counter[str] = Counter()
+        self.refusals: list[dict] = []  # refusals, drained into the run's events
+        self._refusal_events: Counter[str] = Counter()  # events made so far, per reason
         #: vehicles that refuse their companion's setpoints (`cosim serve`: a client or the
         #: autopilot flies them)
         self.blocked = np.zeros(n, dtype=bool)
@@ -159,9 +188,25 @@ class FleetEndpoint:
             if msgid == SETPOINT.msg_id:
                 self.receive_setpoints(sub, sub_link, t_s)
             elif msgid == HEARTBEAT.msg_id:
-                self.counters["companion_heartbeats"] += len(sub)
+                self.receive_heartbeats(sub, sub_link)
             else:
-                self._refuse(f"unsupported message id {msgid}", sub_link, t_s)
+                self._refuse(_other_reason(msgid), sub_link, t_s)
+                no = np.zeros(len(sub), dtype=bool)
+                count_reasons(self.rejected, refusal_reasons(sub, no, None))
+
+    def receive_heartbeats(self, batch: FrameBatch, link: np.ndarray) -> None:
+        """Counts the companions' heartbeats: valid frames from the link's own system and
+        the companion component; the rest are refused (counted only, never events)."""
+        parsed = HEARTBEAT.parse(batch)
+        link = np.asarray(link, dtype=np.intp)
+        ours = (parsed.sysid == self.sysids[link]) & (parsed.compid == COMPANION_COMPID)
+        ok = parsed.valid & ours
+        accepted = int(np.count_nonzero(ok))
+        self.counters["companion_heartbeats"] += accepted
+        if accepted < len(ok):
+            self.counters["companion_heartbeats_refused"] += len(ok) - accepted
+            reasons = refusal_reasons(batch, parsed.valid, HEARTBEAT)
+            count_reasons(self.rejected, np.where(parsed.valid & ~ok, WRONG_TARGET, reasons))
 
     def receive_setpoints(self, batch: FrameBatch, link: np.ndarray, t_s: float) -> np.ndarray:
         """Apply the valid setpoints that arrived on the links `link` (a later frame for the
@@ -180,8 +225,17 @@ class FleetEndpoint:
                 bad = verdict == code
                 if bad.any():
                     self._refuse(reason, link[bad], t_s, quiet=code == QUIET_VERDICT)
+            self._count_rejected(batch, parsed.valid, verdict)
         self.counters["setpoints_accepted"] += accepted
         return verdict == 0
+
+    def _count_rejected(self, batch: FrameBatch, valid: np.ndarray, verdict: np.ndarray) -> None:
+        """Refused setpoints by machine reason (bad frames by the check that failed)."""
+        reasons = np.asarray(VERDICT_REASONS)[verdict]
+        if (verdict == BAD_FRAME_VERDICT).any():
+            framing = refusal_reasons(batch, valid, SETPOINT)
+            reasons = np.where(verdict == BAD_FRAME_VERDICT, framing, reasons)
+        count_reasons(self.rejected, reasons)
 
     def _refuse(self, reason: str, vehicles: np.ndarray, t_s: float, quiet: bool = False) -> None:
         """Count a refusal and log the first few of them (`quiet`: count only)."""
@@ -193,9 +247,11 @@ class FleetEndpoint:
         if total < MAX_LOGGED_REFUSALS:
             ids = ", ".join(str(int(v)) for v in vehicles[:5])
             log.warning("t=%.3f s: vehicle(s) %s refused a setpoint: %s", t_s, ids, reason)
-        self.refusals.append(
-            {"t_s": t_s, "kind": "refused", "reason": reason, "vehicles": vehicles.tolist()}
-        )
+        if self._refusal_events[reason] < MAX_REFUSAL_EVENTS:
+            self._refusal_events[reason] += 1
+            self.refusals.append(
+                {"t_s": t_s, "kind": "refused", "reason": reason, "vehicles": vehicles.tolist()}
+            )
 
     def _next_seq(self, idx: np.ndarray) -> np.ndarray:
         seq = self.tx_seq[idx] & 0xFF

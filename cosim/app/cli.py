@@ -2,20 +2,24 @@
 
 Exit codes: 0 done, 1 internal error, 2 bad input (scenario, flag, value or file),
 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM. Bad input is one line on stderr,
-never a traceback. An interrupted run keeps every output written so far, closed and
-valid (.rrd with its footer, metrics.csv, tlog, a summary.json marked "interrupted").
+never a traceback; so is a run whose memory estimate exceeds the memory available
+(`--force` runs it anyway). An interrupted run keeps every output written so far,
+closed and valid (.rrd with its footer, metrics.csv, tlog, a summary.json marked
+"interrupted"); a killed one (SIGKILL) keeps all but its last simulated second, and
+`cosim repair DIR` gives its .rrd the footer back and marks its summary "killed".
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 import time
 from pathlib import Path
 
-from cosim.app.runner import MODES, run_scenario
+from cosim.app.runner import MODES, check_resources, run_scenario
 from cosim.core.errors import ScenarioError
 from scenarios import builtin_names, describe_keys, load
 
@@ -83,10 +87,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="skip metrics.png / snapshots.png in the output directory",
     )
     run.add_argument("--quiet", action="store_true", help="no progress, no summary")
+    run.add_argument("--force", action="store_true", help=FORCE_HELP)
     rep = sub.add_parser(
         "replay", help="rebuild the MAP topology timeline of a tlog as a rerun recording"
     )
-    rep.add_argument("tlog", type=Path, help="a MAVLink telemetry log (.tlog)")
+    rep.add_argument(
+        "tlog", type=Path, nargs="+",
+        help="a MAVLink telemetry log (.tlog); a run's network logs beside it (run.net1.tlog, "
+        "…) are read with it",
+    )  # fmt: skip
     rep.add_argument("--rrd", type=Path, default=None, help="write the recording to this file")
     rep.add_argument("--spawn", action="store_true", help="show it in a rerun viewer")
     rep.add_argument(
@@ -116,12 +125,18 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     _sweep_parser(sub)
     _reproduce_parser(sub)
+    fix = sub.add_parser(
+        "repair", help="give a killed run's .rrd its footer back; mark its summary 'killed'"
+    )
+    fix.add_argument("path", type=Path, help="a run's output directory, or an .rrd file")
     plot = sub.add_parser("plot", help="(re)draw metrics.png and snapshots.png of a run directory")
     plot.add_argument("dir", type=Path, help="a run's output directory")
     sub.add_parser("scenarios", help="list the built-in scenarios")
     sub.add_parser("keys", help="list every scenario key with its default and unit")
     return p
 
+
+FORCE_HELP = "run even if the memory estimate exceeds the memory available"
 
 SERVE_FLAGS: tuple[tuple[str, dict], ...] = (
     ("--speed", {"type": float, "default": 1.0, "help": "factor of real time (default 1)"}),
@@ -144,6 +159,7 @@ SERVE_FLAGS: tuple[tuple[str, dict], ...] = (
     ("--signing-key", {"type": Path, "default": None, "metavar": "FILE",
                        "help": "MAVLink 2 signing: a 32-byte secret, or a passphrase (SHA-256)"}),
     ("--no-figures", {"dest": "figures", "action": "store_false", "help": "skip the PNGs"}),
+    ("--force", {"action": "store_true", "help": FORCE_HELP}),
 )  # fmt: skip
 
 
@@ -189,23 +205,33 @@ def _reproduce_parser(sub) -> None:
 
 
 class Progress:
-    """A one-line progress bar on a terminal's stderr; silent elsewhere."""
+    """A one-line progress bar on a terminal's stderr; elsewhere (a pipe, a log file)
+    one line every `every_s` of wall time, so a long run is never silent."""
 
-    def __init__(self, label: str, enabled: bool) -> None:
+    def __init__(self, label: str, enabled: bool, every_s: float = 30.0) -> None:
         self.label = label
-        self.enabled = enabled and sys.stderr.isatty()
-        self.t0 = time.perf_counter()
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.every_s = every_s
+        self.t0 = self._last = time.perf_counter()
 
     def __call__(self, fraction: float) -> None:
         if not self.enabled:
             return
-        bar = "#" * int(30 * fraction)
-        elapsed = time.perf_counter() - self.t0
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * fraction:5.1f}% {elapsed:6.1f}s")
+        now = time.perf_counter()
+        elapsed = now - self.t0
+        if self.tty:
+            bar = "#" * int(30 * fraction)
+            sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * fraction:5.1f}% {elapsed:6.1f}s")
+        elif now - self._last >= self.every_s:
+            self._last = now
+            left = elapsed * (1 - fraction) / fraction if fraction > 0 else math.nan
+            sys.stderr.write(f"cosim: {self.label}: {100 * fraction:.1f} % after "
+                             f"{elapsed:.0f} s, about {left:.0f} s left\n")  # fmt: skip
         sys.stderr.flush()
 
     def done(self) -> None:
-        if self.enabled:
+        if self.enabled and self.tty:
             sys.stderr.write("\r" + " " * 70 + "\r")
 
 
@@ -226,6 +252,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.rrd is not None and args.rrd.is_dir():
         raise ScenarioError(f"--rrd {args.rrd}: is a directory; give a file name")
     out = args.out if args.out is not None else Path("out") / scenario.name
+    resources = check_resources(  # before any output is opened
+        scenario.params, args.mode, recording=args.rrd is not None or args.spawn,
+        figures=args.figures, force=args.force,
+    )  # fmt: skip
     observers = _recording(args, scenario, seed, args.mode)
     progress = Progress(f"{scenario.name} seed {seed}", not args.quiet)
     try:
@@ -238,6 +268,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             progress=progress,
             tlog=args.tlog,
             figures=args.figures,
+            resources=resources,
+            rrd=args.rrd,
         )
     finally:
         progress.done()
@@ -268,11 +300,12 @@ def _recording(args: argparse.Namespace, scenario, seed: int, mode: str) -> list
 
     title = f"{scenario.name} · seed {seed} · {mode}"
     rings = getattr(args, "rings", False)
+    per_second = max(1, round(1.0 / scenario.params.sample_period_s))  # a kill loses ≤ 1 s
     try:
         return [
             RerunObserver(
                 args.rrd, scenario.params, spawn=args.spawn, cosim=mode != "kernel",
-                rings=rings, title=title,
+                rings=rings, title=title, flush_every=per_second,
             )
         ]  # fmt: skip
     except RecordingError as exc:
@@ -290,6 +323,22 @@ def _serve_scenario(args: argparse.Namespace):
     if not duration > 0:
         raise ScenarioError(f"--duration-s {args.duration_s}: must be > 0")
     return load(args.scenario, [*overrides, f"duration_s={duration!r}"])
+
+
+SERVE_MEMORY_HORIZON_S = 86400.0  # an open-ended serve's samples are counted for a day
+
+
+def _serve_resources(args: argparse.Namespace, scenario):
+    """The memory check of a served run (paced: no time estimate); an open-ended one
+    counts the samples of its first day (they grow by ~300 B each)."""
+    params = scenario.params
+    if args.duration_s is None:
+        horizon = min(params.duration_s, SERVE_MEMORY_HORIZON_S)
+        params = params.model_copy(update={"duration_s": horizon})
+    return check_resources(
+        params, "serve", recording=args.rrd is not None or args.spawn,
+        figures=args.figures, force=args.force, paced=True,
+    )  # fmt: skip
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
@@ -325,10 +374,12 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             served.write_endpoints_json(args.endpoints_json)
         return served
 
+    resources = _serve_resources(args, scenario)
     observers = _recording(args, scenario, seed, "serve")
     try:
         summary = run_scenario(scenario, seed, out, "serve", observers=observers,
-                               tlog=args.tlog, figures=args.figures, factory=factory)  # fmt: skip
+                               tlog=args.tlog, figures=args.figures, factory=factory,
+                               resources=resources, rrd=args.rrd)  # fmt: skip
     finally:
         for o in observers:
             o.close()
@@ -366,14 +417,18 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from cosim.app.reproduce import Config, reproduce
+    from cosim.app.reproduce import Config, ReproduceError, reproduce
 
     if args.seeds is not None and args.seeds < 2:
         raise ScenarioError(f"--seeds {args.seeds}: must be ≥ 2 (for a confidence interval)")
     if args.workers < 1:
         raise ScenarioError(f"--workers {args.workers}: must be ≥ 1")
     cfg = Config.quick(args.seeds) if args.quick else Config(seeds=args.seeds or 10)
-    rep = reproduce(args.out, cfg, args.workers, args.scheduler, args.local_cluster)
+    try:
+        rep = reproduce(args.out, cfg, args.workers, args.scheduler, args.local_cluster)
+    except ReproduceError as exc:
+        sys.stderr.write(f"cosim reproduce: error: {exc}\n")
+        return 1
     for row in rep["claims"]:
         sys.stdout.write(f"{row['verdict']:>10}  {row['claim']}: {row['measured']}\n")
     sys.stdout.write(f"{len(rep['figures'])} figures and {rep['markdown']} in "
@@ -393,10 +448,24 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         stats = replay(args.tlog, args.rrd, args.spawn, args.sample_period, args.overrides)
     except (ReplayError, RecordingError) as exc:
         raise ScenarioError(str(exc)) from None
+    networks = stats["networks"]
     sys.stdout.write(
-        f"{args.tlog}: {stats['maps']} MAPs, {stats['samples']} samples over "
-        f"{stats['duration_s']:.1f} s" + (f"; recording in {args.rrd}" if args.rrd else "") + "\n"
+        f"{args.tlog[0]}: {stats['maps']} MAPs, {stats['samples']} samples over "
+        f"{stats['duration_s']:.1f} s from {networks} MAVLink network{'s' if networks > 1 else ''}"
+        + (f"; recording in {args.rrd}" if args.rrd else "")
+        + "\n"
     )
+    return EXIT_OK
+
+
+def _cmd_repair(args: argparse.Namespace) -> int:
+    from cosim.app.repair import RepairError, repair
+
+    try:
+        lines = repair(args.path)
+    except RepairError as exc:
+        raise ScenarioError(str(exc)) from None
+    sys.stdout.write("".join(f"{line}\n" for line in lines))
     return EXIT_OK
 
 
@@ -453,6 +522,9 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         sys.stderr.write(f"cosim: error: {exc}\n")
         return EXIT_ERROR
+    except MemoryError as exc:  # past the estimate (--force, or an estimate too low)
+        sys.stderr.write(f"cosim: error: out of memory: {exc}\n")
+        return EXIT_ERROR
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
@@ -468,6 +540,6 @@ def _install_sigterm():
 
 COMMANDS = {
     "run": _cmd_run, "serve": _cmd_serve, "place": _cmd_place, "replay": _cmd_replay,
-    "plot": _cmd_plot, "sweep": _cmd_sweep,
+    "plot": _cmd_plot, "sweep": _cmd_sweep, "repair": _cmd_repair,
     "reproduce": _cmd_reproduce,
 }  # fmt: skip

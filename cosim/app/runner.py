@@ -1,23 +1,30 @@
 """Run one scenario in a chosen mode and write its outputs (metrics.csv, summary.json).
 
 Modes are small classes with one `run(on_sample, progress)` method, looked up by name,
-so adding a mode never threads a flag through the code.
+so adding a mode never threads a flag through the code. Before anything is allocated
+the run's memory and time are estimated (`estimate_resources`): a run that cannot fit
+is refused in one line, a long one announced. summary.json says "running" from the
+start and is replaced atomically by the end's ("complete", "interrupted", "failed").
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import os
 import signal
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
 
 from cosim.app.warmup import warm_up
+from cosim.core import jit
 from cosim.core.errors import ScenarioError
 from cosim.core.params import Params
 from cosim.core.types import ProgressHook, RunResult, SampleHook, Snapshot
@@ -51,6 +58,235 @@ def _cosim(params: Params, seed: int, taps: list) -> Mode:
 
 
 MODES: dict[str, ModeFactory] = {"kernel": _kernel, "cosim": _cosim}
+
+
+# ---------------------------------------------------------------- resource limits
+
+# Bytes per item, read off the arrays the code allocates (see `estimate_resources`).
+BASE_BYTES = 200e6  # interpreter, numpy, scipy, numba's loops, simpy, pymavlink (194 MB)
+RERUN_BYTES = 90e6  # rerun-sdk and an open recording stream (measured +83 MB)
+COMPILE_BYTES = 170e6  # numba compiling every loop when its cache is stale (355 MB peak)
+FIGURE_BYTES = 40e6  # matplotlib and the two figures (measured +26 MB import)
+MSD_BYTES = 24 + 56 + 56 + 32  # world y, group; two trackers' state; a walk step's temporaries
+MSD_CAND_BYTES = 16  # per MSD and Verlet candidate: the int64 matrix, kept + one rebuilt
+MSD_LLOYD_BYTES = 24  # per MSD and centre: Lloyd's candidate matrix and its (point, site) pairs
+PAIR_SLOT_BYTES = 100  # per MAP and neighbour candidate: Verlet matrix, pair lists, adjacency
+LINK_BYTES = 56 + 32 + 30  # per MAP pair (L², cosim): knowledge tables, link counters, a round
+MAP_BYTES = 2000  # per MAP (cosim): its generator, dynamics, endpoint, frames of one tick
+SAMPLE_BYTES = 300  # per metrics sample: the Sample kept for the summary (twice referenced)
+SAMPLE_FIGURE_BYTES = 600  # per sample, when the figures read metrics.csv back
+RRD_MSD_BYTES = 9 + 50  # per MSD and buffered frame: float32 xy + class, and the send copies
+RRD_FLUSH_WALL_S = 5.0  # the CLI's recorder sends every simulated second or 5 s of wall time
+DELIVERY_BYTES, DELIVERY_CAP_BYTES = 8 * 11, 64e6  # the rrd's delivery window (cosim, L²)
+SNAPSHOT_MSD_BYTES = 6 * 9 * 2 + 40  # figures: six kept snapshots, stacked, and the scatter
+# Seconds (measured on this 2-core VM, within ~3×): the time estimate
+SETUP_MSD_S, SETUP_MAP_S = 1.2e-6, 6e-5  # k-means of the MSDs; a generator per vehicle (cosim)
+STEP_S = {"kernel": 1e-4, "cosim": 1.5e-4}  # one step, apart from what follows
+STEP_MSD_S = {"kernel": 1.5e-7, "cosim": 6e-8}  # the kernel re-matches, re-clusters every step
+STEP_LINK_S = {"kernel": 1.7e-8, "cosim": 2.4e-8}  # per L²: pairs in the start box; L×L tables
+RRD_MSD_S, FIGURE_MSD_S, FIGURES_S = 2e-6, 4e-5, 2.0  # per MSD recorded per sample, drawn; figures
+LONG_RUN_S = 60.0  # a run estimated longer than this is announced with its estimate
+VERLET_SKIN_M = {"msd": 12.0, "map": 2.0}  # the trackers' skins (CoverageTracker, PairTracker)
+CGROUP = Path("/sys/fs/cgroup")  # v2 files at its root, v1 under memory/
+MEMINFO = Path("/proc/meminfo")
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What a run is expected to need: peak memory by part [bytes] and computation [s]."""
+
+    parts: dict[str, float]  # part name → bytes
+    drivers: dict[str, tuple[str, ...]]  # part name → the keys that size it
+    work_s: float
+    steps: int
+
+    @property
+    def memory_bytes(self) -> float:
+        return float(sum(self.parts.values()))
+
+    def driving_keys(self) -> list[str]:
+        """Keys of the parts that make up at least a fifth of the memory."""
+        keys: list[str] = []
+        for part, size in sorted(self.parts.items(), key=lambda kv: -kv[1]):
+            if size >= 0.2 * self.memory_bytes:
+                keys += [k for k in self.drivers.get(part, ()) if k not in keys]
+        return keys
+
+
+def _disk_count(params: Params, radius_m: float) -> float:
+    """Most MAPs within radius_m of a point: the start box's density or the converged
+    swarm's packing (measured: 9, 35, 81, 114 MSD candidates at L = 20, 80, 320, 800)."""
+    lo, hi = params.init_pos_box_m
+    disk = math.pi * radius_m * radius_m
+    start = params.L * min(1.0, disk / max((hi - lo) ** 2, 1e-300))
+    packed = 4.5 * math.sqrt(params.L) * max(1.0, (radius_m / 36.0) ** 2)
+    return float(min(params.L, max(2.0, start, packed)))
+
+
+def estimate_resources(
+    params: Params, mode: str, *, recording: bool = False, figures: bool = False
+) -> Estimate:
+    """Peak memory and computation time of a run, before anything is allocated.
+
+    memory ≈ 200 MB (+ 90 MB rerun, + 40 MB figures, + 170 MB if numba must compile)
+           + M · (168 + 16·W + 24·k)                      MSDs: state, Verlet lists
+           + L · W_map · 100                               MAP pair structures
+           + cosim: 118 · L² + 2000 · L                    L×L tables, per-vehicle state
+           + rrd: F · M · 59 + min(88 · L², 64 MB + 16 · L²)   buffered frames, delivery
+           + figures: 148 · M + 600 · samples              snapshots, scatter, CSV read
+           + 300 · samples                                 the samples the summary keeps
+    W (W_map) is the most MAPs within r + 12 m (r + 2 m) of a point (`_disk_count`), F
+    the frames the recorder buffers (a simulated second's, fewer when samples are slow,
+    as `cosim run --rrd` sets it up). Against the peak RSS of real runs
+    (benchmarks/bench_memory.py: M up to 1e6, L up to 6000, kernel, cosim, rrd,
+    figures) the estimate came out 0.93–1.24×. Work: setup + steps × cost per step
+    (+ recording and figures), within ~3× of the measured wall time.
+    """
+    M, L, k = params.M, params.L, params.k
+    w_msd = _disk_count(params, params.r + VERLET_SKIN_M["msd"])
+    w_map = _disk_count(params, params.r + VERLET_SKIN_M["map"])
+    cosim = mode != "kernel"
+    samples = params.duration_s / params.sample_period_s + 1
+    steps = params.n_steps
+    kind = "kernel" if mode == "kernel" else "cosim"
+    step_s = STEP_S[kind] + STEP_MSD_S[kind] * M + STEP_LINK_S[kind] * L * L
+    record_s = RRD_MSD_S * M if recording else 0.0  # per sample
+    sample_s = step_s * params.sample_every + record_s  # wall time between two samples
+    work_s = SETUP_MSD_S * M + (SETUP_MAP_S * L if cosim else 0.0) + steps * step_s
+    work_s += samples * record_s
+    compiling = not jit.cache_ready() or jit.cache_stale()  # warm_up will compile
+    parts = {
+        "runtime": BASE_BYTES + (RERUN_BYTES if recording else 0.0) + compiling * COMPILE_BYTES,
+        "MSDs": M * (MSD_BYTES + MSD_CAND_BYTES * w_msd + MSD_LLOYD_BYTES * k),
+        "MAP pairs": L * w_map * PAIR_SLOT_BYTES,
+        "L×L tables": (LINK_BYTES * L * L + MAP_BYTES * L) if cosim else 0.0,
+        "samples": SAMPLE_BYTES * samples,
+    }
+    lloyd = MSD_LLOYD_BYTES * k > 0.5 * parts["MSDs"] / max(M, 1)  # many centres
+    drivers = {"MSDs": ("M", "k") if lloyd else ("M",), "MAP pairs": ("L", "r")}
+    drivers["L×L tables"] = ("L",)
+    drivers["samples"] = ("duration_s", "sample_period_s")
+    if recording:
+        per_second = max(1.0, round(1.0 / params.sample_period_s))
+        frames = min(per_second, max(1.0, RRD_FLUSH_WALL_S / max(sample_s, 1e-9)))
+        window = DELIVERY_BYTES * L * L if cosim else 0.0
+        parts["recording"] = RRD_MSD_BYTES * M * frames + min(
+            window, DELIVERY_CAP_BYTES + 16.0 * L * L
+        )
+        drivers["recording"] = ("M", "L")
+    if figures:
+        parts["figures"] = FIGURE_BYTES + SNAPSHOT_MSD_BYTES * M + SAMPLE_FIGURE_BYTES * samples
+        drivers["figures"] = ("M", "duration_s")
+        work_s += FIGURES_S + FIGURE_MSD_S * M
+    return Estimate(parts, drivers, work_s, steps)
+
+
+def available_memory() -> tuple[float | None, str]:
+    """(bytes a new run may use, where that figure comes from), None when unknown.
+
+    /proc/meminfo's MemAvailable, lowered to a cgroup's remaining limit (containers);
+    elsewhere the free physical pages (sysconf), else the total physical memory.
+    """
+    found: list[tuple[float, str]] = []
+    try:
+        for line in MEMINFO.read_text(encoding="ascii").splitlines():
+            if line.startswith("MemAvailable:"):
+                found.append((float(line.split()[1]) * 1024, "MemAvailable"))
+    except (OSError, ValueError, IndexError):
+        pass
+    cgroup = _cgroup_room()
+    if cgroup is not None:
+        found.append((cgroup, "cgroup memory limit"))
+    for name, source in (("SC_AVPHYS_PAGES", "free physical memory"),
+                         ("SC_PHYS_PAGES", "physical memory")):  # fmt: skip
+        if found:
+            break
+        try:
+            found.append((float(os.sysconf(name) * os.sysconf("SC_PAGE_SIZE")), source))
+        except (ValueError, OSError, AttributeError):
+            continue
+    return min(found) if found else (None, "unknown")
+
+
+def _cgroup_room() -> float | None:
+    """Bytes left under this process's cgroup memory limit (v2 or v1), None without one."""
+    for limit_file, usage_file in (
+        ("memory.max", "memory.current"),
+        ("memory/memory.limit_in_bytes", "memory/memory.usage_in_bytes"),
+    ):
+        try:
+            limit = (CGROUP / limit_file).read_text(encoding="ascii").strip()
+            usage = float((CGROUP / usage_file).read_text(encoding="ascii").strip())
+        except (OSError, ValueError):
+            continue
+        if limit != "max" and float(limit) < 2**60:
+            return max(0.0, float(limit) - usage)
+    return None
+
+
+def human_bytes(n: float) -> str:
+    """1.5 GB, 420 MB, … (decimal units; past exabytes in powers of ten)."""
+    if n >= 1e21:
+        return f"{number(n)} B"
+    for unit, size in (("EB", 1e18), ("PB", 1e15), ("TB", 1e12), ("GB", 1e9), ("MB", 1e6),
+                       ("kB", 1e3)):  # fmt: skip
+        if abs(n) >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n:.0f} B"
+
+
+def number(v: float) -> str:
+    """A key's value in a message: 2000, 24.5, 1e12, 1.5e8."""
+    if float(v).is_integer() and abs(v) < 1e6:
+        return str(int(v))
+    mantissa, _, exponent = f"{v:.3g}".partition("e")
+    return f"{mantissa}e{int(exponent)}" if exponent else mantissa
+
+
+def human_seconds(s: float) -> str:
+    """45 s, 12 min, 3.2 h, 4.1 days, 6e3 years."""
+    for unit, size in (("years", 3.156e7), ("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if s >= size:
+            return f"{number(float(f'{s / size:.2g}'))} {unit}"
+    return f"{s:.0f} s"
+
+
+def _key_values(params: Params, keys: list[str]) -> str:
+    return ", ".join(f"{k}={number(getattr(params, k))}" for k in keys)
+
+
+def check_resources(
+    params: Params,
+    mode: str,
+    *,
+    recording: bool = False,
+    figures: bool = False,
+    force: bool = False,
+    paced: bool = False,
+) -> Estimate:
+    """Refuse (ScenarioError, one line) a run whose memory estimate exceeds the memory
+    available, unless forced; announce a long one with its time estimate (not `paced`
+    runs such as `cosim serve`, which follow the wall clock). Returns the estimate."""
+    est = estimate_resources(params, mode, recording=recording, figures=figures)
+    have, source = available_memory()
+    need = est.memory_bytes
+    if have is not None and need > have:
+        big = sorted(((v, p) for p, v in est.parts.items() if v > 0), reverse=True)[:3]
+        parts = ", ".join(f"{p} {human_bytes(v)}" for v, p in big)
+        keys = est.driving_keys() or ["M", "L"]
+        text = (f"{_key_values(params, keys)}: the run needs about {human_bytes(need)} of "
+                f"memory ({parts}), more than the {human_bytes(have)} available ({source}); "
+                f"lower {' or '.join(keys)}, or pass --force to run anyway")  # fmt: skip
+        if not force:
+            raise ScenarioError(text)
+        log.warning("--force: %s", text.split("; lower")[0])
+    if not paced and est.work_s > LONG_RUN_S:
+        keys = ["duration_s", "M", "L"]
+        log.warning(
+            "this run needs about %s of computation (estimated for %s: %d steps)",
+            human_seconds(est.work_s), _key_values(params, keys), est.steps,
+        )  # fmt: skip
+    return est
 
 
 class Observer(Protocol):
@@ -171,18 +407,36 @@ def run_scenario(
     tlog: Path | None = None,
     figures: bool = True,
     factory: ModeFactory | None = None,
+    *,
+    force: bool = False,
+    resources: Estimate | None = None,
+    rrd: Path | None = None,
 ) -> dict[str, Any]:
     """Run and write outputs; returns the summary that summary.json holds.
 
     `factory` builds the mode instead of `MODES[mode]` (e.g. `cosim serve`'s, which
     carries the edge's settings); `mode` then only names it in the summary.
 
-    With `out_dir`: metrics.csv (streamed), summary.json, and unless `figures` is False
-    snapshots.npz, metrics.png and snapshots.png. If the run is interrupted (Ctrl-C,
-    SIGTERM as KeyboardInterrupt) or fails, every output is still closed and a partial
-    summary.json with "interrupted": true is written before the exception propagates.
+    First the resources: `check_resources` refuses a run that cannot fit in memory
+    (unless `force`); a caller that checked already passes its `resources`.
+
+    With `out_dir`: summary.json at once with "status": "running" (what is known at
+    the start, `rrd` the recording's path for `cosim repair`), metrics.csv (streamed,
+    flushed once per simulated second), and unless `figures` is False snapshots.npz,
+    metrics.png and snapshots.png. summary.json is replaced atomically at the end:
+    "status": "complete"; or, if the run is interrupted (Ctrl-C, SIGTERM as
+    KeyboardInterrupt) or fails, "interrupted" or "failed" with "interrupted": true,
+    after every output is closed and before the exception propagates. A run killed
+    outright keeps "running" (`cosim repair` marks it "killed").
     """
     params = scenario.params
+    if tlog is not None and mode not in ("cosim", "serve"):
+        raise ScenarioError("--tlog needs --mode cosim: the kernel sends no MAVLink frames")
+    if resources is None:
+        resources = check_resources(
+            params, mode, recording=bool(observers), figures=figures and out_dir is not None,
+            force=force, paced=factory is not None,
+        )  # fmt: skip
     collector = _Collector()
     obs: list[Observer] = [collector, *(observers or [])]
     writer: TlogWriter | None = None
@@ -190,18 +444,19 @@ def run_scenario(
     t0 = time.perf_counter()
     load_s = 0.0
     sim = None
-    if tlog is not None and mode not in ("cosim", "serve"):
-        raise ScenarioError("--tlog needs --mode cosim: the kernel sends no MAVLink frames")
+    info = run_info(resources, tlog, rrd)
+    summary_path = out_dir / "summary.json" if out_dir is not None else None
     try:
         for path in (out_dir, tlog.parent if tlog is not None else None):
             if path is not None:
                 path.mkdir(parents=True, exist_ok=True)
+        if summary_path is not None:
+            write_summary(summary_path, start_summary(scenario, seed, mode, info))
         load_s = warm_up()  # compiled code loaded before the clock starts
-        writer = TlogWriter(tlog) if tlog is not None else None
-        taps = [lambda t_us, _link, batch: writer.write(t_us, batch)] if writer else []
+        writer = TlogWriter(tlog, flush_every=1) if tlog is not None else None  # every batch
+        taps = [lambda t_us, _link, b, owner: writer.write(t_us, b, owner)] if writer else []
         sim = (factory or MODES[mode])(params, seed, taps)
         if out_dir is not None:
-            out_dir.mkdir(parents=True, exist_ok=True)
             extra = tuple(getattr(sim, "extra_columns", ()))
             obs.insert(0, CsvObserver(out_dir / "metrics.csv", extra))
             if figures:
@@ -214,36 +469,99 @@ def run_scenario(
                 o.on_sample(snap)
             held.act()  # an interruption takes effect here, between samples
 
-        t0 = time.perf_counter()
-        started = True
         def on_progress(fraction: float) -> None:
             if progress is not None:
                 progress(fraction)
             held.act()
 
+        t0 = time.perf_counter()
+        started = True
         with held:
             result = sim.run(on_sample, on_progress)
             held.act()
     except BaseException as exc:
         with _signals_deferred(redeliver=False):
             _close_all(obs, writer)
-            if out_dir is not None and started:
-                stats = sim.stats_so_far() if hasattr(sim, "stats_so_far") else {}
+            if summary_path is not None:
+                stats = sim.stats_so_far() if started and hasattr(sim, "stats_so_far") else {}
                 summary = partial_summary(scenario, seed, mode, collector, t0, exc, load_s, stats)
                 _add_tlog(summary, writer, tlog)
-                write_summary(out_dir / "summary.json", summary)
+                status = _stop_status(exc)
+                if status == "failed":
+                    summary["error"] = f"{type(exc).__name__}: {exc}"
+                write_summary(summary_path, final_summary(summary, info, status))
         raise
     with _signals_deferred():
         _close_all(obs, writer)
         summary = make_summary(scenario, seed, mode, result, time.perf_counter() - t0, load_s)
         _add_tlog(summary, writer, tlog)
-        if out_dir is not None:
-            write_summary(out_dir / "summary.json", summary)
+        summary = final_summary(summary, info, "complete")
+        if summary_path is not None:
+            write_summary(summary_path, summary)
     if out_dir is not None and figures:
         t_fig = time.perf_counter()
         render(out_dir)
         log.debug("figures in %.2f s", time.perf_counter() - t_fig)
     return summary
+
+
+def _stop_status(exc: BaseException) -> str:
+    """summary.json's status of a run stopped by `exc`: a signal interrupts, else it failed."""
+    return "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
+
+
+def run_info(resources: Estimate, tlog: Path | None, rrd: Path | None) -> dict[str, Any]:
+    """What summary.json says about the run itself: when, which process, estimate, files."""
+    info: dict[str, Any] = {
+        "started_at": datetime.now(UTC).isoformat(timespec="seconds"),
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "estimate": {
+            "memory_bytes": round(resources.memory_bytes),
+            "work_s": resources.work_s,
+            "memory_parts_bytes": {k: round(v) for k, v in resources.parts.items()},
+        },
+    }
+    if tlog is not None:
+        info["tlog"] = {"path": str(tlog)}
+    if rrd is not None:
+        info["rrd"] = {"path": str(rrd)}
+    return info
+
+
+def start_summary(scenario: Scenario, seed: int, mode: str, info: dict) -> dict[str, Any]:
+    """summary.json while the run goes on: "status": "running" and what is known at the start."""
+    return {
+        "status": "running",
+        "scenario": scenario.name,
+        "description": scenario.description,
+        "seed": seed,
+        "mode": mode,
+        "parameters": scenario.params.model_dump(mode="json"),
+        **info,
+    }
+
+
+def final_summary(summary: dict[str, Any], info: dict, status: str) -> dict[str, Any]:
+    """The end's summary with its status first and the run's info (tlog frames win)."""
+    out = {"status": status, **summary}
+    for key, value in info.items():
+        out[key] = {**value, **out[key]} if isinstance(value, dict) and key in out else value
+    out["ended_at"] = datetime.now(UTC).isoformat(timespec="seconds")
+    out["peak_rss_bytes"] = peak_rss_bytes()
+    return out
+
+
+def peak_rss_bytes() -> int | None:
+    """This process's peak resident memory since its exec (Linux VmHWM; None elsewhere).
+    Not `ru_maxrss`: that also counts the parent's pages a forked child held before exec."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
 
 
 def _add_tlog(summary: dict[str, Any], writer: TlogWriter | None, tlog: Path | None) -> None:

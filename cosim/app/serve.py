@@ -23,8 +23,8 @@ from cosim.core.errors import ScenarioError
 from cosim.core.params import Params
 from cosim.core.types import ProgressHook, RunResult, SampleHook
 from cosim.mavlink.codec import FrameBatch
-from cosim.mavlink.messages import MAX_SYSID
-from cosim.sim.engine import CoSimulation, Phase
+from cosim.mavlink.messages import MAX_SYSID, network_of, networks_for
+from cosim.sim.engine import CoSimulation, Phase, everyone
 from vehicles.px4 import KINDS, Px4Dynamics, Px4Fleet, mode_name
 from vehicles.udp import EdgeError, UdpEdge
 
@@ -62,8 +62,9 @@ class Served:
     def __init__(self, params: Params, seed: int, taps: list, options: ServeOptions) -> None:
         if params.L > MAX_SYSID:
             raise ScenarioError(
-                f"cosim serve: L = {params.L} vehicles; at most {MAX_SYSID} per run (one "
-                "MAVLink network of system ids 1–254)"
+                f"cosim serve: L = {params.L} vehicles would need {networks_for(params.L)} "
+                f"MAVLink networks; it serves one (at most {MAX_SYSID} vehicles, system ids "
+                "1–254, one GCS link); co-simulate more with cosim run (one tlog per network)"
             )
         if not options.speed > 0 or not math.isfinite(options.speed):
             raise ScenarioError(f"--speed {options.speed}: must be a positive number")
@@ -99,7 +100,7 @@ class Served:
         except EdgeError as exc:
             raise ScenarioError(str(exc)) from None
         if taps:
-            self.edge.taps.append(self._tlog_tap(taps))
+            self.edge.taps.append(self._tlog_tap())
         sim.every(params.ts, Phase.TELEMETRY, self._streams)
         sim.taken_over = self.px4.taken_over
         sim.column_hooks.append(lambda: {"maps_taken_over": int(self.px4.taken_over().sum())})
@@ -107,22 +108,27 @@ class Served:
         self.lag_warned = False
         self.max_lag_s = 0.0  # most simulated seconds behind speed × wall time, over the run
 
-    def _tlog_tap(self, taps: list):
+    def _tlog_tap(self):
+        """The edge's datagrams (either way) to the co-simulation's taps, on link "udp"."""
+
         def tap(frames: list[bytes]) -> None:
             batch = FrameBatch.from_frames(frames)
-            for t in taps:
-                t(self.sim.env.now, "udp", batch)
+            owner = everyone(len(batch))  # the one network served (L ≤ MAX_SYSID)
+            for t in self.sim.taps:  # the taps as the co-simulation calls them
+                t(self.sim.env.now, "udp", batch, owner)
 
         return tap
 
     # ------------------------------------------------------------------ endpoints
 
     def endpoints(self) -> list[dict]:
-        """One row per vehicle: MAP id, system id, vehicle port, push port."""
+        """One row per vehicle: MAP id, its MAVLink network and system id, vehicle port,
+        push port ((network, sysid) is how the MAP is named in tlogs and replays)."""
         e = self.edge
         return [
             {
                 "map": i,
+                "network": int(network_of(i)),
                 "sysid": int(e.sysids[i]),
                 "vehicle_port": e.ports[i],
                 "push_port": e.api[i].addr[1],
@@ -136,10 +142,11 @@ class Served:
         lines = [
             f"cosim serve: {self.params.L} vehicle(s) on {o.bind}, speed {o.speed:g}x; "
             f"GCS link {gcs}; signing {'on' if o.signing_key else 'off'}",
-            f"{'MAP':>4} {'sysid':>5} {'vehicle port':>12} {'push port':>9}",
+            f"{'MAP':>4} {'net':>3} {'sysid':>5} {'vehicle port':>12} {'push port':>9}",
         ]
         lines += [
-            f"{r['map']:>4} {r['sysid']:>5} {r['vehicle_port']:>12} {r['push_port']:>9}"
+            f"{r['map']:>4} {r['network']:>3} {r['sysid']:>5} {r['vehicle_port']:>12} "
+            f"{r['push_port']:>9}"
             for r in self.endpoints()
         ]
         return "\n".join(lines)

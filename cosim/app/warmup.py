@@ -23,6 +23,7 @@ from cosim.core import jit
 from cosim.core.params import FailureEvent, JammingEvent, Params
 from cosim.mavlink.codec import FrameBatch
 from cosim.mavlink.messages import LOCAL_POSITION
+from cosim.mavlink.tlog import scan_tlog, tlog_records
 from cosim.sim.engine import CoSimulation
 from cosim.sim.kernel import Kernel
 from cosim.swarm import law
@@ -65,6 +66,14 @@ def _codec() -> None:
     pos.parse(FrameBatch.concat([pos.pack({"x": 1.0}, sysid=1), pos.pack({"vz": 1.0}, sysid=2)]))
 
 
+def _tlog() -> None:
+    """A scan of a tlog with a damaged record (`cosim replay`, `read_tlog`)."""
+    frames = LOCAL_POSITION.pack({"x": np.arange(3.0)}, sysid=1)
+    data = bytearray(tlog_records(0, frames) + tlog_records(1000, frames))
+    data[len(data) // 2] ^= 0xFF
+    scan_tlog(bytes(data))
+
+
 @cache
 def _exercise() -> None:
     Kernel(TINY.model_copy(update={"jamming": ()}), 0).run()  # the kernel has no radio
@@ -72,6 +81,7 @@ def _exercise() -> None:
     CoSimulation(TINY.model_copy(update={"radio_model": "gilbert-elliott"}), 0).run()
     _public_law()
     _codec()
+    _tlog()
 
 
 def warm_up(announce: bool = True) -> float:

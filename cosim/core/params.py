@@ -17,6 +17,33 @@ def _bad(key: str, value: object, allowed: str) -> str:
     return f"key {key!r}: value {value!r} is not allowed: {allowed}"
 
 
+#: Every time and period is at most this [s]: the co-simulation clock counts int64 µs,
+#: and sums of a few times (t + latency + airtime, t − timeout) must stay inside it.
+MAX_TIME_S = 1.0e9
+#: Keys `Params._consistent` bounds by MAX_TIME_S (failure and jamming times too).
+TIME_KEYS = (
+    "ts", "duration_s", "sample_period_s", "window_s", "beacon_period_s", "centroid_period_s",
+    "neighbor_timeout_s", "latency_s", "control_period_s", "autopilot_tau_s", "offboard_loss_s",
+)  # fmt: skip
+MAX_FRAME_BITS = 8 * 280  # the longest MAVLink 2 frame (signed), for the airtime bound
+#: Rules across keys that `Params._consistent` checks, as `cosim keys` states them.
+TICK_KEYS = ("ts", "sample_period_s", "beacon_period_s", "centroid_period_s", "control_period_s")
+RULES = {
+    **{key: "≤ 1e9" + (", ≥ 1 µs" if key in TICK_KEYS else "") for key in TIME_KEYS},
+    "d": "< r",
+    "duration_s": "≤ 1e9, ≤ 1e8·ts",
+    "bitrate_bps": "or inf (no airtime), a frame's airtime ≤ 1e9 s",
+    "msd_vars_m2": "each > 0, one per msd_means_m",
+    "group_goals_m": "one per msd_means_m",
+    "init_pos_box_m": "low ≤ high",
+    "init_vel_box_mps": "low ≤ high",
+    "eps": "ε·r² finite",
+    "telemetry_hz": "1/telemetry_hz ≥ 1 µs",
+    "failures": "each t_s ≤ 1e9",
+    "jamming": "each t_start_s ≤ t_end_s ≤ 1e9",
+}
+
+
 class LawConstants(NamedTuple):
     """The control law's constants (SPEC §1–5), read by name in the compiled law."""
 
@@ -37,7 +64,7 @@ class LawConstants(NamedTuple):
 class FailureEvent(BaseModel):
     """MAPs that fail permanently at `t_s` (SPEC §9)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     t_s: float = Field(10.0, ge=0.0, description="failure time [s]")
     fraction: float = Field(
@@ -51,7 +78,7 @@ class FailureEvent(BaseModel):
 class JammingEvent(BaseModel):
     """A disk in which all D2D delivery fails between `t_start_s` and `t_end_s`."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     center_m: Point = Field((0.0, 0.0), description="disk centre (x, y) [m]")
     radius_m: float = Field(30.0, gt=0.0, description="disk radius [m]")
@@ -70,7 +97,7 @@ class JammingEvent(BaseModel):
 class Params(BaseModel):
     """Every parameter of a run; defaults are the paper's Table I and Section V."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     # --- the paper's Table I -------------------------------------------------
     M: int = Field(2000, ge=1, description="number of MSDs (ground devices) [1]")
@@ -149,7 +176,10 @@ class Params(BaseModel):
     neighbor_timeout_s: float = Field(0.5, gt=0.0, description="neighbour entry lifetime [s]")
     latency_s: float = Field(0.002, ge=0.0, description="fixed D2D latency [s]")
     bitrate_bps: float = Field(
-        1.0e6, gt=0.0, description="D2D bitrate for airtime; inf for no airtime [bit/s]"
+        1.0e6,
+        gt=0.0,
+        allow_inf_nan=True,  # the one key where inf has a meaning
+        description="D2D bitrate for airtime; inf for no airtime [bit/s]",
     )
     control_period_s: float | None = Field(
         None, gt=0.0, description="controller tick and setpoint period; default ts [s]"
@@ -165,6 +195,13 @@ class Params(BaseModel):
     )
     ge_bad_pdr: float = Field(
         0.0, ge=0.0, le=1.0, description="Gilbert-Elliott: delivery probability when bad [1]"
+    )
+    fuzz_fraction: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="cosim: fraction of frames damaged on the way into each receiver "
+        "(random bytes, cut, bad CRC, wrong length or target) [1]",
     )
     ground_link: Literal["ideal", "lossy"] = Field(
         "ideal", description="ground station → MAPs link for the cluster centres"
@@ -238,7 +275,22 @@ class Params(BaseModel):
             raise ValueError(
                 _bad("duration_s", self.duration_s, f"gives {steps:g} steps of ts; at most 1e8")
             )
+        self._times_fit_the_clock()
+        if not all(map(math.isfinite, (*self.sigma_consts, self.r * self.r))):
+            raise ValueError(_bad("r", self.r, f"r² or ε·r² (eps = {self.eps:g}) overflows"))
         return self
+
+    def _times_fit_the_clock(self) -> None:
+        """Every time ≤ MAX_TIME_S, and a frame's airtime too (the clock counts int64 µs)."""
+        times = {key: getattr(self, key) for key in TIME_KEYS}
+        times |= {f"failures.{k}.t_s": e.t_s for k, e in enumerate(self.failures)}
+        for k, e in enumerate(self.jamming):
+            times |= {f"jamming.{k}.t_start_s": e.t_start_s, f"jamming.{k}.t_end_s": e.t_end_s}
+        for key, value in times.items():
+            if value is not None and value > MAX_TIME_S:
+                raise ValueError(_bad(key, value, "at most 1e9 s (the clock counts int64 µs)"))
+        if MAX_FRAME_BITS / self.bitrate_bps > MAX_TIME_S:
+            raise ValueError(_bad("bitrate_bps", self.bitrate_bps, "a frame's airtime > 1e9 s"))
 
     @cached_property
     def sigma_consts(self) -> tuple[float, float, float]:

@@ -14,6 +14,7 @@ COMPONENTS: tuple[str, ...] = (
     "radio",
     "vehicles",
     "ground",
+    "fuzz",
 )
 
 

@@ -54,6 +54,7 @@ _STRUCT_TO_NUMPY = {
     "b": "i1", "B": "u1", "h": "<i2", "H": "<u2", "i": "<i4", "I": "<u4",
     "q": "<i8", "Q": "<u8", "f": "<f4", "d": "<f8",
 }  # fmt: skip
+_MAX_UNSIGNED_FRAME = HEADER_LEN + 255 + CRC_LEN  # the len byte's largest payload
 _PLAIN_SCALARS = (int, float)
 _INTEGERS = (int, np.integer)
 
@@ -540,8 +541,10 @@ class BatchCodec:
         """Decode every frame; `valid` is False for frames that fail any check (never raises).
 
         Invalid: magic other than 0xFD (MAVLink 1 included), a len byte that disagrees with the
-        frame size or exceeds this message's payload, incompat_flags != 0 (signed frames are
-        not supported), another msgid, a bad checksum. Truncated payloads are zero-padded.
+        frame size, incompat_flags != 0 (signed frames are not supported), another msgid, a
+        bad checksum. Truncated payloads are zero-padded; a payload longer than this
+        message's (a newer dialect's extensions) is checked in full and cut to it, as
+        pymavlink does.
         """
         width = _uniform_width(batch)
         if 0 <= width - HEADER_LEN - CRC_LEN <= self.payload_size:
@@ -574,10 +577,25 @@ class BatchCodec:
         """Parse frames of differing lengths: copy each into a zero-padded (n, 12+P) row."""
         frames, lengths = _padded_rows(batch, self.frame_size)
         valid = wire.check_mixed(frames, lengths, self.msg_id, self.crc_extra, _BYTE_TABLE)
+        if len(lengths) and int(lengths.max()) > self.frame_size:
+            self._accept_extended(batch, frames, lengths, valid)
         frames.flags.writeable = False  # exposed as ParsedBatch.rows
         return self._result(
             lambda: np.frombuffer(frames, self._full_dtype), valid, frames, self.payload_size
         )
+
+    def _accept_extended(
+        self, batch: FrameBatch, frames: np.ndarray, lengths: np.ndarray, valid: np.ndarray
+    ) -> None:
+        """Frames longer than 12+P: valid if whole and checked over their full payload (a
+        newer dialect's extension fields, which pymavlink and the C library accept and
+        ignore); their rows then keep the first P payload bytes. Updates valid and frames."""
+        idx = np.flatnonzero(lengths > self.frame_size)
+        wide, wide_lengths = _padded_rows(batch.select(idx), _MAX_UNSIGNED_FRAME)
+        ok = wire.check_mixed(wide, wide_lengths, self.msg_id, self.crc_extra, _BYTE_TABLE)
+        if ok.any():
+            valid[idx[ok]] = True
+            frames[idx[ok]] = wide[ok, : self.frame_size]
 
     def _result(self, records, valid: np.ndarray, rows: np.ndarray, plen: int) -> ParsedBatch:
         """Bundle the lazily made field views of `records()` with the frames' rows."""

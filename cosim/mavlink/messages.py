@@ -22,12 +22,36 @@ AUTOPILOT_COMPID = 1  # what MAVSDK treats as the autopilot (MAV_COMP_ID_AUTOPIL
 COMPANION_COMPID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191: each MAP's controller
 GCS_SYSID, GCS_COMPID = 255, 190  # the ground station (cluster centres)
 MAX_SYSID = 254  # system ids 1–254 per MAVLink network
+EVERY_NETWORK = -1  # the owner of a frame sent on every network (the ground station's)
+
+
+# MAPs are grouped into MAVLink networks of MAX_SYSID system ids each, as a deployment
+# would give each group its own radio channel and GCS link: MAP i is system
+# sysid_of(i) on network network_of(i), and (network, sysid) names it exactly.
 
 
 def sysid_of(index: np.ndarray | int) -> np.ndarray | int:
-    """MAVLink system id of vehicle `index`: 1–254 (ids repeat beyond 254 vehicles;
-    each vehicle link is point-to-point, so only tlog readers must care)."""
+    """MAVLink system id of MAP `index` within its network: 1–254 (repeats across
+    networks; `network_of` says which one)."""
     return np.asarray(index) % MAX_SYSID + 1
+
+
+def network_of(index: np.ndarray | int) -> np.ndarray | int:
+    """The MAVLink network (0, 1, …: one tlog each) of MAP `index`; EVERY_NETWORK (−1, a
+    frame of every network, e.g. the ground station's) stays itself."""
+    index = np.asarray(index)
+    return np.where(index < 0, EVERY_NETWORK, index // MAX_SYSID)
+
+
+def map_index(network: np.ndarray | int, sysid: np.ndarray | int) -> np.ndarray | int:
+    """The MAP of system id `sysid` (1–254) on `network`: the inverse of
+    (`network_of`, `sysid_of`)."""
+    return np.asarray(network) * MAX_SYSID + np.asarray(sysid) - 1
+
+
+def networks_for(n_maps: int) -> int:
+    """How many networks `n_maps` MAPs need (1 for up to 254)."""
+    return max(1, -(-int(n_maps) // MAX_SYSID))
 
 
 # ----------------------------------------------------------------------------- codecs

@@ -1,14 +1,17 @@
 """Run outputs a user opens with the tools they have: metrics.csv and summary.json.
 
-The CSV is written row by row as samples arrive (flushed now and then), so an
-interrupted run still leaves every sample taken so far. Floats are written with
-Python's shortest round-trip repr: same run, same bytes.
+The CSV is written row by row as samples arrive (whole rows, at least once per
+simulated second), so an interrupted run still leaves every sample taken so far and a
+killed one all but the last second's; summary.json is replaced atomically. Floats are
+written with Python's shortest round-trip repr: same run, same bytes.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import threading
 from dataclasses import astuple
 from pathlib import Path
 from typing import IO, Any
@@ -29,30 +32,58 @@ def format_value(v: object) -> str:
 
 
 class MetricsCsv:
-    """Streams metric rows to DIR/metrics.csv; extra columns (e.g. radio) follow the core."""
+    """Streams metric rows to DIR/metrics.csv; extra columns (e.g. radio) follow the core.
 
-    def __init__(self, path: Path, extra_columns: tuple[str, ...] = (), flush_every: int = 50):
+    Rows wait in memory and reach the file in one write() of whole rows at least once
+    per `flush_period_s` of simulated time (and every `flush_every` rows): a process
+    killed outright (SIGKILL) leaves a file of whole rows that lacks at most the rows
+    of the last simulated second.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        extra_columns: tuple[str, ...] = (),
+        flush_every: int = 50,
+        flush_period_s: float = 1.0,
+    ) -> None:
         self.path = path
         self.extra_columns = extra_columns
         self.flush_every = flush_every
+        self.flush_period_s = flush_period_s
         self.rows = 0
-        self._fh: IO[str] | None = path.open("w", encoding="utf-8", newline="")
-        self._fh.write(",".join([*Sample.columns(), *extra_columns]) + "\n")
+        self._pending: list[str] = []
+        self._flushed_t_s = -math.inf
+        self._fh: IO[bytes] | None = path.open("wb", buffering=0)
+        self._pending.append(",".join([*Sample.columns(), *extra_columns]) + "\n")
+        self.flush()
 
     def write(self, s: Sample, extra: dict[str, float] | None = None) -> None:
-        """Append one sample row."""
+        """Append one sample row (to the file within `flush_period_s` of simulated time)."""
         if self._fh is None:
             return
         cells = [format_value(v) for v in astuple(s)]
         cells += [format_value((extra or {}).get(c, math.nan)) for c in self.extra_columns]
-        self._fh.write(",".join(cells) + "\n")
+        self._pending.append(",".join(cells) + "\n")
         self.rows += 1
-        if self.rows % self.flush_every == 0:
-            self._fh.flush()
+        due = s.t_s - self._flushed_t_s >= self.flush_period_s - 1e-9
+        if due or len(self._pending) >= self.flush_every:
+            self.flush()
+            self._flushed_t_s = s.t_s
+
+    def flush(self) -> None:
+        """Write the pending rows with one write() (a kill cannot cut a row in two)."""
+        if self._fh is None or not self._pending:
+            return
+        data = memoryview("".join(self._pending).encode("utf-8"))
+        self._pending.clear()
+        while data:  # a raw file may take fewer bytes than offered
+            data = data[self._fh.write(data) or 0 :]
 
     def close(self) -> None:
         """Flush and close (safe to call twice)."""
         if self._fh is not None:
+            self.flush()
             self._fh.close()
             self._fh = None
 
@@ -82,8 +113,22 @@ def recovery(samples: list[Sample], t_fail_s: float, window_s: float) -> dict[st
 
 
 def write_summary(path: Path, summary: dict[str, Any]) -> None:
-    """summary.json, pretty-printed, keys in insertion order; NaN written as null."""
-    path.write_text(json.dumps(_clean(summary), indent=2) + "\n", encoding="utf-8")
+    """summary.json, pretty-printed, keys in insertion order; NaN written as null.
+
+    Atomic: written to a temporary file beside it, synced, then renamed over it, so a
+    reader (or a kill at any moment) sees the old summary or the new one, never half.
+    """
+    text = json.dumps(_clean(summary), indent=2) + "\n"
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    try:
+        with tmp.open("w", encoding="utf-8") as fh:  # the umask's mode, as a plain write
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def _clean(x: Any) -> Any:

@@ -2,9 +2,13 @@
 
 Only the tlog is read, so it works for a simulator run and for real vehicles alike:
 
+* The files: a run of more than 254 MAPs is logged as one tlog per MAVLink network
+  (`cosim.mavlink.tlog`: run.tlog, run.net1.tlog, …); the siblings of the file given are
+  found beside it and read as one log. A MAP is (network, system id): MAP id =
+  `map_index(network, sysid)` = 254 · network + sysid − 1 (for one file: sysid − 1).
+  The ground station's frames, in every file, are read from the first one only.
 * MAP positions: LOCAL_POSITION_NED of each system (component 1 if present), the last
-  one at or before each sample time; altitude from −z. MAP id = sysid − 1 (the
-  simulator's numbering; ids repeat beyond 254 vehicles).
+  one at or before each sample time; altitude from −z.
 * A MAP whose telemetry has been silent for `LOST_PERIODS` of its own median period
   (at least `LOST_MIN_S`) is shown as failed at its last place, and comes back if it
   speaks again.
@@ -20,14 +24,19 @@ Only the tlog is read, so it works for a simulator run and for real vehicles ali
 
 Timestamps are the tlog's own (simulated time for our runs); a log stamped in Unix
 time is shifted to start at 0.
+
+A damaged tlog replays what is valid: the scan (`cosim.mavlink.tlog.scan_tlog`) skips
+records whose frame or timestamp fails its checks and resynchronises after them; what
+was skipped is one warning line, an event at the start of the recording and one at each
+sample whose period held damage, and counts in `replay`'s result.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import struct
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -40,31 +49,34 @@ from cosim.mavlink.messages import (
     BEACON_NAME,
     CENTERS_NAME,
     DEBUG_ARRAY,
+    GCS_SYSID,
     LOCAL_POSITION,
     RX_NAME,
+    map_index,
+    network_of,
     sysid_of,
 )
-from cosim.mavlink.wire import HEADER_LEN, MAGIC_V1, MAGIC_V2, SIGNATURE_LEN
+from cosim.mavlink.tlog import TlogDamage, network_of_path, network_paths, scan_tlog
+from cosim.mavlink.wire import MAGIC_V2
 from cosim.observe.record import MAP_ALIVE, MAP_FAILED, MAP_OVER_CAPACITY, Frame, TopologyRecorder
 from cosim.observe.views import link_pairs
 from cosim.swarm.metrics import graph_metrics, information_penetration, sparse_adjacency
 
 log = logging.getLogger(__name__)
 
-STAMP = struct.Struct(">Q")
 LOST_PERIODS = 5.0
 LOST_MIN_S = 0.05
 KEY_SHIFT = np.int64(1) << np.int64(42)  # (group, µs) sort keys: times below ~50 days
 WALL_CLOCK_US = 1 << 41  # a log whose first stamp is later than this is in Unix time
 LEGEND = """\
-**MAPs** from their LOCAL_POSITION_NED telemetry (id = sysid − 1, altitude −z): green alive ·
-yellow over capacity (user count in its beacons > N_max) · grey silent (failed or lost), left
-where it was last heard. **Links**: pairs with a_ij > 0 from the distance between MAPs.
-**Magenta** c0…: the ground station's cluster centres. A tlog has no MSDs and no receiver-side
-radio records: hover a MAP for its users and the beacons it sent per second.
+**MAPs** from their LOCAL_POSITION_NED telemetry (id = 254 · network + sysid − 1, altitude
+−z): green alive · yellow over capacity (user count in its beacons > N_max) · grey silent
+(failed or lost), left where it was last heard. **Links**: pairs with a_ij > 0 from the
+distance between MAPs. **Magenta** c0…: the ground station's cluster centres. A tlog has no
+MSDs and no receiver-side radio records: hover a MAP for its users and the beacons it sent
+per second.
 """
 SERIES = ("info_penetration", "fiedler", "alive_maps", "components", "beacons_per_s")
-
 
 
 class ReplayError(ValueError):
@@ -82,6 +94,12 @@ class Records:
     t_us: np.ndarray
     start: np.ndarray
     length: np.ndarray
+    damage: TlogDamage = field(default_factory=TlogDamage.none)  # what the scan skipped
+    network: np.ndarray | None = None  # MAVLink network of each record (None: all 0)
+
+    def __post_init__(self) -> None:
+        if self.network is None:
+            self.network = np.zeros(len(self.t_us), dtype=np.int64)
 
     def header(self, v2_offset: int, v1_offset: int) -> np.ndarray:
         """One header byte of every frame (offsets differ between MAVLink 2 and 1)."""
@@ -107,46 +125,85 @@ class Records:
 
 
 def scan(path: Path) -> Records:
-    """Walk the records of a tlog (8-byte big-endian µs stamp + one MAVLink frame)."""
+    """The records of a tlog that check (`cosim.mavlink.tlog.scan_tlog`: resynchronises
+    past damage); one warning line says what a damaged file lost."""
     try:
         raw = path.read_bytes()
     except OSError as exc:
         raise ReplayError(f"{path}: cannot be read: {exc.strerror or exc}") from None
-    n, pos = len(raw), 0
-    t_us, starts, lengths = [], [], []
-    unpack = STAMP.unpack_from
-    while pos + 8 + 8 <= n:
-        start = pos + 8
-        magic = raw[start]
-        if magic == MAGIC_V2:
-            size = HEADER_LEN + 2 + raw[start + 1] + (SIGNATURE_LEN if raw[start + 2] & 1 else 0)
-        elif magic == MAGIC_V1:
-            size = 8 + raw[start + 1]
-        else:
-            break
-        if start + size > n:
-            break
-        t_us.append(unpack(raw, pos)[0])
-        starts.append(start)
-        lengths.append(size)
-        pos = start + size
-    if not starts:
+    found = scan_tlog(raw)
+    if not len(found.t_us):
         raise ReplayError(f"{path}: not a tlog (no MAVLink frame after an 8-byte timestamp)")
-    if pos < n:
+    if found.damage.spans:
         log.warning(
-            "%s: stopped at byte %d of %d (not a whole MAVLink record); "
-            "replaying the %d records before it",
+            "%s: %s; replaying the %d records that check",
             path,
-            pos,
-            n,
-            len(starts),
+            found.damage.describe(),
+            len(found.t_us),
         )
+    return Records(found.data, found.t_us, found.start, found.length, found.damage)
+
+
+def network_files(paths: Sequence[Path]) -> dict[int, Path]:
+    """{network: tlog} of a run: each path given with the sibling network tlogs beside it
+    (`cosim.mavlink.tlog.network_paths`); a sibling named on its own is its network only."""
+    found: dict[int, Path] = {}
+    for path in paths:
+        g = network_of_path(path)
+        for net, file in (network_paths(path) if g == 0 else {g: path}).items():
+            if found.setdefault(net, file).resolve() != file.resolve():
+                raise ReplayError(f"network {net} twice: {found[net]} and {file}")
+    return dict(sorted(found.items()))
+
+
+def merge(parts: list[Records]) -> Records:
+    """The records of several network tlogs as one log (file after file, each record
+    keeping its network). The ground station's frames, which every file holds, are kept
+    from the first file only."""
+    base = np.cumsum([0] + [len(r.data) for r in parts])[:-1].tolist()
+    keep = [np.ones(len(parts[0].t_us), dtype=bool)]
+    keep += [r.header(5, 3) != GCS_SYSID for r in parts[1:]]
+
+    def cat(values) -> np.ndarray:
+        return np.concatenate([v[k] for v, k in zip(values, keep, strict=True)])
+
     return Records(
-        np.frombuffer(raw, dtype=np.uint8),
-        np.array(t_us, dtype=np.int64),
-        np.array(starts, dtype=np.int64),
-        np.array(lengths, dtype=np.int64),
+        np.concatenate([r.data for r in parts]),
+        cat([r.t_us for r in parts]),
+        cat([r.start + b for r, b in zip(parts, base, strict=True)]),
+        cat([r.length for r in parts]),
+        _combined(list(zip(base, [r.damage for r in parts], strict=True))),
+        cat([r.network for r in parts]),
     )
+
+
+def _combined(parts: list[tuple[int, TlogDamage]]) -> TlogDamage:
+    """The damage of files laid end to end (byte offset of each, its damage)."""
+    if len(parts) == 1:
+        return parts[0][1]
+    d = [dmg for _, dmg in parts]
+    return TlogDamage(
+        sum(x.skipped_bytes for x in d),
+        sum(x.skipped_records for x in d),
+        sum(x.bad_stamps for x in d),
+        sum(x.unchecked for x in d),
+        np.concatenate([x.span_start + b for b, x in parts]),
+        np.concatenate([x.span_len for x in d]),
+        np.concatenate([x.span_t_us for x in d]),
+    )
+
+
+def scan_networks(paths: Sequence[Path]) -> tuple[Records, dict[int, tuple[Path, Records]]]:
+    """The records of a run's network tlogs as one log (`merge`), and each file's own
+    (for its damage)."""
+    scans = {}
+    for g, path in network_files(paths).items():
+        rec = scan(path)
+        rec.network = np.full(len(rec.t_us), g, dtype=np.int64)
+        scans[g] = (path, rec)
+    if len(scans) == 1:
+        return next(iter(scans.values()))[1], scans
+    return merge([rec for _, rec in scans.values()]), scans
 
 
 def _parse_v1(rec: Records, rows: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -174,7 +231,7 @@ def _parse_v1(rec: Records, rows: np.ndarray, names: tuple[str, ...]) -> dict[st
 def _parse(
     rec: Records, msgid: np.ndarray, codec: BatchCodec, wanted: int, names: tuple[str, ...]
 ) -> dict[str, np.ndarray]:
-    """Valid frames of one message: the named fields plus t_us, sysid and compid."""
+    """Valid frames of one message: the named fields plus t_us, network, sysid and compid."""
     rows = np.flatnonzero(msgid == wanted)
     v2 = rec.data[rec.start[rows]] == MAGIC_V2
     parts = []
@@ -190,11 +247,12 @@ def _parse(
     if (~v2).any():
         parts.append(_parse_v1(rec, rows[~v2], names))
     if not parts:
-        return {k: np.empty(0) for k in (*names, "t_us", "sysid", "compid")}
+        return {k: np.empty(0) for k in (*names, "t_us", "network", "sysid", "compid")}
     out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     order = np.argsort(out["row"], kind="stable")
     out = {k: v[order] for k, v in out.items()}
-    out["t_us"] = rec.t_us[out.pop("row").astype(np.intp)]
+    row = out.pop("row").astype(np.intp)
+    out["t_us"], out["network"] = rec.t_us[row], rec.network[row]
     return out
 
 
@@ -221,7 +279,7 @@ class Timeline:
     """What the tlog says at every sample time (arrays are maps × samples)."""
 
     times_s: np.ndarray
-    sysids: np.ndarray
+    maps: np.ndarray  # MAP id of each row (`map_index` of its network and system id)
     xy: np.ndarray  # n×S×2 (NaN before first seen)
     z: np.ndarray  # n×S altitude
     seen: np.ndarray  # n×S: spoke at or before t
@@ -230,6 +288,16 @@ class Timeline:
     beacons_per_s: np.ndarray  # n×S over the last sample period
     centers: list[np.ndarray]  # per sample, K×2
     delivery: LinkDelivery | None = None  # from RXCOUNT reports, when the tlog has them
+
+    @property
+    def sysids(self) -> np.ndarray:
+        """The MAVLink system id of each row (within its network)."""
+        return sysid_of(self.maps)
+
+    @property
+    def networks(self) -> np.ndarray:
+        """The MAVLink network of each row."""
+        return network_of(self.maps)
 
 
 @dataclass
@@ -248,15 +316,18 @@ class LinkDelivery:
 
     @staticmethod
     def from_reports(
-        dbg: dict[str, np.ndarray], sysids: np.ndarray, grid_us: np.ndarray
+        dbg: dict[str, np.ndarray], maps: np.ndarray, grid_us: np.ndarray
     ) -> LinkDelivery | None:
+        """From the RXCOUNT frames (array_id: the receiving MAP id, data: (sender MAP id,
+        count) pairs) of the MAPs `maps`; None if the tlog has none."""
         names = np.asarray(dbg["name"]).astype(bytes) if len(dbg["t_us"]) else np.array([])
         is_rx = names == RX_NAME
         if not is_rx.any():
             return None
-        n = len(sysids)
-        owner = np.searchsorted(sysids, sysid_of(dbg["array_id"].astype(np.int64)[is_rx]))
+        n = len(maps)
+        owner, known = _rows_of(maps, dbg["array_id"][is_rx])
         t_rx, data = dbg["t_us"][is_rx].astype(np.int64), np.asarray(dbg["data"])[is_rx]
+        owner, t_rx, data = owner[known], t_rx[known], data[known]
         order = np.lexsort((t_rx, owner))
         owner, t_rx, data = owner[order], t_rx[order], data[order]
         # one report per (receiver, time) — a receiver's report may span several frames
@@ -267,10 +338,10 @@ class LinkDelivery:
         snd, cnt = data[:, 0::2].astype(np.int64), data[:, 1::2]
         ok = cnt > 0
         rows = np.repeat(report_of, ok.sum(axis=1))
-        cols = np.searchsorted(sysids, sysid_of(snd[ok])).clip(0, n - 1)
-        np.add.at(heard, (rows, cols), cnt[ok])
+        cols, heard_known = _rows_of(maps, snd[ok])
+        np.add.at(heard, (rows[heard_known], cols[heard_known]), cnt[ok][heard_known])
         prev = np.where(np.r_[False, r_owner[1:] == r_owner[:-1]], np.r_[0, r_time[:-1]], 0)
-        sent = _beacons_between(dbg, sysids, prev, r_time)
+        sent = _beacons_between(dbg, maps, prev, r_time)
         at = np.full((n, len(grid_us)), -1, dtype=np.int64)
         for g in np.unique(r_owner):  # once per MAP
             mine = np.flatnonzero(r_owner == g)
@@ -289,16 +360,25 @@ class LinkDelivery:
             return np.where(known & (sent > 0), got / sent, np.nan)
 
 
+def _rows_of(maps: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(row in the sorted `maps`, whether it is there) of each MAP id."""
+    ids = np.asarray(ids).astype(np.int64)
+    rows = np.searchsorted(maps, ids).clip(0, max(len(maps) - 1, 0))
+    known = maps[rows] == ids if len(maps) else np.zeros(len(ids), dtype=bool)
+    return rows, known
+
+
 def _beacons_between(
-    dbg: dict[str, np.ndarray], sysids: np.ndarray, lo_us: np.ndarray, hi_us: np.ndarray
+    dbg: dict[str, np.ndarray], maps: np.ndarray, lo_us: np.ndarray, hi_us: np.ndarray
 ) -> np.ndarray:
     """R×n: beacons each MAP sent in (lo, hi] of each report window."""
     names = np.asarray(dbg["name"]).astype(bytes)
     is_b = names == BEACON_NAME
-    sender = np.searchsorted(sysids, sysid_of(dbg["array_id"].astype(np.int64)[is_b]))
+    sender, known = _rows_of(maps, dbg["array_id"][is_b])
+    sender = np.where(known, sender, -1)
     t = dbg["t_us"][is_b].astype(np.int64)
-    out = np.zeros((len(lo_us), len(sysids)))
-    for g in range(len(sysids)):  # once per MAP
+    out = np.zeros((len(lo_us), len(maps)))
+    for g in range(len(maps)):  # once per MAP
         tg = np.sort(t[sender == g])
         out[:, g] = np.searchsorted(tg, hi_us, side="right") - np.searchsorted(
             tg, lo_us, side="right"
@@ -319,26 +399,27 @@ def telemetry_timeline(rec: Records, sample_period_s: float) -> Timeline:
     if (tel["compid"] == AUTOPILOT_COMPID).any():
         keep = tel["compid"] == AUTOPILOT_COMPID
         tel = {k: v[keep] for k, v in tel.items()}
-    sysids = np.unique(tel["sysid"]).astype(np.int64)
+    map_of = map_index(tel["network"].astype(np.int64), tel["sysid"].astype(np.int64))
+    maps = np.unique(map_of)
     t_end = int(rec.t_us.max()) / 1e6
     times = np.arange(0, math.floor(t_end / sample_period_s + 1e-9) + 1) * sample_period_s
     grid_us = np.rint(times * 1e6).astype(np.int64)
 
-    group = np.searchsorted(sysids, tel["sysid"].astype(np.int64))
+    group = np.searchsorted(maps, map_of)
     order, keys = _group_keys(group, tel["t_us"])
-    at = latest_index(keys, np.arange(len(sysids)), grid_us)
+    at = latest_index(keys, np.arange(len(maps)), grid_us)
     seen = at >= 0
     src = order[np.maximum(at, 0)]
     xy = np.stack([tel["x"][src], tel["y"][src]], axis=-1).astype(np.float64)
     xy[~seen] = np.nan
     z = -tel["z"][src].astype(np.float64)
     last_us = tel["t_us"][src]
-    lost = seen & ((grid_us[None, :] - last_us) > _lost_after_us(group, tel["t_us"], len(sysids)))
+    lost = seen & ((grid_us[None, :] - last_us) > _lost_after_us(group, tel["t_us"], len(maps)))
     dbg = _parse(rec, msgid, DEBUG_ARRAY, DEBUG_ARRAY.msg_id, ("name", "array_id", "data"))
-    users, rate = _beacons(dbg, sysids, grid_us, sample_period_s)
+    users, rate = _beacons(dbg, maps, grid_us, sample_period_s)
     centers = _centers(dbg, grid_us)
-    delivery = LinkDelivery.from_reports(dbg, sysids, grid_us)
-    return Timeline(times, sysids, xy, z, seen, lost, users, rate, centers, delivery)
+    delivery = LinkDelivery.from_reports(dbg, maps, grid_us)
+    return Timeline(times, maps, xy, z, seen, lost, users, rate, centers, delivery)
 
 
 def _lost_after_us(group: np.ndarray, t_us: np.ndarray, n: int) -> np.ndarray:
@@ -352,20 +433,19 @@ def _lost_after_us(group: np.ndarray, t_us: np.ndarray, n: int) -> np.ndarray:
 
 
 def _beacons(
-    dbg: dict[str, np.ndarray], sysids: np.ndarray, grid_us: np.ndarray, period_s: float
+    dbg: dict[str, np.ndarray], maps: np.ndarray, grid_us: np.ndarray, period_s: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(user count of the latest beacon, beacons sent per second) per MAP and sample."""
-    n, s = len(sysids), len(grid_us)
+    """(user count of the latest beacon, beacons sent per second) per MAP and sample; a
+    beacon's array_id is its sender's MAP id."""
+    n, s = len(maps), len(grid_us)
     users, rate = np.full((n, s), -1, dtype=np.int64), np.zeros((n, s))
     if len(dbg["t_us"]) == 0:
         return users, rate
     is_beacon = np.asarray(dbg["name"]).astype(bytes) == BEACON_NAME
-    sender = sysid_of(dbg["array_id"].astype(np.int64)[is_beacon])  # MAP id → sysid
+    group, known = _rows_of(maps, dbg["array_id"][is_beacon])
     t = dbg["t_us"][is_beacon]
     data = np.asarray(dbg["data"])[is_beacon]
-    known = np.isin(sender, sysids)
-    group = np.searchsorted(sysids, sender[known])
-    t, data = t[known], data[known]
+    group, t, data = group[known], t[known], data[known]
     if len(t) == 0:
         return users, rate
     order, keys = _group_keys(group, t)
@@ -403,8 +483,8 @@ def _centers(dbg: dict[str, np.ndarray], grid_us: np.ndarray) -> list[np.ndarray
 
 def frames(tl: Timeline, params: Params) -> list[Frame]:
     """One recording frame per sample time."""
-    out, prev_lost = [], np.zeros(len(tl.sysids), dtype=bool)
-    ids = tl.sysids - 1
+    out, prev_lost = [], np.zeros(len(tl.maps), dtype=bool)
+    ids = tl.maps
     for s, t in enumerate(tl.times_s.tolist()):
         rows = np.flatnonzero(tl.seen[:, s])
         lost = tl.lost[rows, s]
@@ -467,6 +547,29 @@ def _silence_events(t: float, ids: np.ndarray, before: np.ndarray, now: np.ndarr
     return out
 
 
+def _mark_damage(
+    fr: list[Frame], name: str, damage: TlogDamage, shift_us: int, period_s: float
+) -> None:
+    """Events of a damaged tlog: a summary at the start, and one at each sample whose
+    period held skipped bytes (where the damage is)."""
+    if not damage.spans:
+        return
+    t_s = (damage.span_t_us - shift_us) / 1e6
+    summary = (
+        f"{name} is {damage.describe()}, between t = {t_s.min():.2f} s and {t_s.max():.2f} s; "
+        "the records that check are replayed"
+    )
+    fr[0].events.insert(1, (0.0, "WARN", summary))
+    at = np.clip(np.ceil(t_s / period_s - 1e-9).astype(np.int64), 0, len(fr) - 1)
+    for s in np.unique(at).tolist():
+        mine = at == s
+        text = (
+            f"damaged tlog: {int(damage.span_len[mine].sum())} bytes skipped in "
+            f"{int(mine.sum())} place(s) since the previous sample"
+        )
+        fr[s].events.append((fr[s].t_s, "WARN", text))
+
+
 def replay_params(overrides: list[str]) -> Params:
     """Table I parameters with `--set` overrides (scenario errors are one line)."""
     from scenarios import load  # the scenario loader sits beside the package
@@ -474,21 +577,17 @@ def replay_params(overrides: list[str]) -> Params:
     return load("paper", overrides).params
 
 
-def replay(
-    tlog: Path,
-    rrd: Path | None,
-    spawn: bool = False,
-    sample_period_s: float = 0.1,
-    overrides: list[str] | None = None,
-) -> dict[str, float]:
-    """Rebuild the topology timeline of `tlog` into a recording; returns a few counts."""
-    params = replay_params(list(overrides or []))
-    rec = scan(tlog)
-    tl = telemetry_timeline(rec, sample_period_s)
-    fr = frames(tl, params)
-    intro = (
-        f"replay of {tlog.name}: {len(tl.sysids)} MAPs (sysid {tl.sysids.min()}–"
-        f"{tl.sysids.max()}), {len(rec.t_us)} frames; links from distance; "
+def _intro(name: str, tl: Timeline, rec: Records, files: list[Path]) -> str:
+    """The recording's first event: what was read and how."""
+    networks = (
+        f"{len(files)} MAVLink networks ({', '.join(f.name for f in files)}; MAP id = "
+        "254 · network + sysid − 1)"
+        if len(files) > 1
+        else f"sysid {tl.sysids.min()}–{tl.sysids.max()}"
+    )
+    return (
+        f"replay of {name}: {len(tl.maps)} MAPs ({networks}), {len(rec.t_us)} frames; links "
+        "from distance; "
         + (
             "delivery from the receivers' RXCOUNT reports"
             if tl.delivery is not None
@@ -496,14 +595,35 @@ def replay(
             "MAP shown instead)"
         )
     )
-    fr[0].events.insert(0, (0.0, "INFO", intro))
+
+
+def replay(
+    tlog: Path | Sequence[Path],
+    rrd: Path | None,
+    spawn: bool = False,
+    sample_period_s: float = 0.1,
+    overrides: list[str] | None = None,
+) -> dict[str, float]:
+    """Rebuild the topology timeline of `tlog` (with its sibling network tlogs, or of
+    several tlogs of one run) into a recording; returns a few counts."""
+    paths = [tlog] if isinstance(tlog, Path) else list(tlog)
+    params = replay_params(list(overrides or []))
+    rec, scans = scan_networks(paths)
+    files = [path for path, _ in scans.values()]
+    first_us = int(rec.t_us.min())
+    tl = telemetry_timeline(rec, sample_period_s)
+    fr = frames(tl, params)
+    fr[0].events.insert(0, (0.0, "INFO", _intro(paths[0].name, tl, rec, files)))
+    shift_us = first_us - int(rec.t_us.min())  # as telemetry_timeline shifted the stamps
+    for path, part in scans.values():
+        _mark_damage(fr, path.name, part.damage, shift_us, sample_period_s)
     seen = tl.xy[tl.seen]
     recorder = TopologyRecorder(
         params,
         rrd,
         spawn=spawn,
         series=SERIES,
-        title=f"replay of {tlog.name}",
+        title=f"replay of {paths[0].name}",
         flush_every=100,
         bounds=(seen.min(axis=0), seen.max(axis=0)),
         legend=LEGEND,
@@ -515,8 +635,10 @@ def replay(
     finally:
         recorder.close()
     return {
-        "maps": len(tl.sysids),
+        "maps": len(tl.maps),
+        "networks": len(files),
         "samples": len(fr),
         "duration_s": float(tl.times_s[-1]),
         "frames": len(rec.t_us),
+        **rec.damage.counts(),
     }

@@ -12,10 +12,18 @@ q̂ + T p̂ + ½T²u, velocity p̂ + T u — with `time_boot_ms` = that instant,
 acceleration feed-forward (type_mask 0xC00: yaw and yaw rate ignored; position,
 velocity and acceleration used). (q̂, p̂) is the MAP's own telemetry. The per-tick
 frames are packed and read by the compiled loops below, straight from the frame bytes.
+
+What the controllers refuse they count by machine reason (`rejected`, per link:
+"controller" for their vehicle links, "radio" for beacons, "ground" for cluster
+centres): bad frames by the framing check that failed (`refusal_reasons`), frames from
+a system or component other than the expected sender as `wrong_target`, well-framed
+frames that are no beacon or centres as `bad_content`. Bad beacon frames the radio
+medium refused never get here (it counts them).
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from typing import NamedTuple
 
 import numpy as np
@@ -34,9 +42,12 @@ from cosim.mavlink.messages import (
     DEBUG_ARRAY,
     DEBUG_ARRAY_AT,
     DEBUG_FLOATS,
+    GCS_COMPID,
+    GCS_SYSID,
     HEARTBEAT,
     LOCAL_POSITION,
     LOCAL_POSITION_AT,
+    MAX_SYSID,
     RX_NAME,
     RX_PAIRS,
     SETPOINT,
@@ -46,9 +57,16 @@ from cosim.mavlink.messages import (
     sysid_of,
 )
 from cosim.swarm.law import control_heard
+from vehicles.transport import WRONG_TARGET, count_reasons, refusal_reasons
 
 NEVER_US = np.iinfo(np.int64).min // 2
 _BEACON_NAME10 = name10(BEACON_NAME)
+BAD_CONTENT = "bad_content"  # a well-formed frame that is no beacon / no centres
+#: links whose frames the controllers receive (keys of `ControllerBank.rejected`)
+LINKS = ("controller", "radio", "ground")
+#: `store_beacons` verdicts: stored (or not delivered), invalid, no beacon, wrong sender
+BEACON_OK, BEACON_INVALID, BEACON_CONTENT, BEACON_SENDER = range(4)
+_BEACON_REASONS = ("", "", BAD_CONTENT, WRONG_TARGET)
 
 
 class Knowledge(NamedTuple):
@@ -73,14 +91,20 @@ class SetpointHeader(NamedTuple):
 
 
 @jit
-def store_state_rows(valid, rows, payload_len, at_rec, link, own_q, own_p, has_state):
-    """Own state from valid telemetry frames: own_q[link] = x + iy, own_p = vx + i vy,
-    the fields read straight from the frame bytes (at: `LocalPositionLayout`; float32 → float64)."""
+def store_state_rows(
+    valid, rows, payload_len, at_rec, link, own_q, own_p, has_state, sysids, compid
+):  # fmt: skip
+    """Own state from valid telemetry frames of the link's vehicle (system sysids[link],
+    component `compid`): own_q[link] = x + iy, own_p = vx + i vy, the fields read straight
+    from the frame bytes (at: `LocalPositionLayout`; float32 → float64). Returns which
+    frames were stored."""
     at = at_rec[0]
     scratch = np.empty(1, dtype=np.uint32)
+    stored = np.zeros(valid.shape[0], dtype=np.bool_)
     for k in range(valid.shape[0]):
-        if valid[k]:
-            i = link[k]
+        i = link[k]
+        if valid[k] and rows[k, 5] == sysids[i] and rows[k, 6] == compid:
+            stored[k] = True
             x = wire.read_f32(rows, k, payload_len, at.x, scratch)
             y = wire.read_f32(rows, k, payload_len, at.y, scratch)
             vx = wire.read_f32(rows, k, payload_len, at.vx, scratch)
@@ -88,31 +112,40 @@ def store_state_rows(valid, rows, payload_len, at_rec, link, own_q, own_p, has_s
             own_q[i] = complex(x, y)
             own_p[i] = complex(vx, vy)
             has_state[i] = True
+    return stored
 
 
 @jit
-def store_beacons(valid, rows, payload_len, at_rec, name, receivers, delivered, known, t_us):
+def store_beacons(
+    valid, rows, payload_len, at_rec, name, receivers, delivered, known, t_us, compid
+):  # fmt: skip
     """Store the delivered beacons: row = receiver, column = the MAP id the beacon carries.
 
-    A beacon is a valid frame whose name is `name` (10 bytes, NUL-padded) and whose
-    array_id is a MAP id; data[0:5] = x, y, vx, vy, N_u, into the controllers'
-    `Knowledge`. Frames in order, then receivers in order: a later copy wins.
+    A beacon is a valid frame whose name is `name` (10 bytes, NUL-padded), whose
+    array_id is a MAP id and whose sender is that MAP's companion (system id of the MAP,
+    component `compid`); data[0:5] = x, y, vx, vy, N_u, into the controllers'
+    `Knowledge`. Frames in order, then receivers in order: a later copy wins. Returns a
+    verdict per frame: BEACON_OK, BEACON_INVALID, BEACON_CONTENT or BEACON_SENDER.
     """
     at = at_rec[0]
     kq, kp, knu, heard_us, rx_count = known.kq, known.kp, known.knu, known.heard_us, known.rx_count
     n = kq.shape[0]
     scratch = np.empty(1, dtype=np.uint32)
     v = np.empty(5)
+    verdict = np.zeros(valid.shape[0], dtype=np.int8)
     for k in range(valid.shape[0]):
         if not valid[k]:
+            verdict[k] = BEACON_INVALID
             continue
         sender = wire.read_uint(rows, k, payload_len, at.array_id, 2)
-        if sender >= n:
-            continue
-        same = True
+        same = sender < n
         for b in range(10):
             same = same and wire.read_u8(rows, k, payload_len, at.name + b) == name[b]
         if not same:
+            verdict[k] = BEACON_CONTENT
+            continue
+        if rows[k, 5] != sender % MAX_SYSID + 1 or rows[k, 6] != compid:
+            verdict[k] = BEACON_SENDER
             continue
         for c in range(5):
             v[c] = wire.read_f32(rows, k, payload_len, at.data + 4 * c, scratch)
@@ -124,6 +157,7 @@ def store_beacons(valid, rows, payload_len, at_rec, name, receivers, delivered, 
                 knu[rid, sender] = v[4]
                 heard_us[rid, sender] = t_us
                 rx_count[rid, sender] += 1
+    return verdict
 
 
 @jit
@@ -213,6 +247,8 @@ class ControllerBank:
         self.heartbeats = np.zeros(n, dtype=np.int64)
         self.rx_count = np.zeros((n, n), dtype=np.int64)  # beacons received since report
         self.sysids = sysid_of(np.arange(n)).astype(np.uint8)  # MAVLink system id per MAP
+        #: frames refused, per link (`LINKS`) and machine reason (`stats["rejected"]`)
+        self.rejected: dict[str, Counter[str]] = {link: Counter() for link in LINKS}
         self._header = record(
             SetpointHeader(
                 target_component=AUTOPILOT_COMPID,
@@ -227,24 +263,46 @@ class ControllerBank:
     # ------------------------------------------------------------------ inputs
 
     def receive(self, batch: FrameBatch, link: np.ndarray) -> None:
-        """Frames from the vehicles: telemetry and heartbeats; anything else is ignored."""
+        """Frames from the vehicles: telemetry and heartbeats; anything else is refused
+        (counted)."""
         for msgid, rows in split_by_msgid(batch):
             sub, sub_link = (batch, link) if rows is None else (batch.select(rows), link[rows])
             if msgid == LOCAL_POSITION.msg_id:
-                self.on_telemetry(LOCAL_POSITION.parse(sub), sub_link)
+                parsed = LOCAL_POSITION.parse(sub)
+                self._refused(sub, parsed, self.on_telemetry(parsed, sub_link), LOCAL_POSITION)
             elif msgid == HEARTBEAT.msg_id:
-                self.on_heartbeat(HEARTBEAT.parse(sub), sub_link)
+                parsed = HEARTBEAT.parse(sub)
+                self._refused(sub, parsed, self.on_heartbeat(parsed, sub_link), HEARTBEAT)
+            else:
+                no = np.zeros(len(sub), dtype=bool)
+                count_reasons(self.rejected["controller"], refusal_reasons(sub, no, None))
 
-    def on_telemetry(self, parsed: ParsedBatch, link: np.ndarray) -> None:
-        """LOCAL_POSITION_NED from the vehicles on `link`: the MAPs' own state."""
-        store_state_rows(
+    def _refused(self, batch: FrameBatch, parsed: ParsedBatch, accepted: np.ndarray, codec):
+        """Count the vehicle-link frames not accepted: bad frames by framing reason, valid
+        ones (from another system or component) as `wrong_target`."""
+        if accepted.all():
+            return
+        reasons = refusal_reasons(batch, parsed.valid, codec)
+        reasons = np.where(parsed.valid & ~accepted, WRONG_TARGET, reasons)
+        count_reasons(self.rejected["controller"], reasons)
+
+    def on_telemetry(self, parsed: ParsedBatch, link: np.ndarray) -> np.ndarray:
+        """LOCAL_POSITION_NED from the vehicles on `link`: the MAPs' own state. Only the
+        link's own autopilot is believed; returns which frames were."""
+        return store_state_rows(
             parsed.valid, parsed.rows, parsed.payload_len, LOCAL_POSITION_AT,
             np.asarray(link, dtype=np.intp), self.own_q, self.own_p, self.has_telemetry,
+            self.sysids, AUTOPILOT_COMPID,
         )  # fmt: skip
 
-    def on_heartbeat(self, parsed: ParsedBatch, link: np.ndarray) -> None:
-        """Counts vehicle heartbeats (liveness of the vehicle link)."""
-        np.add.at(self.heartbeats, link[parsed.valid], 1)
+    def on_heartbeat(self, parsed: ParsedBatch, link: np.ndarray) -> np.ndarray:
+        """Counts vehicle heartbeats (liveness of the vehicle link): valid ones from the
+        link's own autopilot; returns which frames were."""
+        link = np.asarray(link, dtype=np.intp)
+        ours = (parsed.sysid == self.sysids[link]) & (parsed.compid == AUTOPILOT_COMPID)
+        ok = parsed.valid & ours
+        np.add.at(self.heartbeats, link[ok], 1)
+        return ok
 
     def on_beacons(
         self,
@@ -253,12 +311,47 @@ class ControllerBank:
         delivered: np.ndarray,
         t_us: int,
     ) -> None:
-        """Store delivered beacons: row = receiver, column = the MAP id the beacon carries."""
+        """Store delivered beacons: row = receiver, column = the MAP id the beacon carries.
+        Delivered copies of frames that are no beacon or not from the MAP they name are
+        counted as refused (radio)."""
         known = Knowledge(self.kq, self.kp, self.knu, self.heard_us, self.rx_count)
-        store_beacons(
+        verdict = store_beacons(
             parsed.valid, parsed.rows, parsed.payload_len, DEBUG_ARRAY_AT, _BEACON_NAME10,
-            np.asarray(receivers, dtype=np.intp), delivered, known, t_us,
+            np.asarray(receivers, dtype=np.intp), delivered, known, t_us, COMPANION_COMPID,
         )  # fmt: skip
+        if (verdict > BEACON_INVALID).any():
+            reasons = np.asarray(_BEACON_REASONS)[verdict]
+            copies = np.count_nonzero(delivered, axis=1)
+            count_reasons(self.rejected["radio"], reasons, copies)
+
+    def receive_centers(self, batch: FrameBatch, receivers: np.ndarray) -> None:
+        """A CENTERS broadcast (one frame) that reached `receivers`: stored there if it is
+        valid centres from the ground station, else each copy counted as refused."""
+        parsed = DEBUG_ARRAY.parse(batch)
+        reasons = self._centre_reasons(batch, parsed)
+        if reasons[0] == "":
+            self.on_centers(parsed, receivers)
+        else:
+            count_reasons(self.rejected["ground"], reasons[:1], np.array([len(receivers)]))
+
+    def receive_center_copies(self, batch: FrameBatch, receivers: np.ndarray) -> None:
+        """Copies of CENTERS frames, frame k to MAP receivers[k] (damaged on the way in):
+        each stored if still acceptable, else counted as refused."""
+        parsed = DEBUG_ARRAY.parse(batch)
+        reasons = self._centre_reasons(batch, parsed)
+        count_reasons(self.rejected["ground"], reasons)
+        for k in np.flatnonzero(reasons == "").tolist():  # damage that left a good frame
+            self.on_centers(DEBUG_ARRAY.parse(batch.select([k])), receivers[k : k + 1])
+
+    def _centre_reasons(self, batch: FrameBatch, parsed: ParsedBatch) -> np.ndarray:
+        """Why each frame is not acceptable centres ("" if it is): a bad frame, not from
+        the ground station, or not a CENTERS frame of at most K centres."""
+        f = parsed.fields
+        reasons = refusal_reasons(batch, parsed.valid, DEBUG_ARRAY)
+        ours = (parsed.sysid == GCS_SYSID) & (parsed.compid == GCS_COMPID)
+        content = (f["name"] == CENTERS_NAME) & (f["array_id"] <= self.centers.shape[1])
+        reasons = np.where(parsed.valid & ~content, BAD_CONTENT, reasons)
+        return np.where(parsed.valid & ~ours, WRONG_TARGET, reasons)
 
     def on_centers(self, parsed: ParsedBatch, receivers: np.ndarray) -> None:
         """Store the cluster centres of a CENTERS frame at the MAPs that received it."""
@@ -290,8 +383,9 @@ class ControllerBank:
             COMPANION_HEARTBEAT, sysid=self.sysids[ids], compid=COMPANION_COMPID, seq=seq
         )
 
-    def rx_reports(self, ids: np.ndarray, t_us: int) -> FrameBatch:
-        """RXCOUNT reports of MAPs ids: beacons received per sender since the last report.
+    def rx_reports(self, ids: np.ndarray, t_us: int) -> tuple[FrameBatch, np.ndarray]:
+        """RXCOUNT reports of MAPs ids: beacons received per sender since the last report,
+        and the receiving MAP of each frame (its owner, for the tlog's network).
 
         DEBUG_FLOAT_ARRAY named `RXCOUNT`, array_id = the receiving MAP, data = (sender id,
         count) pairs, 29 per frame. They exist so a tlog records who heard whom; they go
@@ -312,7 +406,7 @@ class ControllerBank:
         data[frame_of[: len(r)], slot + 1] = counts
         owner = ids[frames // stride]
         fields = {"time_usec": t_us, "name": RX_NAME, "array_id": owner, "data": data}
-        return DEBUG_ARRAY.pack(fields, sysid=sysid_of(owner), compid=COMPANION_COMPID)
+        return DEBUG_ARRAY.pack(fields, sysid=sysid_of(owner), compid=COMPANION_COMPID), owner
 
     def ready(self, ids: np.ndarray) -> np.ndarray:
         """The MAPs among ids that can act: they have telemetry and centres."""

@@ -10,10 +10,17 @@ time, priority, insertion id), never by dict or set order:
              → GROUND_TX → GROUND_RX → CONTROL → SAMPLE
 
 i.e. vehicle step → telemetry → radio → controller, as the kernel orders its step.
+
+With `fuzz_fraction` > 0 every receiver gets that fraction of its frames damaged on the
+way in (`vehicles.transport.Fuzzer`, one generator per receiver outside the run's other
+streams): the vehicles (downlink), the controllers' vehicle links (uplink), the ground
+link's and the radio's copies. What the receivers refuse is in `stats["rejected"]`, what
+was damaged in `stats["fuzz_injected"]`.
 """
 
 from __future__ import annotations
 
+import inspect
 import logging
 import time
 from collections.abc import Callable, Generator
@@ -29,8 +36,8 @@ from cosim.core.rng import stream
 from cosim.core.types import ProgressHook, RunResult, SampleHook, Snapshot
 from cosim.mavlink.codec import FrameBatch, ParsedBatch
 from cosim.mavlink.messages import (
-    CENTERS_NAME,
     DEBUG_ARRAY,
+    EVERY_NETWORK,
     GCS_COMPID,
     GCS_SYSID,
     MAX_CENTERS,
@@ -46,14 +53,58 @@ from radio.medium import Medium
 from radio.models import make_loss_model
 from vehicles.dynamics import make_dynamics
 from vehicles.endpoint import FleetEndpoint
-from vehicles.transport import MemoryTransport
+from vehicles.transport import Fuzzer, MemoryTransport, refusal_reasons
 
 log = logging.getLogger(__name__)
 
 RX_REPORT_S = 1.0  # period of the RXCOUNT reports in the tlog
+#: the receivers frames are damaged on the way into (`fuzz_fraction`), as stats name them
+RECEIVERS = ("vehicle", "controller", "ground", "radio")
 
-#: A tap sees every frame batch sent on any link: (t_us, link name, batch).
-FrameTap = Callable[[int, str, FrameBatch], None]
+
+def fuzz_stream(seed: int, receiver: str) -> np.random.Generator:
+    """The generator of the fuzzer in front of `receiver` (one of RECEIVERS): its own
+    stream, so every other stream draws what it drew without fuzzing."""
+    return stream(seed, "fuzz", RECEIVERS.index(receiver))
+
+
+def make_fuzzers(params: Params, seed: int) -> dict[str, Fuzzer]:
+    """One fuzzer per receiver, or none when `fuzz_fraction` is 0 (nothing is drawn)."""
+    if params.fuzz_fraction <= 0:
+        return {}
+    return {r: Fuzzer(params.fuzz_fraction, fuzz_stream(seed, r)) for r in RECEIVERS}
+
+
+#: A tap sees every frame batch sent on any link: (t_us, link name, batch, owner), where
+#: owner[k] is the MAP frame k belongs to (its vehicle link, the beacon's or report's
+#: MAP) or EVERY_NETWORK (the ground station's), so a tlog can file it by network.
+FrameTap = Callable[[int, str, FrameBatch, np.ndarray], None]
+
+
+def everyone(n: int) -> np.ndarray:
+    """The owner of n frames of every network (the ground station's)."""
+    return np.full(n, EVERY_NETWORK, dtype=np.int64)
+
+
+def _takes_owner(tap: Callable) -> bool:
+    """Whether a tap takes the owner array: four positional parameters without default
+    (or *args); taps written for (t_us, link, batch) are still called with three."""
+    try:
+        sig = inspect.signature(tap)
+    except (TypeError, ValueError):  # a builtin without a signature: assume the new form
+        return True
+    params = list(sig.parameters.values())
+    if any(p.kind is p.VAR_POSITIONAL for p in params):
+        return True
+    positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    return len(positional) >= 4 and positional[3].default is inspect.Parameter.empty
+
+
+def as_frame_tap(tap: Callable) -> FrameTap:
+    """`tap` as a four-argument FrameTap (a three-argument one ignores the owner)."""
+    if _takes_owner(tap):
+        return tap
+    return lambda t_us, link, batch, _owner: tap(t_us, link, batch)
 
 
 class Phase(IntEnum):
@@ -102,18 +153,22 @@ class CoSimulation:
         self.dynamics = make_dynamics(params, params.L, gusts)
         self.endpoint = FleetEndpoint(params.L, params.h)
         self.controllers = ControllerBank(params, params.L)
+        self.fuzzers = make_fuzzers(params, seed)
         self.medium = Medium(
-            params, make_loss_model(params), DEBUG_ARRAY, stream(seed, "radio"), self._schedule_rx
-        )
+            params, make_loss_model(params), DEBUG_ARRAY, stream(seed, "radio"), self._schedule_rx,
+            fuzzer=self.fuzzers.get("radio"), classify=refusal_reasons,
+        )  # fmt: skip
         self.ground_link = make_ground_model(params)
         self.ground_rng = stream(seed, "ground")
         self.failure_rng = stream(seed, "failures")
-        self.taps: list[FrameTap] = list(taps or [])
-        # the vehicle links, both ways: vehicle → companion and companion → vehicle
-        self.uplink = MemoryTransport(self.controllers.receive, [self._tap("vehicle")])
+        self.taps: list[FrameTap] = [as_frame_tap(t) for t in taps or []]
+        # the vehicle links, both ways: vehicle → companion and companion → vehicle; the
+        # taps see their frames in `_on_link` (the link index is the owner)
+        self.uplink = MemoryTransport(self.controllers.receive, (), self.fuzzers.get("controller"))
         self.downlink = MemoryTransport(
             lambda batch, link: self.endpoint.receive(batch, link, self.t_s),
-            [self._tap("vehicle")],
+            (),
+            self.fuzzers.get("vehicle"),
         )
         self.events: list[dict] = []
         self.frames: dict[str, int] = {}
@@ -126,14 +181,18 @@ class CoSimulation:
 
     # ------------------------------------------------------------------ plumbing
 
-    def _send(self, link: str, batch: FrameBatch) -> None:
-        """Hand a batch to every tap (tlog) and count it."""
+    def _send(self, link: str, batch: FrameBatch, owner: np.ndarray) -> None:
+        """Hand a batch and its frames' owners (`FrameTap`) to every tap (tlog); count it."""
         self.frames[link] = self.frames.get(link, 0) + len(batch)
         for tap in self.taps:
-            tap(self.env.now, link, batch)
+            tap(self.env.now, link, batch, owner)
 
-    def _tap(self, link: str) -> Callable[[FrameBatch], None]:
-        return lambda batch: self._send(link, batch)
+    def _on_link(self, transport: MemoryTransport, batch: FrameBatch, idx: np.ndarray) -> None:
+        """Send a batch on the vehicle links `idx` (frame k on MAP idx[k]'s), seen by the
+        taps first, as the transport's observers would."""
+        if len(batch):
+            self._send("vehicle", batch, idx)
+        transport.send(batch, idx)
 
     def _schedule_rx(self, delay_us: int, callback: Callable[[], None]) -> None:
         wake(self.env, delay_us, Phase.RADIO_RX).callbacks.append(lambda _ev: callback())
@@ -230,20 +289,20 @@ class CoSimulation:
     def _telemetry(self) -> None:
         idx = self.alive
         batch = self.endpoint.telemetry(self.world.q, self.world.p, idx, self.env.now // 1000)
-        self.uplink.send(batch, idx)
+        self._on_link(self.uplink, batch, idx)
 
     def _heartbeat(self) -> None:
         """1 Hz HEARTBEATs both ways on every vehicle link (autopilot and companion)."""
         idx = self.alive
-        self.uplink.send(self.endpoint.heartbeat(idx), idx)
-        self.downlink.send(self.controllers.heartbeat(idx), idx)
+        self._on_link(self.uplink, self.endpoint.heartbeat(idx), idx)
+        self._on_link(self.downlink, self.controllers.heartbeat(idx), idx)
 
     def _beacons(self) -> None:
         self._match()
         idx = self.alive
         senders = idx[self.controllers.has_telemetry[idx]]
         batch = self.controllers.beacons(senders, self.env.now)
-        self._send("radio", batch)
+        self._send("radio", batch, senders)  # frame k is MAP senders[k]'s beacon
         self.medium.broadcast(self.t_s, batch, senders, idx, self.world.q, self._on_beacons)
 
     def _on_beacons(self, parsed: ParsedBatch, senders, receivers, delivered) -> None:
@@ -252,9 +311,9 @@ class CoSimulation:
 
     def _rx_reports(self) -> None:
         """Once a second each MAP logs whose beacons it heard (for tlog replay only)."""
-        batch = self.controllers.rx_reports(self.alive, self.env.now)
+        batch, owner = self.controllers.rx_reports(self.alive, self.env.now)
         if len(batch):
-            self._send("radio-report", batch)
+            self._send("radio-report", batch, owner)
 
     def _ground(self) -> None:
         w, prm = self.world, self.params
@@ -262,25 +321,36 @@ class CoSimulation:
         batch = DEBUG_ARRAY.pack(
             centers_fields(w.centers, self.env.now), sysid=GCS_SYSID, compid=GCS_COMPID
         )
-        self._send("ground", batch)
+        self._send("ground", batch, everyone(len(batch)))  # on every network's channel
         idx = self.alive
         gcs = np.array([-1])  # the ground station: not a MAP
         _, got = self.ground_link.deliver(None, gcs, idx, w.q, self.t_s, self.ground_rng)
         idx = idx[got[0]]
 
         def deliver(_ev: simpy.Event) -> None:
-            parsed = DEBUG_ARRAY.parse(batch)
-            if parsed.fields["name"][0] == CENTERS_NAME:
-                self.controllers.on_centers(parsed, idx[self.world.alive[idx]])
+            self._deliver_centers(batch, idx[self.world.alive[idx]])
 
         wake(self.env, 0, Phase.GROUND_RX).callbacks.append(deliver)
+
+    def _deliver_centers(self, batch: FrameBatch, receivers: np.ndarray) -> None:
+        """The CENTERS frame into the MAPs it reached; with fuzzing, some of them get a
+        damaged copy instead."""
+        fuzzer = self.fuzzers.get("ground")
+        if fuzzer is None:
+            self.controllers.receive_centers(batch, receivers)
+            return
+        hit = fuzzer.hit_copies(np.ones((1, len(receivers)), dtype=bool))[0]
+        self.controllers.receive_centers(batch, receivers[~hit])
+        if hit.any():
+            copies = fuzzer.damage(batch, np.zeros(int(hit.sum()), dtype=np.intp))
+            self.controllers.receive_center_copies(copies, receivers[hit])
 
     def _control(self) -> None:
         ids = self.controllers.ready(self.alive)
         if len(ids) == 0:
             return
         u = self.controllers.control(ids, self.env.now)
-        self.downlink.send(self.controllers.setpoints(ids, u, self.env.now), ids)
+        self._on_link(self.downlink, self.controllers.setpoints(ids, u, self.env.now), ids)
         if self.endpoint.refusals:
             self.events.extend(self.endpoint.refusals)
             self.endpoint.refusals.clear()
@@ -399,11 +469,28 @@ class CoSimulation:
     def _stats(self) -> dict:
         c = self.endpoint.counters
         radio = self.medium.counters.totals()
-        return {
+        stats = {
             "mavlink_frames": dict(sorted(self.frames.items())),
             "vehicle": dict(sorted(c.items())),
             "radio": radio,
             "radio_pdr": radio["delivered"] / radio["sent"] if radio["sent"] else None,
             "heartbeats_received": int(self.controllers.heartbeats.sum()),
             "matching_rebuilds": self.tracker.rebuilds,
+            "rejected": self._rejected(),
         }
+        if self.fuzzers:
+            stats["fuzz_injected"] = {
+                r: dict(sorted(f.injected.items())) for r, f in self.fuzzers.items()
+            }
+        return stats
+
+    def _rejected(self) -> dict[str, dict[str, int]]:
+        """Frames (broadcasts: copies) each receiver refused, by reason."""
+        bank = self.controllers.rejected
+        counts = {
+            "vehicle": self.endpoint.rejected,
+            "controller": bank["controller"],
+            "ground": bank["ground"],
+            "radio": self.medium.rejected + bank["radio"],
+        }
+        return {r: dict(sorted(c.items())) for r, c in counts.items()}

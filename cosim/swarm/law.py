@@ -2,11 +2,12 @@
 
 Every production path evaluates the law through the compiled functions of this file:
 the kernel (`control_pairs`, exact neighbour pairs), the MAPs' onboard controllers
-(`control_heard`, each MAP's received knowledge), the radio (`strength_matrix`: PDR =
-a_ij) and the metrics (`dense_adjacency`). The array functions at the end (`bump`,
-`pair_force`, `control_input`, `link_strength`, …) are the same code for users' own
-arrays. To change the law, edit this file; the tests hold it to an independent oracle
-(`tests/conftest.py`) and to the numpy reference (`tests/reference/law.py`).
+(`control_heard`, each MAP's received knowledge), the radio (`pair_strength`: PDR =
+a_ij of each link in reach) and the metrics (`dense_adjacency`). The array functions
+at the end (`bump`, `pair_force`, `control_input`, `link_strength`, …) are the same
+code for users' own arrays. To change the law, edit this file; the tests hold it to an
+independent oracle (`tests/conftest.py`) and to the numpy reference
+(`tests/reference/law.py`).
 
 Floating-point operations are fixed in order (no fast-math), so results are
 bit-for-bit repeatable; a pair surely beyond r contributes exact zeros. `law` is the
@@ -178,17 +179,6 @@ def control_heard(ids, heard_us, since_us, kq, kp, knu, own_q, own_p, centers, l
 
 
 # ----------------------------------------------------------------------------- matrices
-
-
-@jit
-def strength_matrix(dist_m: np.ndarray, law_rec: np.ndarray) -> np.ndarray:
-    """Link strength of every distance of a matrix (the radio's PDR, SPEC §11)."""
-    law = law_rec[0]
-    out = np.empty_like(dist_m)
-    for a in range(dist_m.shape[0]):
-        for b in range(dist_m.shape[1]):
-            out[a, b] = strength_of(dist_m[a, b], law)
-    return out
 
 
 @jit

@@ -6,14 +6,20 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg.lapack import dsyevr
 from scipy.sparse.csgraph import connected_components
-from scipy.sparse.linalg import eigsh
+from scipy.sparse.linalg import LinearOperator, SuperLU, eigsh, splu
 
 from cosim.core.params import Params
 from cosim.core.types import Sample
 from cosim.swarm.grid import neighbor_pairs, sq_norm
 from cosim.swarm.law import dense_adjacency, pair_strength
 
-DENSE_EIG_MAX = 400  # above this many MAPs λ2 comes from a sparse shift-invert solve
+#: Up to this many MAPs λ2 comes from dense LAPACK: O(L³) but little overhead, faster up
+#: to ~220 connected MAPs (benchmarks/bench_fiedler.py); above it from a sparse solve.
+DENSE_EIG_MAX = 220
+#: Lanczos on L⁺ stops at a residual ‖L⁺v − μv‖ ≤ LANCZOS_TOL·μ; λ2's error is about the
+#: residual squared over the spectral gap: ≤ 1e-14 relative measured (tests, benchmark).
+LANCZOS_TOL = 1e-8
+LANCZOS_NCV = 10  # Lanczos basis size: 11–16 solves per λ2 on MAP graphs of 300–10 000
 
 Adjacency = np.ndarray | sp.spmatrix | sp.sparray
 
@@ -48,10 +54,66 @@ def fiedler_value(A: Adjacency) -> float:
     if n <= DENSE_EIG_MAX:
         W = A.toarray() if sp.issparse(A) else np.asarray(A, dtype=float)
         return float(np.linalg.eigvalsh(np.diag(W.sum(axis=1)) - W)[1])
-    S = sp.csr_matrix(A, dtype=float)
-    lap = sp.diags(np.asarray(S.sum(axis=1)).ravel()) - S
-    vals = eigsh(lap.tocsc(), k=2, sigma=-1e-3, which="LM", return_eigenvectors=False)
-    return float(np.sort(vals)[1])
+    return sparse_fiedler(sp.csr_matrix(A, dtype=float))
+
+
+def laplacian(S: sp.csr_matrix) -> sp.csc_matrix:
+    """Weighted Laplacian diag(S·1) − S of a sparse adjacency, CSC for the factorisation."""
+    return (sp.diags(np.asarray(S.sum(axis=1)).ravel()) - S).tocsc()
+
+
+def grounded_factor(lap: sp.csc_matrix) -> SuperLU:
+    """Factor the Laplacian without its last row and column (positive definite exactly
+    when the graph is connected): symmetric fill-reducing order, no pivoting, so in
+    effect a Cholesky, deterministic."""
+    n = lap.shape[0]
+    grounded = lap[: n - 1, : n - 1].tocsc()
+    return splu(
+        grounded,
+        permc_spec="MMD_AT_PLUS_A",
+        diag_pivot_thresh=0.0,
+        options={"SymmetricMode": True},
+    )
+
+
+def pseudo_inverse(lap: sp.csc_matrix) -> LinearOperator:
+    """x ↦ L⁺x of a connected graph's Laplacian: solve with the last node grounded, then
+    centre (for b ⊥ 1 the grounded solution solves L y = b; centring makes it L⁺b)."""
+    n = lap.shape[0]
+    lu = grounded_factor(lap)
+
+    def apply(x: np.ndarray) -> np.ndarray:
+        x = np.ravel(x)
+        y = np.zeros(n)
+        y[: n - 1] = lu.solve(x[: n - 1] - x.mean())
+        return y - y.mean()
+
+    return LinearOperator((n, n), matvec=apply, dtype=float)
+
+
+def start_vector(n: int) -> np.ndarray:
+    """A fixed Lanczos start, orthogonal to 1 (a Weyl sequence: no RNG, same bits on every
+    call and every numpy), so λ2 is a pure function of the graph."""
+    v = (np.arange(1, n + 1) * 0.6180339887498949) % 1.0
+    return v - v.mean()
+
+
+def sparse_fiedler(S: sp.csr_matrix) -> float:
+    """λ2 of a connected graph: 1/μ for the largest eigenvalue μ of L⁺ (Lanczos, ARPACK),
+    where λ2 is the best separated and the constant vector is excluded by construction."""
+    n = S.shape[0]
+    if n <= LANCZOS_NCV:  # ARPACK needs a basis smaller than n: tiny graphs go dense
+        return smallest_two(S.toarray())[1]
+    mu = eigsh(
+        pseudo_inverse(laplacian(S)),
+        k=1,
+        which="LA",
+        v0=start_vector(n),
+        ncv=LANCZOS_NCV,
+        tol=LANCZOS_TOL,
+        return_eigenvectors=False,
+    )
+    return 1.0 / float(mu[0])
 
 
 def coverage(served: int, m_total: int) -> float:
@@ -93,26 +155,40 @@ def smallest_two(A: np.ndarray) -> tuple[float, float]:
 
 
 #: An unweighted Laplacian eigenvalue below this is zero: for a connected graph on
-#: n ≤ DENSE_EIG_MAX nodes λ2 ≥ 4/(n·diameter) ≥ 4/n² ≈ 2.5e-5 (Mohar), while eigvalsh
+#: n ≤ DENSE_EIG_MAX nodes λ2 ≥ 4/(n·diameter) ≥ 4/n² ≈ 8e-5 (Mohar), while eigvalsh
 #: errs by ~n·1e-16·max degree.
 ZERO_EIG = 1e-9
 
 
 def graph_metrics(A: Adjacency) -> tuple[int, float, float]:
-    """(components, weighted λ2, unweighted λ2) with as few factorisations as possible."""
+    """(components, weighted λ2, unweighted λ2): dense LAPACK up to DENSE_EIG_MAX MAPs,
+    sparse above; both exactly (k, 0, 0) for a graph of k > 1 components."""
     n = A.shape[0]
     if n < 2:
         return n, 0.0, 0.0
+    if n > DENSE_EIG_MAX:
+        return sparse_graph_metrics(sp.csr_matrix(A, dtype=float))
+    return dense_graph_metrics(A.toarray() if sp.issparse(A) else A)
+
+
+def dense_graph_metrics(A: np.ndarray) -> tuple[int, float, float]:
+    """`graph_metrics` of a small dense adjacency: two LAPACK calls, components counted
+    only when the unweighted λ2 says the graph is disconnected."""
     binary = (A > 0).astype(float)
-    if sp.issparse(A):
-        comps = n_components(binary)
-        if comps > 1:
-            return comps, 0.0, 0.0
-        return 1, fiedler_value(A), fiedler_value(binary)
     lam2_unweighted = smallest_two(binary)[1]
     if lam2_unweighted < ZERO_EIG:  # a second zero eigenvalue: disconnected
         return max(2, n_components(binary)), 0.0, 0.0
     return 1, smallest_two(np.asarray(A, dtype=float))[1], lam2_unweighted
+
+
+def sparse_graph_metrics(S: sp.csr_matrix) -> tuple[int, float, float]:
+    """`graph_metrics` of a large sparse adjacency: components in O(links), then one
+    factorisation and Lanczos run per λ2, only when connected."""
+    binary = (S > 0).astype(float)
+    comps = int(connected_components(binary, directed=False)[0])
+    if comps > 1:
+        return comps, 0.0, 0.0
+    return 1, sparse_fiedler(S), sparse_fiedler(binary)
 
 
 def sample(

@@ -89,7 +89,6 @@ def count_assigned(nearest: np.ndarray, n_sites: int) -> np.ndarray:
     return out
 
 
-
 class NearestTracker:
     """Nearest site within `radius_m` of every point, exact at every update."""
 
