@@ -94,6 +94,7 @@ def _bank(params: Params, seed: int) -> ControllerBank:
     bank.heard_us = rng.integers(-3_000_000, 1_000_000, (n, n))
     bank.heard_us[rng.random((n, n)) < 0.2] = -(2**62)
     bank.centers = rng.uniform(0, 80, (n, params.k)) + 1j * rng.uniform(0, 80, (n, params.k))
+    bank.reindex()  # the tables were written by hand: rebuild the heard lists
     return bank
 
 

@@ -327,6 +327,7 @@ def _tell(bank: ControllerBank, i: int, j: int, t_us: int) -> None:
     bank.kq[i, j], bank.kp[i, j] = bank.own_q[j], bank.own_p[j]
     bank.knu[i, j] = bank.own_users[j]
     bank.heard_us[i, j] = t_us
+    bank.reindex()  # written by hand: rebuild the heard lists
 
 
 def _expected(ref, bank: ControllerBank, prm: Params, i: int, known: list[int]) -> np.ndarray:
@@ -363,6 +364,7 @@ def test_knowledge_is_per_map():
     _tell(bank, 0, 2, NOW - 900_000)
     _tell(bank, 2, 0, NOW)
     bank.kq[1, 1], bank.heard_us[1, 1] = 10.5 + 0j, NOW  # a bogus own entry
+    bank.reindex()
     u = bank.control(np.array([0, 1, 2]), NOW)
     alone = ControllerBank(prm, 3)
     for name in ("own_q", "own_p", "own_users", "has_telemetry", "centers", "has_centers"):
@@ -498,6 +500,7 @@ def test_neighbours_drop_a_failed_map_after_the_timeout(failure_run):
     bank.knu[:, victims] = 1000.0
     np.testing.assert_array_equal(bank.control(ids, now), u)
     bank.heard_us[:, victims] = now  # sanity: the same knowledge, fresh, would matter
+    bank.reindex()
     assert np.abs(bank.control(ids, now) - u).max() > 1.0
 
 

@@ -231,7 +231,9 @@ def test_coverage_tracker_equals_match_over_moves(ref, prm, seed):
             _compare_tracker(tr, y, q, prm)
         else:
             np.testing.assert_array_equal(tr.n_users(y, q), ref.match_nearest(y, q, prm)[1])
-    assert 2 <= tr.rebuilds < 100  # both the rebuild and the incremental path ran
+    # both paths ran: the first update searched every point, later ones searched again
+    # only the points whose bound ran out (the jumps and teleports among them)
+    assert tr.rebuilds == 1 and m < tr.evaluations < 0.5 * m * 150
 
 
 def test_coverage_tracker_integer_grid_ties_and_boundaries(ref):

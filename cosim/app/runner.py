@@ -68,7 +68,6 @@ RERUN_BYTES = 90e6  # rerun-sdk and an open recording stream (measured +83 MB)
 COMPILE_BYTES = 170e6  # numba compiling every loop when its cache is stale (355 MB peak)
 FIGURE_BYTES = 40e6  # matplotlib and the two figures (measured +26 MB import)
 MSD_BYTES = 24 + 56 + 56 + 32  # world y, group; two trackers' state; a walk step's temporaries
-MSD_CAND_BYTES = 16  # per MSD and Verlet candidate: the int64 matrix, kept + one rebuilt
 MSD_LLOYD_BYTES = 24  # per MSD and centre: Lloyd's candidate matrix and its (point, site) pairs
 PAIR_SLOT_BYTES = 100  # per MAP and neighbour candidate: Verlet matrix, pair lists, adjacency
 LINK_BYTES = 56 + 32 + 30  # per MAP pair (L², cosim): knowledge tables, link counters, a round
@@ -82,11 +81,11 @@ SNAPSHOT_MSD_BYTES = 6 * 9 * 2 + 40  # figures: six kept snapshots, stacked, and
 # Seconds (measured on this 2-core VM, within ~3×): the time estimate
 SETUP_MSD_S, SETUP_MAP_S = 1.2e-6, 6e-5  # k-means of the MSDs; a generator per vehicle (cosim)
 STEP_S = {"kernel": 1e-4, "cosim": 1.5e-4}  # one step, apart from what follows
-STEP_MSD_S = {"kernel": 1.5e-7, "cosim": 6e-8}  # the kernel re-matches, re-clusters every step
+STEP_MSD_S = {"kernel": 5e-8, "cosim": 6e-8}  # the kernel re-matches, re-clusters every step
 STEP_LINK_S = {"kernel": 1.7e-8, "cosim": 2.4e-8}  # per L²: pairs in the start box; L×L tables
 RRD_MSD_S, FIGURE_MSD_S, FIGURES_S = 2e-6, 4e-5, 2.0  # per MSD recorded per sample, drawn; figures
 LONG_RUN_S = 60.0  # a run estimated longer than this is announced with its estimate
-VERLET_SKIN_M = {"msd": 12.0, "map": 2.0}  # the trackers' skins (CoverageTracker, PairTracker)
+MAP_SKIN_M = 2.0  # the MAP pair tracker's Verlet skin (PairTracker)
 CGROUP = Path("/sys/fs/cgroup")  # v2 files at its root, v1 under memory/
 MEMINFO = Path("/proc/meminfo")
 
@@ -129,13 +128,13 @@ def estimate_resources(
     """Peak memory and computation time of a run, before anything is allocated.
 
     memory ≈ 200 MB (+ 90 MB rerun, + 40 MB figures, + 170 MB if numba must compile)
-           + M · (168 + 16·W + 24·k)                      MSDs: state, Verlet lists
+           + M · (168 + 24·k)                             MSDs: state, trackers, Lloyd
            + L · W_map · 100                               MAP pair structures
            + cosim: 118 · L² + 2000 · L                    L×L tables, per-vehicle state
            + rrd: F · M · 59 + min(88 · L², 64 MB + 16 · L²)   buffered frames, delivery
            + figures: 148 · M + 600 · samples              snapshots, scatter, CSV read
            + 300 · samples                                 the samples the summary keeps
-    W (W_map) is the most MAPs within r + 12 m (r + 2 m) of a point (`_disk_count`), F
+    W_map is the most MAPs within r + 2 m of a point (`_disk_count`), F
     the frames the recorder buffers (a simulated second's, fewer when samples are slow,
     as `cosim run --rrd` sets it up). Against the peak RSS of real runs
     (benchmarks/bench_memory.py: M up to 1e6, L up to 6000, kernel, cosim, rrd,
@@ -143,8 +142,7 @@ def estimate_resources(
     (+ recording and figures), within ~3× of the measured wall time.
     """
     M, L, k = params.M, params.L, params.k
-    w_msd = _disk_count(params, params.r + VERLET_SKIN_M["msd"])
-    w_map = _disk_count(params, params.r + VERLET_SKIN_M["map"])
+    w_map = _disk_count(params, params.r + MAP_SKIN_M)
     cosim = mode != "kernel"
     samples = params.duration_s / params.sample_period_s + 1
     steps = params.n_steps
@@ -157,7 +155,7 @@ def estimate_resources(
     compiling = not jit.cache_ready() or jit.cache_stale()  # warm_up will compile
     parts = {
         "runtime": BASE_BYTES + (RERUN_BYTES if recording else 0.0) + compiling * COMPILE_BYTES,
-        "MSDs": M * (MSD_BYTES + MSD_CAND_BYTES * w_msd + MSD_LLOYD_BYTES * k),
+        "MSDs": M * (MSD_BYTES + MSD_LLOYD_BYTES * k),
         "MAP pairs": L * w_map * PAIR_SLOT_BYTES,
         "L×L tables": (LINK_BYTES * L * L + MAP_BYTES * L) if cosim else 0.0,
         "samples": SAMPLE_BYTES * samples,
@@ -176,7 +174,8 @@ def estimate_resources(
         drivers["recording"] = ("M", "L")
     if figures:
         parts["figures"] = FIGURE_BYTES + SNAPSHOT_MSD_BYTES * M + SAMPLE_FIGURE_BYTES * samples
-        drivers["figures"] = ("M", "duration_s")
+        msd_share = SNAPSHOT_MSD_BYTES * M >= SAMPLE_FIGURE_BYTES * samples
+        drivers["figures"] = ("M",) if msd_share else ("duration_s", "sample_period_s")
         work_s += FIGURES_S + FIGURE_MSD_S * M
     return Estimate(parts, drivers, work_s, steps)
 

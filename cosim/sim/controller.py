@@ -3,8 +3,10 @@
 MAP i knows only its own state from its vehicle's telemetry, the neighbour states and
 user counts it received over the radio (entries older than `neighbor_timeout_s` are
 ignored), the last cluster centres it received and its own user count. The knowledge
-stays per MAP (L×L tables: row i is what MAP i knows); the control law
-(`cosim.swarm.law.control_heard`) runs once per tick over all rows (no loop over MAPs).
+stays per MAP (L×L tables: row i is what MAP i knows), and each MAP keeps the ascending
+list of the columns it heard within the timeout (`HeardLists`), so the control law
+(`cosim.swarm.law.control_heard`, once per tick over all rows) and the beacon store
+cost the entries heard, not L per MAP.
 
 Setpoint mapping from u_i: SET_POSITION_TARGET_LOCAL_NED carries the state the
 double integrator reaches at the end of the control period T — position
@@ -79,6 +81,22 @@ class Knowledge(NamedTuple):
     rx_count: np.ndarray  # L×L int64: beacons heard since the last RXCOUNT report
 
 
+class HeardLists(NamedTuple):
+    """Per MAP the columns heard and not yet found expired: row i's are
+    `cols[i, :count[i]]`, ascending; the rows grow (doubling) when one is full. Every
+    column heard at or after floor_us[i] (the last expiry threshold) is listed."""
+
+    cols: np.ndarray  # L×capacity int64
+    count: np.ndarray  # L int64
+    floor_us: np.ndarray  # L int64
+
+
+#: a new `HeardLists`' floor: every entry ever heard (heard_us > NEVER_US) is listed
+LISTED_FROM_US = NEVER_US + 1
+#: slots per MAP of a new `HeardLists` (doubled whenever a MAP's row is full)
+HEARD_SLOTS = 16
+
+
 class SetpointHeader(NamedTuple):
     """What every setpoint frame of a MAP controller shares (`pack_setpoints`)."""
 
@@ -116,22 +134,10 @@ def store_state_rows(
 
 
 @jit
-def store_beacons(
-    valid, rows, payload_len, at_rec, name, receivers, delivered, known, t_us, compid
-):  # fmt: skip
-    """Store the delivered beacons: row = receiver, column = the MAP id the beacon carries.
-
-    A beacon is a valid frame whose name is `name` (10 bytes, NUL-padded), whose
-    array_id is a MAP id and whose sender is that MAP's companion (system id of the MAP,
-    component `compid`); data[0:5] = x, y, vx, vy, N_u, into the controllers'
-    `Knowledge`. Frames in order, then receivers in order: a later copy wins. Returns a
-    verdict per frame: BEACON_OK, BEACON_INVALID, BEACON_CONTENT or BEACON_SENDER.
-    """
+def beacon_verdicts(valid, rows, payload_len, at_rec, name, n, compid):
+    """Per frame: the MAP id a beacon carries (or −1) and its verdict (`store_beacons`)."""
     at = at_rec[0]
-    kq, kp, knu, heard_us, rx_count = known.kq, known.kp, known.knu, known.heard_us, known.rx_count
-    n = kq.shape[0]
-    scratch = np.empty(1, dtype=np.uint32)
-    v = np.empty(5)
+    sender_of = np.full(valid.shape[0], -1, dtype=np.int64)
     verdict = np.zeros(valid.shape[0], dtype=np.int8)
     for k in range(valid.shape[0]):
         if not valid[k]:
@@ -143,9 +149,71 @@ def store_beacons(
             same = same and wire.read_u8(rows, k, payload_len, at.name + b) == name[b]
         if not same:
             verdict[k] = BEACON_CONTENT
-            continue
-        if rows[k, 5] != sender % MAX_SYSID + 1 or rows[k, 6] != compid:
+        elif rows[k, 5] != sender % MAX_SYSID + 1 or rows[k, 6] != compid:
             verdict[k] = BEACON_SENDER
+        else:
+            sender_of[k] = sender
+    return sender_of, verdict
+
+
+@jit
+def heard_insert(cols, count, i, j):
+    """Put column j into MAP i's ascending heard list unless it is there already (row i
+    must have a free slot: `heard_room`)."""
+    c = count[i]
+    lo, hi = 0, c
+    while lo < hi:  # first slot whose column is ≥ j
+        mid = (lo + hi) // 2
+        if cols[i, mid] < j:
+            lo = mid + 1
+        else:
+            hi = mid
+    if lo < c and cols[i, lo] == j:
+        return
+    for s in range(c, lo, -1):
+        cols[i, s] = cols[i, s - 1]
+    cols[i, lo] = j
+    count[i] = c + 1
+
+
+@jit
+def heard_room(count, receivers, delivered):
+    """Slots a heard-list row may need after storing `delivered`: its entries plus the
+    copies it receives (the mask read row by row, as it lies in memory)."""
+    copies = np.zeros(receivers.shape[0], dtype=np.int64)
+    for k in range(delivered.shape[0]):
+        for r in range(receivers.shape[0]):
+            if delivered[k, r]:
+                copies[r] += 1
+    need = 0
+    for r in range(receivers.shape[0]):
+        need = max(need, count[receivers[r]] + copies[r])
+    return need
+
+
+@jit
+def store_beacons(
+    valid, rows, payload_len, at_rec, name, receivers, delivered, known, heard, t_us, compid
+):  # fmt: skip
+    """Store the delivered beacons: row = receiver, column = the MAP id the beacon carries.
+
+    A beacon is a valid frame whose name is `name` (10 bytes, NUL-padded), whose
+    array_id is a MAP id and whose sender is that MAP's companion (system id of the MAP,
+    component `compid`); data[0:5] = x, y, vx, vy, N_u, into the controllers'
+    `Knowledge`. Frames in order, then receivers in order: a later copy wins; each
+    stored column joins its receiver's `HeardLists` row (room made by the caller,
+    `heard_room`). Returns a verdict per frame: BEACON_OK, BEACON_INVALID,
+    BEACON_CONTENT or BEACON_SENDER.
+    """
+    at = at_rec[0]
+    kq, kp, knu, heard_us, rx_count = known.kq, known.kp, known.knu, known.heard_us, known.rx_count
+    n = kq.shape[0]
+    sender_of, verdict = beacon_verdicts(valid, rows, payload_len, at_rec, name, n, compid)
+    scratch = np.empty(1, dtype=np.uint32)
+    v = np.empty(5)
+    for k in range(valid.shape[0]):
+        sender = sender_of[k]
+        if sender < 0:
             continue
         for c in range(5):
             v[c] = wire.read_f32(rows, k, payload_len, at.data + 4 * c, scratch)
@@ -155,6 +223,8 @@ def store_beacons(
                 kq[rid, sender] = complex(v[0], v[1])
                 kp[rid, sender] = complex(v[2], v[3])
                 knu[rid, sender] = v[4]
+                if heard_us[rid, sender] < heard.floor_us[rid]:  # maybe not listed yet
+                    heard_insert(heard.cols, heard.count, rid, sender)
                 heard_us[rid, sender] = t_us
                 rx_count[rid, sender] += 1
     return verdict
@@ -240,6 +310,10 @@ class ControllerBank:
         self.kp = np.zeros((n, n), dtype=np.complex128)
         self.knu = np.zeros((n, n))
         self.heard_us = np.full((n, n), NEVER_US, dtype=np.int64)
+        #: per MAP the columns heard within the timeout (what `control` visits)
+        self.heard = HeardLists(
+            np.zeros((n, HEARD_SLOTS), np.int64), np.zeros(n, np.int64), np.full(n, LISTED_FROM_US)
+        )
         self.centers = np.zeros((n, params.k), dtype=np.complex128)
         self.has_centers = np.zeros(n, dtype=bool)
         self.setpoint_seq = np.zeros(n, dtype=np.int64)
@@ -315,14 +389,37 @@ class ControllerBank:
         Delivered copies of frames that are no beacon or not from the MAP they name are
         counted as refused (radio)."""
         known = Knowledge(self.kq, self.kp, self.knu, self.heard_us, self.rx_count)
+        receivers = np.asarray(receivers, dtype=np.intp)
+        self._make_room(heard_room(self.heard.count, receivers, delivered))
         verdict = store_beacons(
             parsed.valid, parsed.rows, parsed.payload_len, DEBUG_ARRAY_AT, _BEACON_NAME10,
-            np.asarray(receivers, dtype=np.intp), delivered, known, t_us, COMPANION_COMPID,
+            receivers, delivered, known, self.heard, t_us, COMPANION_COMPID,
         )  # fmt: skip
         if (verdict > BEACON_INVALID).any():
             reasons = np.asarray(_BEACON_REASONS)[verdict]
             copies = np.count_nonzero(delivered, axis=1)
             count_reasons(self.rejected["radio"], reasons, copies)
+
+    def _make_room(self, slots: int) -> None:
+        """Grow the heard-list rows (doubling) until each has `slots` slots."""
+        cols = self.heard.cols
+        width = cols.shape[1]
+        while width < slots:
+            width *= 2
+        if width > cols.shape[1]:
+            grown = np.zeros((self.n, width), dtype=np.int64)
+            grown[:, : cols.shape[1]] = cols
+            self.heard = self.heard._replace(cols=grown)
+
+    def reindex(self) -> None:
+        """Rebuild the heard lists from `heard_us` (every column ever heard): needed
+        after writing the knowledge tables by hand, as tests do."""
+        rows, cols = np.nonzero(self.heard_us > NEVER_US)
+        count = np.bincount(rows, minlength=self.n).astype(np.int64)
+        table = np.zeros((self.n, max(HEARD_SLOTS, int(count.max(initial=0)))), np.int64)
+        rank = np.arange(len(rows)) - np.repeat(np.cumsum(count) - count, count)
+        table[rows, rank] = cols
+        self.heard = HeardLists(table, count, np.full(self.n, LISTED_FROM_US))
 
     def receive_centers(self, batch: FrameBatch, receivers: np.ndarray) -> None:
         """A CENTERS broadcast (one frame) that reached `receivers`: stored there if it is
@@ -415,12 +512,14 @@ class ControllerBank:
     def control(self, ids: np.ndarray, t_us: int) -> np.ndarray:
         """u (complex) of MAPs ids from their own knowledge — one compiled call.
 
-        Every fresh entry but a MAP's own column is a neighbour candidate.
+        Every fresh entry but a MAP's own column is a neighbour candidate; only the heard
+        lists are visited, and their expired entries dropped (t_us must not go back).
         """
+        h = self.heard
+        centers = self.centers.view(np.float64).reshape(self.n, -1, 2)
         return control_heard(
-            ids, self.heard_us, t_us - self.timeout_us, self.kq, self.kp, self.knu,
-            self.own_q, self.own_p, self.centers.view(np.float64).reshape(self.n, -1, 2),
-            self.params.law_record,
+            ids, h.cols, h.count, h.floor_us, self.heard_us, t_us - self.timeout_us, self.kq,
+            self.kp, self.knu, self.own_q, self.own_p, centers, self.params.law_record,
         )  # fmt: skip
 
     def setpoints(self, ids: np.ndarray, u: np.ndarray, t_us: int) -> FrameBatch:

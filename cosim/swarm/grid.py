@@ -1,6 +1,7 @@
 """Neighbour search without an L² scan: a uniform grid, KD-tree pairs, MAP pair lists.
 
-`candidate_matrix` bins sites into cells no smaller than the search radius, so each
+`bin_points` sorts sites into the cells of a uniform grid (the nearest tracker searches
+it). `candidate_matrix` bins sites into cells no smaller than the search radius, so each
 point scans only the 3×3 block of cells around it (one compiled pass). `PairTracker`
 keeps a Verlet list of MAP pairs within r + skin from it, rebuilt only after some MAP
 travelled more than skin/2.
@@ -30,6 +31,41 @@ def max_distance(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @jit
+def bin_points(q, cell_m, grid):
+    """Sites in square cells of cell_m (at most 4096 along an axis; column-major: cell
+    gx·ny + gy), ascending index within a cell: (their coordinates in cell order, the
+    site of each, where each cell starts). `grid` receives [x0, y0, cell_m, nx, ny]."""
+    n_sites = q.shape[0]
+    x0 = x1 = q[0, 0] if n_sites else 0.0
+    y0 = y1 = q[0, 1] if n_sites else 0.0
+    for s in range(n_sites):
+        x0, x1 = min(x0, q[s, 0]), max(x1, q[s, 0])
+        y0, y1 = min(y0, q[s, 1]), max(y1, q[s, 1])
+    cell_m = max(cell_m, (x1 - x0) / 4096.0, (y1 - y0) / 4096.0)
+    nx = int((x1 - x0) / cell_m) + 1
+    ny = int((y1 - y0) / cell_m) + 1
+    grid[0], grid[1], grid[2], grid[3], grid[4] = x0, y0, cell_m, nx, ny
+    cell = np.empty(n_sites, dtype=np.int64)
+    start = np.zeros(nx * ny + 1, dtype=np.int64)
+    for s in range(n_sites):
+        cx = min(int((q[s, 0] - x0) / cell_m), nx - 1)
+        cy = min(int((q[s, 1] - y0) / cell_m), ny - 1)
+        cell[s] = cx * ny + cy
+        start[cell[s] + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    order = np.empty(n_sites, dtype=np.int64)
+    cell_q = np.empty((n_sites, 2))
+    fill = start[:-1].copy()
+    for s in range(n_sites):  # ascending site index within each cell
+        k = fill[cell[s]]
+        order[k] = s
+        cell_q[k, 0], cell_q[k, 1] = q[s, 0], q[s, 1]
+        fill[cell[s]] += 1
+    return cell_q, order, start
+
+
+@jit
 def _grid(q, radius_m):
     """Sites binned into square cells no smaller than radius_m (so a 3×3 block of cells
     holds every site within radius_m of a point), at most ~4 cells per site."""
@@ -39,24 +75,9 @@ def _grid(q, radius_m):
         x0, x1 = min(x0, q[s, 0]), max(x1, q[s, 0])
         y0, y1 = min(y0, q[s, 1]), max(y1, q[s, 1])
     cell_m = max(radius_m * (1.0 + 1e-9), math.sqrt((x1 - x0) * (y1 - y0) / (4.0 * q.shape[0])))
-    cell_m = max(cell_m, (x1 - x0) / 4096.0, (y1 - y0) / 4096.0)
-    nx = int((x1 - x0) / cell_m) + 1
-    ny = int((y1 - y0) / cell_m) + 1
-    cell = np.empty(q.shape[0], dtype=np.int64)
-    start = np.zeros(nx * ny + 1, dtype=np.int64)
-    for s in range(q.shape[0]):
-        cx = min(int((q[s, 0] - x0) / cell_m), nx - 1)
-        cy = min(int((q[s, 1] - y0) / cell_m), ny - 1)
-        cell[s] = cx * ny + cy
-        start[cell[s] + 1] += 1
-    for c in range(nx * ny):
-        start[c + 1] += start[c]
-    order = np.empty(q.shape[0], dtype=np.int64)
-    fill = start[:-1].copy()
-    for s in range(q.shape[0]):  # ascending site index within each cell
-        order[fill[cell[s]]] = s
-        fill[cell[s]] += 1
-    return x0, y0, cell_m, nx, ny, start, order
+    grid = np.empty(5)
+    cell_q, order, start = bin_points(q, cell_m, grid)
+    return grid[0], grid[1], grid[2], int(grid[3]), int(grid[4]), start, order, cell_q
 
 
 @jit
@@ -74,10 +95,7 @@ def candidate_matrix(y, q, radius_m):
     if n_sites == 0 or radius_m <= 0.0:
         return np.full((m, 2), n_sites, dtype=np.intp), counts
     radius_sq = radius_m * radius_m
-    x0, y0, cell_m, nx, ny, start, order = _grid(q, radius_m)
-    cell_q = np.empty((n_sites, 2))
-    for k in range(n_sites):
-        cell_q[k, 0], cell_q[k, 1] = q[order[k], 0], q[order[k], 1]
+    x0, y0, cell_m, nx, ny, start, order, cell_q = _grid(q, radius_m)
     row = np.empty(n_sites, dtype=np.intp)
     cand = np.empty((0, 0), dtype=np.intp)
     for fill in range(2):

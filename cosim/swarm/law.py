@@ -153,12 +153,19 @@ def control_pairs(q, p, n_users, centers, i, j, law_rec):
 
 
 @jit
-def control_heard(ids, heard_us, since_us, kq, kp, knu, own_q, own_p, centers, law_rec):
+def control_heard(
+    ids, heard, count, floor_us, heard_us, since_us, kq, kp, knu, own_q, own_p, centers,
+    law_rec,
+):  # fmt: skip
     """u (complex, per MAP in ids) of MAPs that know only what reached them (SPEC §5).
 
     Row i of kq/kp/knu is what MAP i received (complex x + iy); entries heard at or after
-    `since_us` are its neighbour candidates, its own column excepted. `centers` is L×K×2:
-    the centres each MAP received.
+    `since_us` are its neighbour candidates, its own column excepted. Only the columns
+    in MAP i's heard list (`heard[i, :count[i]]`, ascending) are visited, so a tick costs
+    the entries heard, not L; the expired ones are dropped from the list on the way
+    (order kept, so the terms are summed in ascending j as over the full row) and
+    floor_us[i] raised to `since_us`: what is listed from then on.
+    `centers` is L×K×2: the centres each MAP received.
     """
     law = law_rec[0]
     u = np.zeros(ids.shape[0], dtype=np.complex128)
@@ -166,13 +173,20 @@ def control_heard(ids, heard_us, since_us, kq, kp, knu, own_q, own_p, centers, l
         i = ids[row]
         qi, pi = own_q[i], own_p[i]
         sx = sy = 0.0
-        for j in range(heard_us.shape[1]):
+        kept = 0
+        for s in range(count[i]):
+            j = heard[i, s]
+            if heard_us[i, j] >= since_us:  # still fresh: stays in the list
+                heard[i, kept] = j
+                kept += 1
             if j == i or heard_us[i, j] < since_us:
                 continue
             dq, dp = kq[i, j] - qi, kp[i, j] - pi
             ux, uy = pair_term(dq.real, dq.imag, dp.real, dp.imag, knu[i, j], law)
             sx += ux
             sy += uy
+        count[i] = kept
+        floor_us[i] = max(floor_us[i], since_us)
         hx, hy = navigation_of(qi.real, qi.imag, pi.real, pi.imag, centers[i], law)
         u[row] = complex(sx + hx, sy + hy)
     return u

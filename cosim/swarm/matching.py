@@ -1,8 +1,8 @@
 """MSD–MAP matching (SPEC §3): nearest in-range MAP, capacity N_max, optional fallback.
 
 All rules work on *candidate pairs* (MSD, MAP, squared distance) sorted by MSD, so the
-pure `match` (candidates from a KD-tree) and the kernel's `CoverageTracker` (candidates
-from a Verlet list rebuilt only when things moved far enough) give identical answers.
+pure `match` (candidates from a KD-tree) and the kernel's `CoverageTracker` (exact
+nearest answers kept up to date incrementally; candidates from one grid pass) agree.
 Ties in distance go to the lowest MAP index.
 """
 
@@ -14,7 +14,7 @@ import numpy as np
 
 from cosim.core.params import Params
 from cosim.swarm.grid import pairs_within
-from cosim.swarm.nearest import NearestTracker, count_assigned
+from cosim.swarm.nearest import NearestTracker, count_assigned  # noqa: F401 (re-exported)
 
 
 @dataclass(frozen=True)
@@ -158,11 +158,12 @@ class CoverageTracker(NearestTracker):
         super().__init__(coverage_radius(params), skin_m, coverage_radius_sq(params))
 
     def n_users(self, y: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Aspirant count per MAP: the load term's N_u^j."""
-        return count_assigned(self.update(y, q), len(q))
+        """Aspirant count per MAP: the load term's N_u^j (kept by the tracker as it goes)."""
+        self.update(y, q)
+        return self.counts.copy()
 
     def candidates(self, y: np.ndarray, q: np.ndarray) -> Candidates:
         """In-range candidates for the current positions (for coverage and assignment)."""
         self.update(y, q)
-        pt, site = self.pairs
+        pt, site = self.pairs(y, q)
         return candidates_in_range(y, q, pt, site, self.radius_sq)

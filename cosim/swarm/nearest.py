@@ -1,13 +1,16 @@
 """Exact nearest-site queries kept up to date incrementally (the hot loop's matching).
 
-Points (MSDs) each aspire to their nearest site (a MAP, or a cluster centre) within a
-radius. A Verlet list holds each point's sites within radius + skin as a padded
-matrix, rebuilt only after points and sites together moved more than the skin. On
-top, each point keeps a safety margin from its last exact evaluation: half the gap
-between its nearest and second-nearest candidate, or its gap to the radius. By the
-triangle inequality its answer cannot change until its own displacement plus the
-largest site travel since then exceeds that margin, so each step re-evaluates only
-the points that used up their margin. Ties go to the lowest site index.
+Points (MSDs) each aspire to their nearest site (a MAP, or a cluster centre) strictly
+within a radius; ties go to the lowest site index. A search finds a point's four nearest
+sites (from a grid of the sites; exact within radius + skin, "the reach"). The point
+then tracks the first three exactly and remembers how far the fourth was: every step
+re-ranks the three at their current positions, and bounds every other site from below
+by that distance minus the point's own displacement minus the travel of the sites near
+the point since (per cell of a coarse grid of regions, so a fast site far away costs
+nothing). While the bound keeps every other site behind the leader (and out of the
+radius), the answer is exact without a search. `refresh` has the rule and why it is
+exact. With few sites (`refresh_few`) a margin against the largest travel of any site
+is tight enough, and a search is a scan of them all.
 """
 
 from __future__ import annotations
@@ -17,66 +20,260 @@ import math
 import numpy as np
 
 from cosim.core.jit import jit
-from cosim.swarm.grid import candidate_matrix, max_distance, pairs_within
+from cosim.swarm.grid import bin_points, candidate_matrix
 
-FAR_M = 1.0e12  # x of the sentinel site that pads candidate matrices
+TRACKED = 3  # sites a point tracks exactly; the fourth nearest is its next search's hint
+HINT, CELL = TRACKED, TRACKED + 1  # columns of the per-point ints after the tracked sites
+Y0X, Y0Y, HEAD = 0, 1, 2  # columns of the per-point floats: searched at, far budget
+BRUTE_SITES = 4  # at most this many sites (cluster centres): `refresh_few`, scan them all
+REGION_CELLS = 256  # most region cells along an axis
+TRAVEL_LIMIT_M = 1.0e5  # accumulated travel beyond which every point is searched afresh
 
 
 @jit
-def _evaluate_row(r, y, q, cand, nearest, margin, y_eval, travel_eval, travel, radius, radius_sq):
-    """Exact nearest candidate of point r and its safety margin (`NearestTracker` doc)."""
-    n_sites = q.shape[0]
-    width = cand.shape[1]
-    d1sq = d2sq = np.inf
-    first = 0
-    for c in range(width):  # candidates ascend by site index: ties go to the lowest
-        s = cand[r, c]
-        if s < n_sites:
-            dx = y[r, 0] - q[s, 0]
-            dy = y[r, 1] - q[s, 1]
+def _before(d2, s, e, t):
+    """Whether (d2, s) comes before (e, t): nearer, or as near with a lower index."""
+    return d2 < e or (d2 == e and s < t)
+
+
+@jit
+def _insert4(d2, s, top):
+    """top = (d1², s1, …, d4², s4), the four nearest so far in (d², index) order, with
+    site s at squared distance d2 offered (scalars in a tuple: arrays are slower)."""
+    e1, s1, e2, s2, e3, s3, e4, s4 = top
+    if _before(d2, s, e4, s4):
+        if _before(d2, s, e3, s3):
+            e4, s4 = e3, s3
+            if _before(d2, s, e2, s2):
+                e3, s3 = e2, s2
+                if _before(d2, s, e1, s1):
+                    e2, s2, e1, s1 = e1, s1, d2, s
+                else:
+                    e2, s2 = d2, s
+            else:
+                e3, s3 = d2, s
         else:
-            dx = y[r, 0] - FAR_M
-            dy = y[r, 1] - 0.0
-        d2 = dx * dx + dy * dy
-        if d2 < d1sq:
-            d1sq, d2sq, first = d2, d1sq, c
-        elif d2 < d2sq:
-            d2sq = d2
-        if s >= n_sites:  # the padding: every further entry is this same sentinel
-            break
-    d1 = math.sqrt(d1sq)
-    gap_second = 0.5 * (math.sqrt(d2sq) - d1)
-    if d1sq < radius_sq:
-        nearest[r] = cand[r, first]
-        gap = min(gap_second, radius - d1)
-    else:
-        nearest[r] = -1
-        gap = d1 - radius
-    margin[r] = gap - 1e-9 * (1.0 + d1)
-    y_eval[r, 0] = y[r, 0]
-    y_eval[r, 1] = y[r, 1]
-    travel_eval[r] = travel
+            e4, s4 = d2, s
+    return e1, s1, e2, s2, e3, s3, e4, s4
 
 
 @jit
-def nearest_refresh(
-    y, q, cand, nearest, margin, y_eval, travel_eval, travel, radius, radius_sq, every
-):
-    """Re-evaluate the points whose margin is used up (all of them if `every`); their count."""
-    evaluated = 0
-    for r in range(y.shape[0]):
-        if not every:
-            dx = y[r, 0] - y_eval[r, 0]
-            dy = y[r, 1] - y_eval[r, 1]
-            own = dx * dx + dy * dy
-            budget = margin[r] - (travel - travel_eval[r])
-            if own < budget * abs(budget):  # budget ≤ 0 always redoes
+def _scan_all(px, py, q):
+    """The four nearest of all sites of (px, py), (d1², s1, …, d4², s4); (inf, len(q))
+    where there are fewer."""
+    n_sites = q.shape[0]
+    top = (np.inf, n_sites, np.inf, n_sites, np.inf, n_sites, np.inf, n_sites)
+    for s in range(n_sites):
+        dx = px - q[s, 0]
+        dy = py - q[s, 1]
+        top = _insert4(dx * dx + dy * dy, s, top)
+    return top
+
+
+@jit
+def _search(px, py, rho_m, reach_m, q, cq, order, start, grid):
+    """The four nearest sites of (px, py) as (d1², s1, …, d4², s4): exact among all
+    within rho_m if four are there, else among all within the reach (rho doubles until
+    one holds); entries not found are (rho², len(q)). Each pass offers every site of a
+    square block of grid cells, one contiguous run per column (cells are column-major)."""
+    n_sites = q.shape[0]
+    if not math.isfinite(reach_m):
+        return _scan_all(px, py, q)
+    x0, y0, inv_cell, nx, ny = grid[0], grid[1], 1.0 / grid[2], grid[3], grid[4]
+    ny_i = int(ny)
+    # a little wider than rho: rounding in the cell bounds may move a site by ulps
+    pad_m = 1e-9 * grid[2] + 1e-12 * (abs(px) + abs(py) + abs(x0) + abs(y0))
+    rho_m = min(rho_m, reach_m)
+    while True:
+        rho_sq = rho_m * rho_m  # a site beyond rho is turned away at the first comparison
+        top = (rho_sq, n_sites, rho_sq, n_sites, rho_sq, n_sites, rho_sq, n_sites)
+        wide_m = rho_m * (1.0 + 1e-9) + pad_m
+        gx_lo = max(math.floor((px - wide_m - x0) * inv_cell), 0.0)
+        gx_hi = min(math.floor((px + wide_m - x0) * inv_cell), nx - 1.0)
+        gy_lo = max(math.floor((py - wide_m - y0) * inv_cell), 0.0)
+        gy_hi = min(math.floor((py + wide_m - y0) * inv_cell), ny - 1.0)
+        if gx_lo <= gx_hi and gy_lo <= gy_hi:
+            lo, hi = int(gy_lo), int(gy_hi) + 1
+            for gx in range(int(gx_lo), int(gx_hi) + 1):
+                for k in range(start[gx * ny_i + lo], start[gx * ny_i + hi]):
+                    dx = px - cq[k, 0]
+                    dy = py - cq[k, 1]
+                    top = _insert4(dx * dx + dy * dy, order[k], top)
+        if top[7] < n_sites or rho_m >= reach_m:
+            return top
+        rho_m = min(2.0 * rho_m, reach_m)
+
+
+@jit
+def _hint_m(r, px, py, q, sites, fallback_m):
+    """Distance now of the farthest of the four sites point r found last (they bound its
+    fourth nearest from above), or fallback_m if it found fewer."""
+    hint_sq = 0.0
+    for k in range(TRACKED + 1):
+        s = sites[r, k]
+        if s < 0:
+            return fallback_m
+        dx, dy = px - q[s, 0], py - q[s, 1]
+        hint_sq = max(hint_sq, dx * dx + dy * dy)
+    return math.sqrt(hint_sq)
+
+
+@jit
+def _region_cell(px, py, x0, y0, inv_cell, nx, ny):
+    """Region cell of (px, py), or the global entry nx·ny outside the regions' grid."""
+    fx = math.floor((px - x0) * inv_cell)
+    fy = math.floor((py - y0) * inv_cell)
+    if 0.0 <= fx < nx and 0.0 <= fy < ny:
+        return int(fx) * int(ny) + int(fy)
+    return int(nx) * int(ny)
+
+
+@jit
+def _search_cell_m(q):
+    """Cell size of the sites' search grid: about one site per cell of their box."""
+    x0, y0 = x1, y1 = q[0, 0], q[0, 1]
+    for s in range(q.shape[0]):
+        x0, x1 = min(x0, q[s, 0]), max(x1, q[s, 0])
+        y0, y1 = min(y0, q[s, 1]), max(y1, q[s, 1])
+    spread = max(x1 - x0, y1 - y0)
+    area = (x1 - x0) * (y1 - y0)
+    return max(math.sqrt(area / q.shape[0]), spread / (2.0 * math.sqrt(q.shape[0])), 1e-6)
+
+
+@jit
+def _assign(r, answer, nearest, counts):
+    """Set point r's answer, keeping the count of points per site."""
+    old = nearest[r]
+    if old != answer:
+        nearest[r] = answer
+        if old >= 0:
+            counts[old] -= 1
+        if answer >= 0:
+            counts[answer] += 1
+
+
+@jit
+def refresh(y, q, q_prev, nearest, counts, state, sites, travel, region, consts, full):
+    """Bring every point's nearest site up to date (more than BRUTE_SITES sites); the
+    number of points searched.
+
+    Why it is exact. A search at time t0 finds point p's nearest sites; p tracks three
+    and knows every other site was at least `far` (the fourth distance, at most the
+    reach) from y(t0). Let δ = ‖y − y(t0)‖ and T the travel since t0 of p's region (the
+    region cell of y(t0) grown by the reach): the sum over steps of the largest step of
+    any site that ended that step within reach of the cell. Every untracked site is now
+    farther than far − δ − T: if it stayed in the region since t0 it moved at most T, and
+    if it entered later it came from farther than the reach ≥ far. The leader is the
+    tracked site first in (d², index) order now (exact squared distances). If it is
+    inside the radius and d_leader + δ + T < far, it is the answer; if it is outside and
+    radius + δ + T < far, no site is inside; else p is searched again. The test reads
+    δ² < (head − travel − d_leader)², head = far + travel(t0) − ε/2, ε covering rounding.
+    """
+    radius_m, radius_sq, reach_m = consts[0], consts[1], consts[2]
+    if not full:
+        _region_travel(q, q_prev, region, reach_m, travel)
+    grid = np.empty(5)
+    cq, order, start = bin_points(q, _search_cell_m(q), grid)
+    rx0, ry0, r_inv, rnx, rny = region[0], region[1], 1.0 / region[2], region[3], region[4]
+    reach_sq, n_sites, guess_m = reach_m * reach_m, q.shape[0], 2.0 * grid[2]
+    searched = 0
+    for r in range(y.shape[0]):  # all written out: a call per point costs more than it
+        px, py = y[r, 0], y[r, 1]
+        if not full:  # the check: the leader of the tracked sites now, and the far test
+            lead_d, lead = np.inf, -1
+            for k in range(TRACKED):
+                s = sites[r, k]
+                if s >= 0:
+                    dx, dy = px - q[s, 0], py - q[s, 1]
+                    d2 = dx * dx + dy * dy
+                    if lead < 0 or _before(d2, s, lead_d, lead):
+                        lead_d, lead = d2, s
+            inside = lead_d < radius_sq
+            w = state[r, HEAD]
+            ok = w == np.inf
+            if not ok:
+                w -= travel[sites[r, CELL]] + (math.sqrt(lead_d) if inside else radius_m)
+                dx, dy = px - state[r, Y0X], py - state[r, Y0Y]
+                ok = w > 0.0 and dx * dx + dy * dy < w * w
+            if ok:
+                _assign(r, lead if inside else -1, nearest, counts)
                 continue
-        _evaluate_row(
-            r, y, q, cand, nearest, margin, y_eval, travel_eval, travel, radius, radius_sq
-        )
-        evaluated += 1
-    return evaluated
+        rho_m = guess_m if full else _hint_m(r, px, py, q, sites, guess_m)
+        e1, s1, e2, s2, e3, s3, e4, s4 = _search(px, py, rho_m, reach_m, q, cq, order, start,
+                                                 grid)  # fmt: skip
+        # tracked: found within the reach, so certainly the nearest ones, in order
+        t1 = s1 < n_sites and e1 <= reach_sq
+        t2 = t1 and s2 < n_sites and e2 <= reach_sq
+        t3 = t2 and s3 < n_sites and e3 <= reach_sq
+        sites[r, 0] = s1 if t1 else -1
+        sites[r, 1] = s2 if t2 else -1
+        sites[r, 2] = s3 if t3 else -1
+        sites[r, HINT] = s4 if t3 and s4 < n_sites else -1
+        _assign(r, s1 if t1 and e1 < radius_sq else -1, nearest, counts)
+        cell = _region_cell(px, py, rx0, ry0, r_inv, rnx, rny)
+        sites[r, CELL] = cell
+        state[r, Y0X], state[r, Y0Y] = px, py
+        far = math.sqrt(min(e4 if t3 else (e3 if t2 else (e2 if t1 else e1)), reach_sq))
+        state[r, HEAD] = far - 0.5e-9 * (1.0 + far) + travel[cell] if far < np.inf else np.inf
+        searched += 1
+    return searched
+
+
+@jit
+def refresh_few(y, q, q_prev, nearest, counts, state, travel, consts, full):
+    """`refresh` for at most BRUTE_SITES sites; the number of points scanned.
+
+    Each point keeps a margin from its last scan: half the gap from its nearest site to
+    the next, or its gap to the radius. Its own displacement plus the largest travel of
+    any site since must stay below it (triangle inequality), else all sites are scanned.
+    """
+    radius_m, radius_sq = consts[0], consts[1]
+    if not full:
+        _region_travel(q, q_prev, np.zeros(5), 0.0, travel)
+    scanned = 0
+    for r in range(y.shape[0]):
+        px, py = y[r, 0], y[r, 1]
+        if not full:
+            w = state[r, HEAD] - travel[0]
+            dx, dy = px - state[r, Y0X], py - state[r, Y0Y]
+            if w > 0.0 and dx * dx + dy * dy < w * w:
+                continue
+        e1, s1, e2, _, _, _, _, _ = _scan_all(px, py, q)
+        d1, d2 = math.sqrt(e1), math.sqrt(e2)
+        inside = e1 < radius_sq
+        _assign(r, s1 if inside else -1, nearest, counts)
+        margin = min(radius_m - d1, 0.5 * (d2 - d1)) if inside else d1 - radius_m
+        state[r, Y0X], state[r, Y0Y] = px, py
+        state[r, HEAD] = margin - 1e-9 * (1.0 + d1) + travel[0] if margin < np.inf else np.inf
+        scanned += 1
+    return scanned
+
+
+@jit
+def _region_travel(q, q_prev, region, reach_m, travel):
+    """Add to each region's travel the largest step of the sites that ended it within
+    reach of the region's cell (the last entry: of all sites), rounded up."""
+    x0, y0, cell_m = region[0], region[1], region[2]
+    nx, ny = int(region[3]), int(region[4])
+    n_cells = nx * ny
+    step = np.zeros(n_cells + 1)
+    pad_m = reach_m + 1e-6 * cell_m  # wider than the reach: rounding in the cell bounds
+    for s in range(q.shape[0]):
+        dx, dy = q[s, 0] - q_prev[s, 0], q[s, 1] - q_prev[s, 1]
+        d = math.sqrt(dx * dx + dy * dy)
+        step[n_cells] = max(step[n_cells], d)
+        if d == 0.0 or n_cells == 0:
+            continue
+        gx0 = max(math.floor((q[s, 0] - pad_m - x0) / cell_m), 0.0)
+        gx1 = min(math.floor((q[s, 0] + pad_m - x0) / cell_m), nx - 1.0)
+        gy0 = max(math.floor((q[s, 1] - pad_m - y0) / cell_m), 0.0)
+        gy1 = min(math.floor((q[s, 1] + pad_m - y0) / cell_m), ny - 1.0)
+        for gx in range(int(gx0), int(gx1) + 1):
+            for c in range(gx * ny + int(gy0), gx * ny + int(gy1) + 1):
+                step[c] = max(step[c], d)
+    for c in range(n_cells + 1):
+        if step[c] > 0.0:  # rounded up: the sum never falls below the true travel
+            travel[c] = (travel[c] + step[c]) * (1.0 + 1e-15)
 
 
 @jit
@@ -87,6 +284,18 @@ def count_assigned(nearest: np.ndarray, n_sites: int) -> np.ndarray:
         if s >= 0:
             out[s] += 1
     return out
+
+
+def region_grid(y: np.ndarray, q: np.ndarray, reach_m: float) -> np.ndarray:
+    """[x0, y0, cell, nx, ny] of square region cells (at least half the reach) over the
+    points and sites; no cells for an infinite reach (then one global region)."""
+    if not np.isfinite(reach_m) or len(y) == 0:
+        return np.array([0.0, 0.0, 1.0, 0.0, 0.0])
+    both = np.concatenate([y, q]) if len(q) else y
+    lo, hi = both.min(axis=0), both.max(axis=0)
+    cell_m = max(0.5 * reach_m, float((hi - lo).max()) / REGION_CELLS, 1e-6)
+    nx, ny = (np.floor((hi - lo) / cell_m) + 1).astype(int)
+    return np.array([lo[0], lo[1], cell_m, nx, ny], dtype=np.float64)
 
 
 class NearestTracker:
@@ -101,75 +310,68 @@ class NearestTracker:
         self.radius_m = radius_m
         #: the rule itself: inside when d² < radius_sq (exact, no square root involved)
         self.radius_sq = radius_m * radius_m if radius_sq is None else radius_sq
-        self.skin_m = skin_m if np.isfinite(radius_m) else np.inf
-        self.rebuilds = 0
-        self.evaluations = 0
-        self._y_ref: np.ndarray | None = None
-        self._q_ref = np.empty((0, 2))
-        self._q_prev = np.empty((0, 2))
-        self._site_travel_m = 0.0  # upper bound of any site's travel since the rebuild
-        self._pairs: tuple[np.ndarray, np.ndarray] | None = None
-        self._cand = np.empty((0, 2), dtype=np.intp)
+        #: searches are exact within the reach; farther sites are only bounded
+        self.reach_m = radius_m + skin_m if np.isfinite(radius_m) else np.inf
+        self.rebuilds = 0  # updates that searched every point (first, reset, new sizes)
+        self.evaluations = 0  # point searches
+        self._q_prev: np.ndarray | None = None
         self.nearest = np.empty(0, dtype=np.intp)
-        self._y_eval = np.empty((0, 2))
-        self._travel_eval = np.empty(0)
-        self._margin = np.empty(0)
-
-    @property
-    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
-        """The Verlet list as (point, site) index pairs, sorted by (point, site)."""
-        if self._pairs is None:
-            real = self._cand < len(self._q_ref)
-            self._pairs = (np.nonzero(real)[0], self._cand[real])
-        return self._pairs
+        #: points per site: `count_assigned(nearest, len(q))`, kept as answers change
+        self.counts = np.zeros(0, dtype=np.int64)
+        self._margin = np.empty((0, HEAD + 1))  # per point: searched at, far budget
+        self._sites = np.empty((0, CELL + 1), dtype=np.int32)  # tracked, hint, region
+        self._travel = np.zeros(1)
+        self._region = region_grid(np.empty((0, 2)), np.empty((0, 2)), np.inf)
 
     def reset(self) -> None:
-        """Force a rebuild at the next update (e.g. after sites disappeared)."""
-        self._y_ref = None
+        """Search every point afresh at the next update (e.g. after sites disappeared)."""
+        self._q_prev = None
 
     def update(self, y: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Index of the nearest site strictly within the radius for each point, or −1."""
         y = np.ascontiguousarray(y, dtype=np.float64)
         q = np.ascontiguousarray(q, dtype=np.float64)
-        if self._y_ref is not None and len(q) == len(self._q_prev):
-            self._site_travel_m += max_distance(q, self._q_prev)
+        full = self._full(y, q)
+        if full:
+            self._restart(y, q)
+        consts = np.array([self.radius_m, self.radius_sq, self.reach_m])
+        if len(q) <= BRUTE_SITES:
+            self.evaluations += refresh_few(
+                y, q, self._q_prev, self.nearest, self.counts, self._margin, self._travel,
+                consts, full,
+            )  # fmt: skip
+        else:
+            self.evaluations += refresh(
+                y, q, self._q_prev, self.nearest, self.counts, self._margin, self._sites,
+                self._travel, self._region, consts, full,
+            )  # fmt: skip
+        if full:  # counted afresh (the refresh keeps them as answers change)
+            self.counts = count_assigned(self.nearest, len(q))
         self._q_prev = q.copy()
-        stale = self._stale(y, q)
-        if stale:
-            self._rebuild(y, q)
-        self.evaluations += nearest_refresh(
-            y, q, self._cand, self.nearest, self._margin, self._y_eval,
-            self._travel_eval, self._site_travel_m, self.radius_m, self.radius_sq, stale,
-        )  # fmt: skip
         return self.nearest
 
-    def _stale(self, y: np.ndarray, q: np.ndarray) -> bool:
-        if self._y_ref is None or len(q) != len(self._q_ref) or len(y) != len(self._y_ref):
-            return True
-        if not np.isfinite(self.skin_m):
-            return False
-        moved = max_distance(y, self._y_ref)
-        return moved + self._site_travel_m > self.skin_m
+    def pairs(self, y: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(point, site) pairs with d² ≤ a hair over radius_sq (every pair inside, perhaps
+        a few on the rim: filter by d² < radius_sq), sorted by (point, site)."""
+        cand, _ = candidate_matrix(y, q, math.sqrt(self.radius_sq) * (1 + 1e-12) + 1e-12)
+        real = cand < len(q)
+        return np.nonzero(real)[0], cand[real]
 
-    def _rebuild(self, y: np.ndarray, q: np.ndarray) -> None:
-        """New Verlet list: candidate sites within radius + skin, as a padded matrix."""
-        reach_m = self.radius_m + self.skin_m
-        if np.isfinite(reach_m):  # a grid in one compiled pass (len(q) is the sentinel)
-            self._cand, _ = candidate_matrix(y, q, reach_m)
-            self._pairs = None
-        else:
-            pt, site = pairs_within(y, q, reach_m)
-            self._pairs = (pt, site)
-            counts = np.bincount(pt, minlength=len(y))
-            width = max(2, int(counts.max(initial=0)))
-            cand = np.full((len(y), width), len(q), dtype=np.intp)
-            starts = np.r_[0, np.cumsum(counts)[:-1]]
-            cand[pt, np.arange(len(pt)) - np.repeat(starts, counts)] = site
-            self._cand = cand
-        self._y_ref, self._q_ref = y.copy(), q.copy()
-        self._y_eval = y.copy()
-        self._travel_eval = np.zeros(len(y))
-        self._site_travel_m = 0.0
+    def _full(self, y: np.ndarray, q: np.ndarray) -> bool:
+        """Whether every point must be searched afresh (first call, reset, new sizes, or
+        travel so long that its rounding could matter)."""
+        if self._q_prev is None or len(q) != len(self._q_prev) or len(y) != len(self.nearest):
+            return True
+        return bool(self._travel[-1] > TRAVEL_LIMIT_M)  # the global entry bounds them all
+
+    def _restart(self, y: np.ndarray, q: np.ndarray) -> None:
+        """Fresh per-point state and regions; the next refresh searches every point."""
+        local = len(q) > BRUTE_SITES  # else `refresh_few`: no sites tracked, no regions
+        self._region = region_grid(y, q, self.reach_m if local else np.inf)
+        self._travel = np.zeros(int(self._region[3] * self._region[4]) + 1)
         self.nearest = np.full(len(y), -1, dtype=np.intp)
-        self._margin = np.zeros(len(y))
+        self.counts = np.zeros(len(q), dtype=np.int64)
+        self._margin = np.zeros((len(y), HEAD + 1))
+        self._sites = np.full((len(y) if local else 0, CELL + 1), -1, dtype=np.int32)
+        self._q_prev = q
         self.rebuilds += 1

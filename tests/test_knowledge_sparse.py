@@ -1,0 +1,111 @@
+"""The MAP controllers' heard lists: a control tick visits the entries heard and not
+expired (not L per MAP), and the sparse knowledge acts as the dense L×L semantics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cosim.core.params import Params
+from cosim.mavlink.messages import DEBUG_ARRAY
+from cosim.sim.controller import ControllerBank
+from cosim.swarm.law import control_heard
+from tests.reference import controller as ref_controller
+
+SPACING_M = 6.0  # grid spacing of the spread MAPs: a handful within radio reach
+
+
+class CountingReads(np.ndarray):
+    """An int64 array that counts its element reads (the uncompiled law's work)."""
+
+    reads = 0
+
+    def __getitem__(self, key):
+        CountingReads.reads += 1
+        return super().__getitem__(key)
+
+
+def _spread_bank(n: int, params: Params) -> ControllerBank:
+    """n MAPs on a square grid; each heard, at t = 0, the beacons of the MAPs within r."""
+    bank = ControllerBank(params, n)
+    side = int(np.ceil(np.sqrt(n)))
+    ids = np.arange(n)
+    bank.own_q[:] = SPACING_M * (ids % side + 1j * (ids // side))
+    bank.centers[:] = 0.0
+    dist = np.abs(bank.own_q[:, None] - bank.own_q[None, :])
+    delivered = (dist <= params.r) & (dist > 0)
+    bank.on_beacons(DEBUG_ARRAY.parse(bank.beacons(ids, 0)), ids, delivered, 0)
+    return bank
+
+
+def _heard_us_reads(bank: ControllerBank, ids: np.ndarray, t_us: int) -> int:
+    """Reads of heard_us by one tick of the uncompiled `control_heard` (same arguments
+    as `ControllerBank.control`)."""
+    heard_us = bank.heard_us.view(CountingReads)
+    CountingReads.reads = 0
+    centers = bank.centers.view(np.float64).reshape(bank.n, -1, 2)
+    control_heard.py_func(
+        ids, *bank.heard, heard_us, t_us - bank.timeout_us, bank.kq,
+        bank.kp, bank.knu, bank.own_q, bank.own_p, centers, bank.params.law_record,
+    )  # fmt: skip
+    return CountingReads.reads
+
+
+def test_tick_work_is_proportional_to_entries_heard():
+    """At L = 2 000 spread MAPs a tick reads heard_us twice per heard entry (keep or drop,
+    then use), as at L = 200 — not L per MAP; expired entries are read once more, then
+    gone."""
+    params = Params()
+    per_map = {}
+    for n in (200, 2000):
+        bank = _spread_bank(n, params)
+        ids = np.arange(n)
+        heard = int(bank.heard.count.sum())
+        assert heard == np.count_nonzero(bank.heard_us > -(2**60))
+        per_map[n] = _heard_us_reads(bank, ids, 10_000) / n
+        assert per_map[n] == pytest.approx(2 * heard / n)
+        assert bank.heard.count.sum() == heard  # nothing expired yet
+        late = 1 + bank.timeout_us  # every entry expired: dropped on this tick
+        assert _heard_us_reads(bank, ids, late) == 2 * heard
+        assert bank.heard.count.sum() == 0
+        assert _heard_us_reads(bank, ids, late) == 0
+    assert per_map[200] >= 4 and per_map[2000] <= 1.2 * per_map[200]
+
+
+def _random_round(bank: ControllerBank, rng: np.random.Generator, t_us: int) -> None:
+    """Some MAPs beacon from new random states; each copy delivered with p = 0.3."""
+    n = bank.n
+    bank.own_q[:] = rng.uniform(0, 40, n) + 1j * rng.uniform(0, 40, n)
+    bank.own_p[:] = rng.normal(0, 1, n) + 1j * rng.normal(0, 1, n)
+    bank.own_users[:] = rng.integers(0, 40, n)
+    senders = np.flatnonzero(rng.random(n) < 0.5)
+    receivers = np.flatnonzero(rng.random(n) < 0.8)
+    delivered = rng.random((len(senders), len(receivers))) < 0.3
+    parsed = DEBUG_ARRAY.parse(bank.beacons(senders, t_us))
+    bank.on_beacons(parsed, receivers, delivered, t_us)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_sparse_knowledge_equals_dense_semantics(seed):
+    """Random beacon rounds and control ticks of random subsets over several timeouts:
+    u equals the dense numpy oracle bit for bit, and after a tick each MAP's heard list
+    is exactly its fresh columns, ascending."""
+    rng = np.random.default_rng(seed)
+    params = Params(L=60, neighbor_timeout_s=0.3)
+    bank = ControllerBank(params, params.L)
+    bank.centers[:] = rng.uniform(0, 40, (bank.n, params.k)) * (1 + 1j)
+    t_us = t_tick = 0
+    for _ in range(60):
+        t_us += int(rng.integers(10_000, 120_000))
+        _random_round(bank, rng, t_us)
+        if rng.random() < 0.3:
+            continue  # several rounds between ticks: lists grow, rows overflow
+        ids = np.flatnonzero(rng.random(bank.n) < 0.7)
+        t_tick = max(t_tick, t_us + int(rng.integers(0, 50_000)))  # ticks never go back
+        want = ref_controller.control(bank, ids, t_tick)
+        np.testing.assert_array_equal(bank.control(ids, t_tick), want)
+        since = t_tick - bank.timeout_us
+        for i in ids:
+            fresh = np.flatnonzero(bank.heard_us[i] >= since)
+            np.testing.assert_array_equal(bank.heard.cols[i, : bank.heard.count[i]], fresh)
+    assert bank.heard.cols.shape[1] > 16  # some row outgrew the first slots
