@@ -174,7 +174,7 @@ def estimate_resources(
         drivers["recording"] = ("M", "L")
     if figures:
         parts["figures"] = FIGURE_BYTES + SNAPSHOT_MSD_BYTES * M + SAMPLE_FIGURE_BYTES * samples
-        msd_share = SNAPSHOT_MSD_BYTES * M >= SAMPLE_FIGURE_BYTES * samples
+        msd_share = SAMPLE_FIGURE_BYTES * samples <= SNAPSHOT_MSD_BYTES * M
         drivers["figures"] = ("M",) if msd_share else ("duration_s", "sample_period_s")
         work_s += FIGURES_S + FIGURE_MSD_S * M
     return Estimate(parts, drivers, work_s, steps)
