@@ -43,7 +43,7 @@ def test_cosim_bump_radio_delivers_each_beacon_with_probability_a_ij(ref):
     assert prm.bit_error_rate == 0 and not prm.jamming and not prm.failures
     rounds: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
 
-    def tap(t_us: int, link: str, batch: FrameBatch) -> None:
+    def tap(t_us: int, link: str, batch: FrameBatch, _owner) -> None:
         if link == "radio":  # called right before the medium broadcasts this batch
             senders = np.array([m.array_id for m in decode(batch)])
             counts = sim.medium.counters.delivered.copy()
@@ -95,7 +95,7 @@ def test_cosim_setpoints_extrapolate_the_telemetry_and_the_vehicles_get_there():
     telemetry: dict[tuple[int, int], object] = {}  # (sysid, time_boot_ms) -> message
     setpoints: list[tuple[int, object]] = []  # (sent at [ms], message)
 
-    def tap(t_us: int, link: str, batch: FrameBatch) -> None:
+    def tap(t_us: int, link: str, batch: FrameBatch, _owner) -> None:
         if link != "vehicle":
             return
         for m in decode(batch):

@@ -29,19 +29,11 @@ from cosim.core.types import Sample
 from cosim.mavlink.tlog import read_tlog
 from cosim.observe.output import MetricsCsv, read_metrics, write_summary
 from cosim.observe.record import RerunObserver, read_rrd
+from tests.cli_process import ENV, ROOT, cosim
 
 RERUN = str(Path(rerun_cli.__file__).parent / "rerun")
-ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "OPENBLAS_NUM_THREADS": "1"}
 LOSS_BOUND_S = 1.0  # what a kill -9 may cost metrics.csv (and the .rrd): ≤ 1 simulated second
 SAMPLE_S = 0.1
-
-
-def cosim(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "cosim", *args],
-        capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=300,
-    )  # fmt: skip
 
 
 def verify(path: Path) -> subprocess.CompletedProcess:

@@ -108,7 +108,7 @@ def test_one_tick_runs_step_then_telemetry_then_radio_then_control():
     prm = small("paper-ideal", "duration_s=0.1")
     log: list[tuple[int, str]] = []
 
-    def tap(t_us, link, batch):
+    def tap(t_us, link, batch, _owner):
         for _, msgid in zip(*header(batch), strict=True):
             log.append(
                 (
@@ -196,7 +196,7 @@ def test_setpoint_frames_carry_the_controllers_u(control_period):
     frames: dict[int, list] = defaultdict(list)
     telemetry: dict[int, dict[int, object]] = defaultdict(dict)
 
-    def tap(t_us, link, batch):
+    def tap(t_us, link, batch, _owner):
         if link != "vehicle":
             return
         for m in parse_all(batch):
@@ -392,7 +392,7 @@ def test_heartbeats_at_1_hz_of_simulated_time():
     companion: dict[int, list[int]] = defaultdict(list)
     telemetry = Counter()
 
-    def tap(t_us, link, batch):
+    def tap(t_us, link, batch, _owner):
         if link != "vehicle":
             return
         sysid, msgid = header(batch)
@@ -425,7 +425,7 @@ def failure_run():
     prm = load("paper", "duration_s=2.0", "failures=[{t_s=1.0, fraction=0.2}]")
     by_time: list[tuple[int, str, np.ndarray, np.ndarray, FrameBatch]] = []
 
-    def tap(t_us, link, batch):
+    def tap(t_us, link, batch, _owner):
         sysid, msgid = header(batch)
         by_time.append((t_us, link, sysid, msgid, batch))
 

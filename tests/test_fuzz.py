@@ -492,7 +492,7 @@ def test_fuzz_fraction_zero_is_the_run_without_the_key() -> None:
     runs = {}
     for name, extra in (("without", ()), ("zero", ("fuzz_fraction=0",))):
         log = seen[name]
-        tap = lambda t, link, batch, log=log: log.append((t, link, batch.frames()))  # noqa: E731
+        tap = lambda t, link, batch, _owner, log=log: log.append((t, link, batch.frames()))  # noqa: E731
         runs[name] = _run("duration_s=3", *extra, taps=[tap])
     a, b = runs["without"], runs["zero"]
     assert a.samples == b.samples and len(a.samples) == 31
@@ -515,7 +515,7 @@ def test_the_tlog_records_frames_as_sent() -> None:
     """Damage happens on the way into the receivers: what the taps (the tlog) see on the
     vehicle links are the intact frames that were sent."""
     seen: list[bytes] = []
-    _run("duration_s=1", "fuzz_fraction=0.5", taps=[lambda _t, _l, b: seen.extend(b.frames())])
+    _run("duration_s=1", "fuzz_fraction=0.5", taps=[lambda _t, _l, b, _o: seen.extend(b.frames())])
     batch = FrameBatch.from_frames(seen)
     valid = np.zeros(len(batch), dtype=bool)
     for msgid, rows in split_by_msgid(batch):

@@ -19,17 +19,9 @@ import scenarios
 from cosim.app.cli import main
 from cosim.core.errors import ScenarioError
 from cosim.core.params import Params
+from tests.cli_process import ENV, ROOT, cosim
 
-ROOT = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 GB = 1e9
-
-
-def cosim(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "cosim", *args],
-        capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=120,
-    )  # fmt: skip
 
 
 def one_line_error(proc: subprocess.CompletedProcess) -> str:

@@ -263,7 +263,7 @@ def test_d_one_file_up_to_254_maps_and_the_same_bytes(tmp_path, L):
     split, single = TlogWriter(tmp_path / "run.tlog"), TlogWriter(tmp_path / "old.tlog")
     taps = [
         lambda t, _l, b, owner: split.write(t, b, owner),
-        lambda t, _l, b: single.write(t, b),  # three arguments: as taps were written before
+        lambda t, _l, b, _owner: single.write(t, b),  # owners ignored: the old writer
     ]
     CoSimulation(prm, 1, taps).run()
     split.close()

@@ -84,7 +84,9 @@ def test_rx_reports_in_the_tlog_count_every_delivered_beacon(tmp_path):
     writer = TlogWriter(tmp_path / "run.tlog")
     delivered_before_round = {}
     sim = CoSimulation(
-        load("paper", ["duration_s=2.0"]).params, 0, [lambda t, _link, b: writer.write(t, b)]
+        load("paper", ["duration_s=2.0"]).params,
+        0,
+        [lambda t, _link, b, _owner: writer.write(t, b)],
     )
     orig = sim._beacons
 

@@ -81,10 +81,10 @@ def recorded(tmp_path_factory):
     writer = TlogWriter(path)
     seen: list[tuple[int, str, bytes]] = []
 
-    def record(t_us, link, batch):
+    def record(t_us, link, batch, _owner):
         seen.extend((t_us, link, f) for f in batch.frames())
 
-    sim = CoSimulation(prm, 8, taps=[record, lambda t_us, _link, b: writer.write(t_us, b)])
+    sim = CoSimulation(prm, 8, taps=[record, lambda t_us, _link, b, _owner: writer.write(t_us, b)])
     res = sim.run()
     writer.close()
     return prm, path, seen, res, sim
@@ -188,7 +188,7 @@ def test_cli_tlog_is_complete_and_in_simulated_time(cli_runs):
     # the CLI run is the library run: same frames as a tapped CoSimulation of the same seed
     prm = scenarios.load("paper", ["duration_s=2"]).params
     seen: list[tuple[int, bytes]] = []
-    CoSimulation(prm, 3, taps=[lambda t, _l, b: seen.extend((t, f) for f in b.frames())]).run()
+    CoSimulation(prm, 3, taps=[lambda t, _l, b, _o: seen.extend((t, f) for f in b.frames())]).run()
     assert records == seen
 
 

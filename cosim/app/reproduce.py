@@ -534,6 +534,13 @@ def _figure(width: float = 7.0, height: float = 4.2, cols: int = 1, sharey: bool
     return fig, axes if cols > 1 else axes[0]
 
 
+def _save(fig, path: Path, dpi: float | None = None) -> Path:
+    """Lay the figure out and write it to `path` (PNG)."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
 def plot_resilience(res: dict[str, dict], cfg: Config, out: Path) -> list[Path]:
     """A figure per metric, a panel per variant: the metric's mean and 95 % band against
     time for each failure fraction."""
@@ -560,10 +567,7 @@ def plot_resilience(res: dict[str, dict], cfg: Config, out: Path) -> list[Path]:
         axes[0].legend(fontsize=7)
         fig.suptitle(f"{LABELS[metric]} after MAP failure at t = {cfg.t_fail_s:g} s "
                      f"(mean, 95 % CI, {cfg.seeds} seeds)", fontsize=10)  # fmt: skip
-        fig.tight_layout()
-        path = out / f"resilience-{metric}.png"
-        fig.savefig(path)
-        paths.append(path)
+        paths.append(_save(fig, out / f"resilience-{metric}.png"))
     return paths
 
 
@@ -597,10 +601,7 @@ def plot_comparison(comp: dict[str, dict], cfg: Config, out: Path) -> list[Path]
         ax.legend(fontsize=7)
         ax.set_title(f"{LABELS[metric]} against L, static MSDs (mean, 95 % CI, "
                      f"{cfg.seeds} seeds)", fontsize=9)  # fmt: skip
-        fig.tight_layout()
-        path = out / f"comparison-{metric}.png"
-        fig.savefig(path)
-        paths.append(path)
+        paths.append(_save(fig, out / f"comparison-{metric}.png"))
     return paths
 
 
@@ -612,10 +613,8 @@ def plot_configurations(configs: dict[str, dict[str, Any]], out: Path) -> Path:
     for ax, (method, c) in zip(axes, configs.items(), strict=True):
         draw_on(ax, c["q"], c["y"], c["params"], {"method": method, "L": CONFIG_L, **c})
     fig.suptitle(f"final configurations at L = {CONFIG_L}, static MSDs, seed 0", fontsize=10)
-    fig.tight_layout()
-    path = out / f"configurations-L{CONFIG_L}.png"
-    fig.savefig(path, dpi=80)  # 6 000 MSD dots: a smaller raster keeps the file small
-    return path
+    # 6 000 MSD dots: a smaller raster keeps the file small
+    return _save(fig, out / f"configurations-L{CONFIG_L}.png", dpi=80)
 
 
 # ---------------------------------------------------------------- report

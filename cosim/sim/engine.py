@@ -20,7 +20,6 @@ was damaged in `stats["fuzz_injected"]`.
 
 from __future__ import annotations
 
-import inspect
 import logging
 import time
 from collections.abc import Callable, Generator
@@ -86,27 +85,6 @@ def everyone(n: int) -> np.ndarray:
     return np.full(n, EVERY_NETWORK, dtype=np.int64)
 
 
-def _takes_owner(tap: Callable) -> bool:
-    """Whether a tap takes the owner array: four positional parameters without default
-    (or *args); taps written for (t_us, link, batch) are still called with three."""
-    try:
-        sig = inspect.signature(tap)
-    except (TypeError, ValueError):  # a builtin without a signature: assume the new form
-        return True
-    params = list(sig.parameters.values())
-    if any(p.kind is p.VAR_POSITIONAL for p in params):
-        return True
-    positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
-    return len(positional) >= 4 and positional[3].default is inspect.Parameter.empty
-
-
-def as_frame_tap(tap: Callable) -> FrameTap:
-    """`tap` as a four-argument FrameTap (a three-argument one ignores the owner)."""
-    if _takes_owner(tap):
-        return tap
-    return lambda t_us, link, batch, _owner: tap(t_us, link, batch)
-
-
 class Phase(IntEnum):
     """Order of same-instant events (lower runs first)."""
 
@@ -161,7 +139,7 @@ class CoSimulation:
         self.ground_link = make_ground_model(params)
         self.ground_rng = stream(seed, "ground")
         self.failure_rng = stream(seed, "failures")
-        self.taps: list[FrameTap] = [as_frame_tap(t) for t in taps or []]
+        self.taps: list[FrameTap] = list(taps or [])
         # the vehicle links, both ways: vehicle → companion and companion → vehicle; the
         # taps see their frames in `_on_link` (the link index is the owner)
         self.uplink = MemoryTransport(self.controllers.receive, (), self.fuzzers.get("controller"))
