@@ -5,7 +5,8 @@ round's links — only the pairs in reach, found with a neighbour grid, unless t
 is the all-pairs ideal one — and which delivered; the medium adds a delay of latency +
 frame bits / bitrate, optionally flips bits (a corrupted copy is parsed for real and
 fails its CRC), counts every link (sparse `LinkCounters`), and hands each batch's
-bytes — parsed once, not once per receiver — to the delivery callback when the delay has passed.
+bytes — parsed once, not once per receiver — to the delivery callback when the delay has
+passed, with the delivered copies as (frame, receiver) pairs: nothing frames × receivers.
 
 With a fuzzer (`fuzz_fraction`), some copies are damaged as they arrive at their
 receivers: those are parsed apart and handed on after the intact frames, each frame to
@@ -27,7 +28,8 @@ from cosim.core.params import Params
 from cosim.mavlink.codec import BatchCodec, FrameBatch, ParsedBatch
 from radio.models import Links, LossModel
 
-#: (parsed frames, sender per frame, receiver ids, delivered[frame, receiver]).
+#: (parsed frames, sender MAP per frame, frame[n], receiver[n]): pair n is a valid copy of
+#: frame `frame[n]` that reached MAP `receiver[n]`; pairs ordered by frame, then receiver.
 DeliveryHandler = Callable[[ParsedBatch, np.ndarray, np.ndarray, np.ndarray], None]
 #: schedule(delay_us, callback): run callback after delay in the radio-receive phase.
 Scheduler = Callable[[int, Callable[[], None]], None]
@@ -38,8 +40,8 @@ Classifier = Callable[[FrameBatch, np.ndarray, BatchCodec], np.ndarray]
 class CopyFuzzer(Protocol):
     """Damages some delivered copies on their way into their receivers."""
 
-    def hit_copies(self, delivered: np.ndarray) -> np.ndarray:
-        """Which delivered copies (frame × receiver) get damaged."""
+    def hit_copies(self, n_copies: int) -> np.ndarray:
+        """Which of n delivered copies get damaged (a mask)."""
         ...
 
     def damage(self, batch: FrameBatch, idx: np.ndarray) -> FrameBatch:
@@ -213,39 +215,36 @@ class Medium:
             self._schedule_rows(int(delay), batch, rows, senders, receivers, links, on_deliver)
 
     def _schedule_rows(self, delay, batch, rows, senders, receivers, links: Links, on_deliver):
-        """Hand frames `rows` and their delivered copies on after `delay` µs; the dense
-        frames × receivers mask of the callback's contract is built only then."""
+        """Hand frames `rows` and their delivered copies on after `delay` µs, as pairs
+        (frame, receiver MAP) ordered by frame, then receiver (`DeliveryHandler`)."""
         whole = len(rows) == len(batch)
         sub = batch if whole else batch.select(rows)
         local = np.full(len(batch), -1, dtype=np.intp)
         local[rows] = np.arange(len(rows))
         pick = links.delivered & (local[links.row] >= 0)
-        frame, col = local[links.row[pick]], links.col[pick]
+        frame, receiver = local[links.row[pick]], receivers[links.col[pick]]
 
         def deliver() -> None:
-            got = np.zeros((len(rows), len(receivers)), dtype=bool)
-            got[frame, col] = True
-            hit = None if self.fuzzer is None else self.fuzzer.hit_copies(got)
-            intact = got if hit is None else got & ~hit
+            hit = None if self.fuzzer is None else self.fuzzer.hit_copies(len(frame))
             parsed = self.codec.parse(sub)
+            ok = np.ones(len(frame), dtype=bool) if hit is None else ~hit
             if not parsed.valid.all():
-                self._refused(sub, parsed.valid, np.count_nonzero(intact, axis=1))
-            ok = intact if parsed.valid.all() else intact & parsed.valid[:, None]
-            on_deliver(parsed, senders[rows], receivers, ok)
+                self._refused(sub, parsed.valid, np.bincount(frame[ok], minlength=len(sub)))
+                ok &= parsed.valid[frame]
+            on_deliver(parsed, senders[rows], frame[ok], receiver[ok])
             if hit is not None and hit.any():
-                self._deliver_damaged(sub, hit, senders[rows], receivers, on_deliver)
+                self._deliver_damaged(sub, frame[hit], receiver[hit], senders[rows], on_deliver)
 
         self.schedule(delay, deliver)
 
-    def _deliver_damaged(self, batch, hit, senders, receivers, on_deliver) -> None:
-        """Damaged copies (hit[frame, receiver]), each parsed and handed on to its receiver."""
-        frame, col = np.nonzero(hit)
+    def _deliver_damaged(self, batch, frame, receiver, senders, on_deliver) -> None:
+        """Damaged copies (copy n: frame[n] to MAP receiver[n]), each parsed and handed on
+        to its receiver."""
         copies = self.fuzzer.damage(batch, frame)
         parsed = self.codec.parse(copies)
         self._refused(copies, parsed.valid, np.ones(len(frame), dtype=np.int64))
-        to = np.zeros((len(frame), len(receivers)), dtype=bool)
-        to[np.arange(len(frame)), col] = parsed.valid
-        on_deliver(parsed, senders[frame], receivers, to)
+        kept = np.flatnonzero(parsed.valid)
+        on_deliver(parsed, senders[frame], kept, receiver[kept])
 
     def _refused(self, batch: FrameBatch, valid: np.ndarray, copies: np.ndarray) -> None:
         """Count the refused frames of a delivery, once per copy that reached a receiver."""

@@ -82,8 +82,8 @@ MUTANTS: tuple[Mutant, ...] = (
       "    return law.c1 * (gx - qx) - law.c2 * px, law.c1 * (gy - qy) - law.c2 * py",
       "    return law.c1 * (gx - qx) + law.c2 * px, law.c1 * (gy - qy) + law.c2 * py",
       "test_flocking", "test_compiled_swarm"),
-    m("controller-timeout", LAW, "            if j == i or heard_us[i, j] < since_us:",
-      "            if j == i or heard_us[i, j] < since_us - 10_000_000:",
+    m("controller-timeout", LAW, "            if t_us < since_us:",
+      "            if t_us < since_us - 10_000_000:",
       "test_engine", "test_compiled_swarm"),
     # --- matching, clustering, metrics (SPEC §3, §4, §10)
     m("matching-capacity", "cosim/swarm/matching.py", "    served = ranks < n_max",

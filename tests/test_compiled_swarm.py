@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cosim.core.params import Params
-from cosim.sim.controller import ControllerBank
+from cosim.sim.controller import ControllerBank, empty_knowledge
 from cosim.swarm import grid
 from cosim.swarm import law as swarm_law
 from cosim.swarm.clustering import LloydTracker
@@ -83,18 +83,20 @@ def test_control_pairs_overloaded_neighbours_uneven(ref, pf, seed):
 
 
 def _bank(params: Params, seed: int) -> ControllerBank:
-    """Knowledge tables of 50 MAPs: random positions, some entries stale or never heard."""
+    """Knowledge of 50 MAPs: random positions, some entries stale or never heard."""
     n, rng = 50, np.random.default_rng(seed)
     bank = ControllerBank(params, n)
     bank.own_q = rng.uniform(0, 80, n) + 1j * rng.uniform(0, 80, n)
     bank.own_p = rng.normal(0, 1, n) + 1j * rng.normal(0, 1, n)
-    bank.kq = bank.own_q[None, :] + rng.normal(0, 0.5, (n, n)) * (1 + 1j)
-    bank.kp = bank.own_p[None, :] + rng.normal(0, 0.2, (n, n)) * (1 - 1j)
-    bank.knu = rng.integers(0, 50, (n, n)).astype(float)
-    bank.heard_us = rng.integers(-3_000_000, 1_000_000, (n, n))
-    bank.heard_us[rng.random((n, n)) < 0.2] = -(2**62)
+    heard_us = rng.integers(-3_000_000, 1_000_000, (n, n))
+    heard_us[rng.random((n, n)) < 0.2] = -(2**62)
+    bank.load_knowledge(
+        bank.own_q[None, :] + rng.normal(0, 0.5, (n, n)) * (1 + 1j),
+        bank.own_p[None, :] + rng.normal(0, 0.2, (n, n)) * (1 - 1j),
+        rng.integers(0, 50, (n, n)).astype(float),
+        heard_us,
+    )
     bank.centers = rng.uniform(0, 80, (n, params.k)) + 1j * rng.uniform(0, 80, (n, params.k))
-    bank.reindex()  # the tables were written by hand: rebuild the heard lists
     return bank
 
 
@@ -108,7 +110,10 @@ def test_control_heard_equals_numpy_reference(law, subset):
     want = ref_controller.control(bank, ids, t_us)
     got = bank.control(ids, t_us)
     np.testing.assert_array_equal(got, want)
-    bank.heard_us[:] = -(2**62)  # nobody heard: navigation only
+    tables = bank.knowledge_tables()
+    tables.heard_us[:] = -(2**62)  # nobody heard: navigation only
+    bank.load_knowledge(*tables)
+    assert bank.known.count.sum() == 0
     want = ref_controller.control(bank, ids, t_us)
     np.testing.assert_array_equal(bank.control(ids, t_us), want)
 
@@ -121,13 +126,15 @@ def test_control_heard_overloaded_neighbours_uneven(pf, subset):
     reference bit for bit."""
     params = Params(pair_force=pf, **UNEVEN)
     bank = _bank(params, seed=11)
-    bank.knu = _overloaded(np.random.default_rng(12), params, (bank.n, bank.n))
+    t = bank.knowledge_tables()
+    t = t._replace(knu=_overloaded(np.random.default_rng(12), params, (bank.n, bank.n)))
+    bank.load_knowledge(*t)
     ids = np.arange(bank.n)[::3] if subset else np.arange(bank.n)
     t_us = 500_000
-    fresh = bank.heard_us[ids] >= t_us - bank.timeout_us
+    fresh = t.heard_us[ids] >= t_us - bank.timeout_us
     fresh[np.arange(len(ids)), ids] = False  # its own column is no neighbour
-    near = np.abs(bank.kq[ids] - bank.own_q[ids, None]) <= params.r
-    assert np.count_nonzero(fresh & near & (bank.knu[ids] > params.n_max)) >= 10
+    near = np.abs(t.kq[ids] - bank.own_q[ids, None]) <= params.r
+    assert np.count_nonzero(fresh & near & (t.knu[ids] > params.n_max)) >= 10
     np.testing.assert_array_equal(bank.control(ids, t_us), ref_controller.control(bank, ids, t_us))
 
 
@@ -248,19 +255,23 @@ def test_compiled_beacon_store_equals_numpy_reference():
     buf[batch.offsets[1] + 20] ^= 4  # a corrupted frame
     batch = FrameBatch(buf, batch.offsets)
     receivers = np.array([0, 2, 3, 5, 8, 11])
-    delivered = rng.random((len(ids), len(receivers))) < 0.7
-    banks = []
-    for store in (ControllerBank.on_beacons, ref_controller.on_beacons):
-        bank = ControllerBank(Params(), n)
-        store(bank, DEBUG_ARRAY.parse(batch), receivers, delivered, 1_000)  # mixed lengths
+    frame, col = np.nonzero(rng.random((len(ids), len(receivers))) < 0.7)
+    receiver = receivers[col]
+    fast, slow = ControllerBank(Params(), n), ref_controller.Dense(n)
+    fast.known = empty_knowledge(n, 2)  # rows fill up and grow on the way
+    for store, bank in ((ControllerBank.on_beacons, fast), (ref_controller.on_beacons, slow)):
+        store(bank, DEBUG_ARRAY.parse(batch), frame, receiver, 1_000)  # mixed lengths
         for k in range(len(ids)):  # one frame at a time: each batch of one (truncated) length
             one = DEBUG_ARRAY.parse(batch.select([k]))
-            store(bank, one, receivers, delivered[[k]], 2_000 + k)
-        banks.append(bank)
-    fast, slow = banks
-    for name in ("kq", "kp", "knu", "heard_us", "rx_count"):
-        np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name))
-    assert fast.rx_count.sum() > 0
+            mine = frame == k
+            store(bank, one, np.zeros(mine.sum(), np.intp), receiver[mine], 2_000 + k)
+    for got, want in zip(fast.knowledge_tables(), slow.tables(), strict=True):
+        np.testing.assert_array_equal(got, want)
+    rx_receiver, rx_sender, rx_counts = fast.rx_counts()
+    rx = np.zeros((n, n), dtype=np.int64)
+    rx[rx_receiver, rx_sender] = rx_counts
+    np.testing.assert_array_equal(rx, slow.rx_count)
+    assert rx.sum() > 0 and fast.known.cols.shape[1] > 2
 
 
 def test_compiled_beacon_frames_equal_the_codec():

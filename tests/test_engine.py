@@ -289,14 +289,16 @@ def test_controller_reads_pymavlink_beacons_and_centres():
         _debug_array(4, b"OTHER", 2, [99.0, 99.0]),
     ]  # not a beacon: ignored
     parsed = DEBUG_ARRAY.parse(FrameBatch.from_frames(frames))
-    receivers = np.array([0, 2])
-    delivered = np.array([[True, False], [True, True], [True, True]])
-    bank.on_beacons(parsed, receivers, delivered, 4242)
-    assert bank.kq[0, 1] == 10 - 5j and bank.kp[0, 1] == 0.5 + 0.25j and bank.knu[0, 1] == 12
-    assert bank.kq[0, 3] == -1 + 2j and bank.kq[2, 3] == -1 + 2j and bank.knu[2, 3] == 90
-    assert bank.heard_us[0, 1] == bank.heard_us[0, 3] == bank.heard_us[2, 3] == 4242
-    assert bank.heard_us[2, 1] == NEVER_US  # not delivered to MAP 2
-    assert (bank.heard_us[:, 2] == NEVER_US).all()
+    frame, receiver = np.array([0, 1, 1, 2, 2]), np.array([0, 0, 2, 0, 2])
+    bank.on_beacons(parsed, frame, receiver, 4242)
+    kq, kp, knu, heard_us = bank.knowledge_tables()
+    assert kq[0, 1] == 10 - 5j and kp[0, 1] == 0.5 + 0.25j and knu[0, 1] == 12
+    assert kq[0, 3] == -1 + 2j and kq[2, 3] == -1 + 2j and knu[2, 3] == 90
+    assert heard_us[0, 1] == heard_us[0, 3] == heard_us[2, 3] == 4242
+    assert heard_us[2, 1] == NEVER_US  # not delivered to MAP 2
+    assert (heard_us[:, 2] == NEVER_US).all()
+    assert bank.known.count.tolist() == [2, 0, 1, 0]
+    assert bank.rejected["radio"]["bad_content"] == 2  # the OTHER frame's two copies
     bank.on_centers(
         DEBUG_ARRAY.parse(
             FrameBatch.from_frames([_debug_array(255, b"CENTERS", 2, [1.0, 2.0, -3.0, 4.5])])
@@ -324,10 +326,11 @@ def _bank(timeout_s: float = 0.5) -> tuple[ControllerBank, Params]:
 
 def _tell(bank: ControllerBank, i: int, j: int, t_us: int) -> None:
     """MAP i heard MAP j's true state at t_us."""
-    bank.kq[i, j], bank.kp[i, j] = bank.own_q[j], bank.own_p[j]
-    bank.knu[i, j] = bank.own_users[j]
-    bank.heard_us[i, j] = t_us
-    bank.reindex()  # written by hand: rebuild the heard lists
+    t = bank.knowledge_tables()
+    t.kq[i, j], t.kp[i, j] = bank.own_q[j], bank.own_p[j]
+    t.knu[i, j] = bank.own_users[j]
+    t.heard_us[i, j] = t_us
+    bank.load_knowledge(*t)
 
 
 def _expected(ref, bank: ControllerBank, prm: Params, i: int, known: list[int]) -> np.ndarray:
@@ -363,8 +366,9 @@ def test_knowledge_is_per_map():
     _tell(bank, 0, 1, NOW - 10_000)
     _tell(bank, 0, 2, NOW - 900_000)
     _tell(bank, 2, 0, NOW)
-    bank.kq[1, 1], bank.heard_us[1, 1] = 10.5 + 0j, NOW  # a bogus own entry
-    bank.reindex()
+    t = bank.knowledge_tables()
+    t.kq[1, 1], t.heard_us[1, 1] = 10.5 + 0j, NOW  # a bogus own entry
+    bank.load_knowledge(*t)
     u = bank.control(np.array([0, 1, 2]), NOW)
     alone = ControllerBank(prm, 3)
     for name in ("own_q", "own_p", "own_users", "has_telemetry", "centers", "has_centers"):
@@ -435,7 +439,11 @@ def failure_run():
     def hook(snap):
         bank = sim.controllers
         snaps.append(
-            {"t_us": sim.env.now, "q": snap.world.q.copy(), "age_us": sim.env.now - bank.heard_us}
+            {
+                "t_us": sim.env.now,
+                "q": snap.world.q.copy(),
+                "age_us": sim.env.now - bank.knowledge_tables().heard_us,
+            }
         )
 
     res = sim.run(on_sample=hook)
@@ -496,11 +504,13 @@ def test_neighbours_drop_a_failed_map_after_the_timeout(failure_run):
     bank, now = sim.controllers, sim.env.now
     ids = bank.ready(alive)
     u = bank.control(ids, now)
-    bank.kq[:, victims] = bank.own_q[:, None] + 1.0  # 1 m away: a huge force, if used
-    bank.knu[:, victims] = 1000.0
+    t = bank.knowledge_tables()
+    t.kq[:, victims] = bank.own_q[:, None] + 1.0  # 1 m away: a huge force, if used
+    t.knu[:, victims] = 1000.0
+    bank.load_knowledge(*t)
     np.testing.assert_array_equal(bank.control(ids, now), u)
-    bank.heard_us[:, victims] = now  # sanity: the same knowledge, fresh, would matter
-    bank.reindex()
+    t.heard_us[:, victims] = now  # sanity: the same knowledge, fresh, would matter
+    bank.load_knowledge(*t)
     assert np.abs(bank.control(ids, now) - u).max() > 1.0
 
 

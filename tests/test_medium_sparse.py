@@ -40,8 +40,8 @@ class Run:
         )  # fmt: skip
         self.got = np.zeros((params.L, params.L), dtype=bool)
 
-    def _on_deliver(self, parsed, senders, receivers, ok) -> None:
-        self.got[np.ix_(senders, receivers)] |= ok
+    def _on_deliver(self, parsed, senders, frame, receiver) -> None:
+        self.got[senders[frame], receiver] = True
 
     def round(self, t_s, senders, receivers, pos) -> np.ndarray:
         """One broadcast; the L×L mask of what was delivered."""

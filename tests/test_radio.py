@@ -54,18 +54,23 @@ class Harness:
         self.delays: list[int] = []
         self.last: np.ndarray | None = None
 
-    def _on_deliver(self, parsed, senders, receivers, ok) -> None:
+    def _on_deliver(self, parsed, senders, frame, receiver) -> None:
         assert parsed.valid.all()  # what is handed on are the original, intact frames
         np.testing.assert_array_equal(parsed.fields["array_id"], senders)
-        self.got[np.ix_(senders, receivers)] += ok
-        self.last = ok
+        order = np.lexsort((receiver, frame))
+        np.testing.assert_array_equal(order, np.arange(len(frame)))  # by frame, then receiver
+        np.add.at(self.got, (senders[frame], receiver), 1)
+        self.last[self._row[senders[frame]], self._col[receiver]] = True
 
     def broadcast(self, t_s, batch, senders, receivers, pos) -> np.ndarray:
         """One round; runs the scheduled deliveries; returns delivered[frame, receiver]."""
+        senders, receivers = np.asarray(senders), np.asarray(receivers)
         self.last = np.zeros((len(senders), len(receivers)), dtype=bool)
-        self.medium.broadcast(
-            t_s, batch, np.asarray(senders), np.asarray(receivers), pos, self._on_deliver
-        )
+        self._row = np.full(len(self.got), -1)
+        self._row[senders] = np.arange(len(senders))
+        self._col = np.full(len(self.got), -1)
+        self._col[receivers] = np.arange(len(receivers))
+        self.medium.broadcast(t_s, batch, senders, receivers, pos, self._on_deliver)
         for delay, cb in self.queue:
             self.delays.append(delay)
             cb()

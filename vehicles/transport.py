@@ -236,9 +236,9 @@ class Fuzzer:
             return batch
         return _replaced(batch, hit, self.damage(batch, hit))
 
-    def hit_copies(self, delivered: np.ndarray) -> np.ndarray:
-        """Which delivered copies (frame × receiver) of a broadcast get damaged."""
-        return (self.rng.random(delivered.shape) < self.fraction) & delivered
+    def hit_copies(self, n_copies: int) -> np.ndarray:
+        """Which of the n delivered copies of a broadcast get damaged (a mask)."""
+        return self.rng.random(n_copies) < self.fraction
 
     def damage(self, batch: FrameBatch, idx: np.ndarray | Sequence[int]) -> FrameBatch:
         """A damaged copy of each frame idx of `batch` (one kind each, drawn uniformly)."""

@@ -3,10 +3,10 @@
 MAP i knows only its own state from its vehicle's telemetry, the neighbour states and
 user counts it received over the radio (entries older than `neighbor_timeout_s` are
 ignored), the last cluster centres it received and its own user count. The knowledge
-stays per MAP (L×L tables: row i is what MAP i knows), and each MAP keeps the ascending
-list of the columns it heard within the timeout (`HeardLists`), so the control law
-(`cosim.swarm.law.control_heard`, once per tick over all rows) and the beacon store
-cost the entries heard, not L per MAP.
+stays per MAP, as a short ascending list of the MAPs it heard and what it last heard of
+each in the same slots (`Knowledge`), so the control law
+(`cosim.swarm.law.control_heard`, once per tick over all rows), the beacon store and the
+memory cost the entries heard, not L per MAP: 10 000 MAPs need no 10 000² tables.
 
 Setpoint mapping from u_i: SET_POSITION_TARGET_LOCAL_NED carries the state the
 double integrator reaches at the end of the control period T — position
@@ -72,29 +72,43 @@ _BEACON_REASONS = ("", "", BAD_CONTENT, WRONG_TARGET)
 
 
 class Knowledge(NamedTuple):
-    """What the MAPs received over the radio: row i is MAP i's, column j about MAP j."""
+    """What the MAPs received over the radio. Row i lists the MAPs it heard and has not
+    yet found expired, `cols[i, :count[i]]` ascending, and in the same slots what it last
+    heard of each: position, velocity (complex x + iy), user count N_u and when. Every
+    MAP heard at or after floor_us[i] (the last expiry threshold) is listed; the rows
+    grow (doubling) when one is full (`ControllerBank._make_room`)."""
 
-    kq: np.ndarray  # L×L complex: positions x + iy
-    kp: np.ndarray  # L×L complex: velocities
-    knu: np.ndarray  # L×L: user counts N_u
-    heard_us: np.ndarray  # L×L int64: when the entry was last heard
-    rx_count: np.ndarray  # L×L int64: beacons heard since the last RXCOUNT report
-
-
-class HeardLists(NamedTuple):
-    """Per MAP the columns heard and not yet found expired: row i's are
-    `cols[i, :count[i]]`, ascending; the rows grow (doubling) when one is full. Every
-    column heard at or after floor_us[i] (the last expiry threshold) is listed."""
-
-    cols: np.ndarray  # L×capacity int64
+    cols: np.ndarray  # L×capacity int64: the MAP ids heard
     count: np.ndarray  # L int64
     floor_us: np.ndarray  # L int64
+    q: np.ndarray  # L×capacity complex: positions heard
+    p: np.ndarray  # L×capacity complex: velocities heard
+    nu: np.ndarray  # L×capacity: user counts N_u heard
+    heard_us: np.ndarray  # L×capacity int64: when the slot was last heard
 
 
-#: a new `HeardLists`' floor: every entry ever heard (heard_us > NEVER_US) is listed
+class KnowledgeTables(NamedTuple):
+    """Knowledge as L×L tables, row i what MAP i heard of column j (small swarms, tests)."""
+
+    kq: np.ndarray  # complex positions
+    kp: np.ndarray  # complex velocities
+    knu: np.ndarray  # user counts
+    heard_us: np.ndarray  # int64, NEVER_US where not heard (or no longer listed)
+
+
+#: a new `Knowledge`'s floor: every entry ever heard is listed
 LISTED_FROM_US = NEVER_US + 1
-#: slots per MAP of a new `HeardLists` (doubled whenever a MAP's row is full)
+#: slots per MAP of a new `Knowledge` (doubled whenever a MAP's row is full)
 HEARD_SLOTS = 16
+
+
+def empty_knowledge(n: int, slots: int = HEARD_SLOTS) -> Knowledge:
+    """Knowledge of n MAPs that heard nobody yet."""
+    return Knowledge(
+        np.zeros((n, slots), np.int64), np.zeros(n, np.int64), np.full(n, LISTED_FROM_US),
+        np.zeros((n, slots), np.complex128), np.zeros((n, slots), np.complex128),
+        np.zeros((n, slots)), np.full((n, slots), NEVER_US, np.int64),
+    )  # fmt: skip
 
 
 class SetpointHeader(NamedTuple):
@@ -157,10 +171,10 @@ def beacon_verdicts(valid, rows, payload_len, at_rec, name, n, compid):
 
 
 @jit
-def heard_insert(cols, count, i, j):
-    """Put column j into MAP i's ascending heard list unless it is there already (row i
-    must have a free slot: `heard_room`)."""
-    c = count[i]
+def heard_slot(known, i, j):
+    """The slot of MAP j in MAP i's list, inserted (ascending; later slots shifted) if
+    it is not listed; row i must have a free slot (`heard_room`)."""
+    cols, c = known.cols, known.count[i]
     lo, hi = 0, c
     while lo < hi:  # first slot whose column is ≥ j
         mid = (lo + hi) // 2
@@ -169,65 +183,59 @@ def heard_insert(cols, count, i, j):
         else:
             hi = mid
     if lo < c and cols[i, lo] == j:
-        return
+        return lo
     for s in range(c, lo, -1):
         cols[i, s] = cols[i, s - 1]
+        known.q[i, s] = known.q[i, s - 1]
+        known.p[i, s] = known.p[i, s - 1]
+        known.nu[i, s] = known.nu[i, s - 1]
+        known.heard_us[i, s] = known.heard_us[i, s - 1]
     cols[i, lo] = j
-    count[i] = c + 1
+    known.count[i] = c + 1
+    return lo
+
+
+def heard_room(count: np.ndarray, receiver: np.ndarray) -> int:
+    """Slots a row may need after storing copies to `receiver`: its entries plus the
+    copies it receives."""
+    if len(receiver) == 0:
+        return 0
+    ids, copies = np.unique(receiver, return_counts=True)
+    return int((count[ids] + copies).max())
 
 
 @jit
-def heard_room(count, receivers, delivered):
-    """Slots a heard-list row may need after storing `delivered`: its entries plus the
-    copies it receives (the mask read row by row, as it lies in memory)."""
-    copies = np.zeros(receivers.shape[0], dtype=np.int64)
-    for k in range(delivered.shape[0]):
-        for r in range(receivers.shape[0]):
-            if delivered[k, r]:
-                copies[r] += 1
-    need = 0
-    for r in range(receivers.shape[0]):
-        need = max(need, count[receivers[r]] + copies[r])
-    return need
-
-
-@jit
-def store_beacons(
-    valid, rows, payload_len, at_rec, name, receivers, delivered, known, heard, t_us, compid
-):  # fmt: skip
-    """Store the delivered beacons: row = receiver, column = the MAP id the beacon carries.
+def store_beacons(valid, rows, payload_len, at_rec, name, frame, receiver, known, t_us, compid):
+    """Store the delivered beacons (copy n: frame[n] reached MAP receiver[n]) in the
+    receivers' lists, keyed by the MAP id the beacon carries.
 
     A beacon is a valid frame whose name is `name` (10 bytes, NUL-padded), whose
     array_id is a MAP id and whose sender is that MAP's companion (system id of the MAP,
-    component `compid`); data[0:5] = x, y, vx, vy, N_u, into the controllers'
-    `Knowledge`. Frames in order, then receivers in order: a later copy wins; each
-    stored column joins its receiver's `HeardLists` row (room made by the caller,
-    `heard_room`). Returns a verdict per frame: BEACON_OK, BEACON_INVALID,
-    BEACON_CONTENT or BEACON_SENDER.
+    component `compid`); data[0:5] = x, y, vx, vy, N_u. Copies in order: a later copy
+    wins. Returns the MAP id each frame carries (−1 if none) and a verdict per frame:
+    BEACON_OK, BEACON_INVALID, BEACON_CONTENT or BEACON_SENDER.
     """
     at = at_rec[0]
-    kq, kp, knu, heard_us, rx_count = known.kq, known.kp, known.knu, known.heard_us, known.rx_count
-    n = kq.shape[0]
+    n = known.count.shape[0]
     sender_of, verdict = beacon_verdicts(valid, rows, payload_len, at_rec, name, n, compid)
     scratch = np.empty(1, dtype=np.uint32)
-    v = np.empty(5)
+    v = np.zeros((valid.shape[0], 5))
     for k in range(valid.shape[0]):
+        if sender_of[k] >= 0:
+            for c in range(5):
+                v[k, c] = wire.read_f32(rows, k, payload_len, at.data + 4 * c, scratch)
+    for m in range(frame.shape[0]):
+        k = frame[m]
         sender = sender_of[k]
         if sender < 0:
             continue
-        for c in range(5):
-            v[c] = wire.read_f32(rows, k, payload_len, at.data + 4 * c, scratch)
-        for r in range(receivers.shape[0]):
-            if delivered[k, r]:
-                rid = receivers[r]
-                kq[rid, sender] = complex(v[0], v[1])
-                kp[rid, sender] = complex(v[2], v[3])
-                knu[rid, sender] = v[4]
-                if heard_us[rid, sender] < heard.floor_us[rid]:  # maybe not listed yet
-                    heard_insert(heard.cols, heard.count, rid, sender)
-                heard_us[rid, sender] = t_us
-                rx_count[rid, sender] += 1
-    return verdict
+        rid = receiver[m]
+        s = heard_slot(known, rid, sender)
+        known.q[rid, s] = complex(v[k, 0], v[k, 1])
+        known.p[rid, s] = complex(v[k, 2], v[k, 3])
+        known.nu[rid, s] = v[k, 4]
+        known.heard_us[rid, s] = t_us
+    return sender_of, verdict
 
 
 @jit
@@ -306,20 +314,15 @@ class ControllerBank:
         self.own_p = np.zeros(n, dtype=np.complex128)
         self.has_telemetry = np.zeros(n, dtype=bool)
         self.own_users = np.zeros(n)
-        self.kq = np.zeros((n, n), dtype=np.complex128)  # row i: positions MAP i received
-        self.kp = np.zeros((n, n), dtype=np.complex128)
-        self.knu = np.zeros((n, n))
-        self.heard_us = np.full((n, n), NEVER_US, dtype=np.int64)
-        #: per MAP the columns heard within the timeout (what `control` visits)
-        self.heard = HeardLists(
-            np.zeros((n, HEARD_SLOTS), np.int64), np.zeros(n, np.int64), np.full(n, LISTED_FROM_US)
-        )
+        #: per MAP what it heard over the radio, only the MAPs it heard (`Knowledge`)
+        self.known = empty_knowledge(n)
         self.centers = np.zeros((n, params.k), dtype=np.complex128)
         self.has_centers = np.zeros(n, dtype=bool)
         self.setpoint_seq = np.zeros(n, dtype=np.int64)
         self.beacon_seq = np.zeros(n, dtype=np.int64)
         self.heartbeats = np.zeros(n, dtype=np.int64)
-        self.rx_count = np.zeros((n, n), dtype=np.int64)  # beacons received since report
+        #: receiver · n + sender of each beacon stored since the last RXCOUNT report
+        self._rx_keys: list[np.ndarray] = []
         self.sysids = sysid_of(np.arange(n)).astype(np.uint8)  # MAVLink system id per MAP
         #: frames refused, per link (`LINKS`) and machine reason (`stats["rejected"]`)
         self.rejected: dict[str, Counter[str]] = {link: Counter() for link in LINKS}
@@ -379,47 +382,75 @@ class ControllerBank:
         return ok
 
     def on_beacons(
-        self,
-        parsed: ParsedBatch,
-        receivers: np.ndarray,
-        delivered: np.ndarray,
-        t_us: int,
+        self, parsed: ParsedBatch, frame: np.ndarray, receiver: np.ndarray, t_us: int
     ) -> None:
-        """Store delivered beacons: row = receiver, column = the MAP id the beacon carries.
-        Delivered copies of frames that are no beacon or not from the MAP they name are
-        counted as refused (radio)."""
-        known = Knowledge(self.kq, self.kp, self.knu, self.heard_us, self.rx_count)
-        receivers = np.asarray(receivers, dtype=np.intp)
-        self._make_room(heard_room(self.heard.count, receivers, delivered))
-        verdict = store_beacons(
+        """Store delivered beacons (copy n: frame[n] reached MAP receiver[n]) in the
+        receivers' knowledge, keyed by the MAP id each carries. Delivered copies of frames
+        that are no beacon or not from the MAP they name are counted as refused (radio)."""
+        frame = np.asarray(frame, dtype=np.intp)
+        receiver = np.asarray(receiver, dtype=np.intp)
+        self._make_room(heard_room(self.known.count, receiver))
+        sender_of, verdict = store_beacons(
             parsed.valid, parsed.rows, parsed.payload_len, DEBUG_ARRAY_AT, _BEACON_NAME10,
-            receivers, delivered, known, self.heard, t_us, COMPANION_COMPID,
+            frame, receiver, self.known, t_us, COMPANION_COMPID,
         )  # fmt: skip
+        stored = sender_of[frame] >= 0
+        if stored.any():
+            self._rx_keys.append(receiver[stored] * self.n + sender_of[frame[stored]])
         if (verdict > BEACON_INVALID).any():
             reasons = np.asarray(_BEACON_REASONS)[verdict]
-            copies = np.count_nonzero(delivered, axis=1)
+            copies = np.bincount(frame, minlength=len(verdict))
             count_reasons(self.rejected["radio"], reasons, copies)
 
     def _make_room(self, slots: int) -> None:
-        """Grow the heard-list rows (doubling) until each has `slots` slots."""
-        cols = self.heard.cols
-        width = cols.shape[1]
+        """Grow the knowledge rows (doubling) until each has `slots` slots."""
+        width = old = self.known.cols.shape[1]
         while width < slots:
             width *= 2
-        if width > cols.shape[1]:
-            grown = np.zeros((self.n, width), dtype=np.int64)
-            grown[:, : cols.shape[1]] = cols
-            self.heard = self.heard._replace(cols=grown)
+        if width > old:
+            grown = empty_knowledge(self.n, width)
+            for field, a in zip(Knowledge._fields, self.known, strict=True):
+                b = getattr(grown, field)
+                if a.ndim == 2:
+                    b[:, :old] = a
+                else:
+                    b[:] = a
+            self.known = grown
 
-    def reindex(self) -> None:
-        """Rebuild the heard lists from `heard_us` (every column ever heard): needed
-        after writing the knowledge tables by hand, as tests do."""
-        rows, cols = np.nonzero(self.heard_us > NEVER_US)
+    def load_knowledge(self, kq, kp, knu, heard_us) -> None:
+        """Set every MAP's knowledge from L×L tables (row i: what MAP i heard of column j;
+        heard_us ≤ NEVER_US: never heard), as tests write it by hand."""
+        rows, cols = np.nonzero(np.asarray(heard_us) > NEVER_US)
         count = np.bincount(rows, minlength=self.n).astype(np.int64)
-        table = np.zeros((self.n, max(HEARD_SLOTS, int(count.max(initial=0)))), np.int64)
+        known = empty_knowledge(self.n, max(HEARD_SLOTS, int(count.max(initial=0))))
         rank = np.arange(len(rows)) - np.repeat(np.cumsum(count) - count, count)
-        table[rows, rank] = cols
-        self.heard = HeardLists(table, count, np.full(self.n, LISTED_FROM_US))
+        known.cols[rows, rank] = cols
+        known.count[:] = count
+        for field, table in (("q", kq), ("p", kp), ("nu", knu), ("heard_us", heard_us)):
+            getattr(known, field)[rows, rank] = np.asarray(table)[rows, cols]
+        self.known = known
+
+    def knowledge_tables(self) -> KnowledgeTables:
+        """The listed knowledge as L×L tables (kq, kp, knu, heard_us; NEVER_US and zeros
+        where not listed): for small swarms and tests."""
+        k, n = self.known, self.n
+        rows = np.repeat(np.arange(n), k.count)
+        slots = np.arange(len(rows)) - np.repeat(np.cumsum(k.count) - k.count, k.count)
+        cols = k.cols[rows, slots]
+        kq, kp = np.zeros((n, n), np.complex128), np.zeros((n, n), np.complex128)
+        knu, heard_us = np.zeros((n, n)), np.full((n, n), NEVER_US, np.int64)
+        for table, values in ((kq, k.q), (kp, k.p), (knu, k.nu), (heard_us, k.heard_us)):
+            table[rows, cols] = values[rows, slots]
+        return KnowledgeTables(kq, kp, knu, heard_us)
+
+    def rx_counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(receiver, sender, count) of the beacons stored since the last report, sorted
+        by receiver, then sender."""
+        keys = np.concatenate(self._rx_keys) if self._rx_keys else np.zeros(0, np.int64)
+        self._rx_keys = [keys] if len(keys) else []
+        keys, counts = np.unique(keys, return_counts=True)
+        receiver, sender = np.divmod(keys, self.n)
+        return receiver, sender, counts
 
     def receive_centers(self, batch: FrameBatch, receivers: np.ndarray) -> None:
         """A CENTERS broadcast (one frame) that reached `receivers`: stored there if it is
@@ -481,16 +512,19 @@ class ControllerBank:
         )
 
     def rx_reports(self, ids: np.ndarray, t_us: int) -> tuple[FrameBatch, np.ndarray]:
-        """RXCOUNT reports of MAPs ids: beacons received per sender since the last report,
-        and the receiving MAP of each frame (its owner, for the tlog's network).
+        """RXCOUNT reports of MAPs ids (ascending): beacons received per sender since the
+        last report, and the receiving MAP of each frame (its owner, for the tlog's network).
 
         DEBUG_FLOAT_ARRAY named `RXCOUNT`, array_id = the receiving MAP, data = (sender id,
         count) pairs, 29 per frame. They exist so a tlog records who heard whom; they go
         to the log only and change nothing in the simulation.
         """
-        r, sender = np.nonzero(self.rx_count[ids])
-        counts = self.rx_count[ids][r, sender]
-        self.rx_count[ids] = 0
+        receiver, sender, counts = self.rx_counts()
+        mine = np.isin(receiver, ids)  # the others keep their counts for a later report
+        rest = receiver[~mine] * self.n + sender[~mine]
+        self._rx_keys = [np.repeat(rest, counts[~mine])] if len(rest) else []
+        receiver, sender, counts = receiver[mine], sender[mine], counts[mine]
+        r = np.searchsorted(ids, receiver)
         starts = np.flatnonzero(np.r_[True, r[1:] != r[:-1]]) if len(r) else np.zeros(0, int)
         rank = np.arange(len(r)) - np.repeat(starts, np.diff(np.r_[starts, len(r)]))
         stride = self.n + 1
@@ -515,11 +549,11 @@ class ControllerBank:
         Every fresh entry but a MAP's own column is a neighbour candidate; only the heard
         lists are visited, and their expired entries dropped (t_us must not go back).
         """
-        h = self.heard
+        k = self.known
         centers = self.centers.view(np.float64).reshape(self.n, -1, 2)
         return control_heard(
-            ids, h.cols, h.count, h.floor_us, self.heard_us, t_us - self.timeout_us, self.kq,
-            self.kp, self.knu, self.own_q, self.own_p, centers, self.params.law_record,
+            ids, k.cols, k.count, k.floor_us, k.heard_us, t_us - self.timeout_us, k.q, k.p,
+            k.nu, self.own_q, self.own_p, centers, self.params.law_record,
         )  # fmt: skip
 
     def setpoints(self, ids: np.ndarray, u: np.ndarray, t_us: int) -> FrameBatch:

@@ -283,9 +283,12 @@ class CoSimulation:
         self._send("radio", batch, senders)  # frame k is MAP senders[k]'s beacon
         self.medium.broadcast(self.t_s, batch, senders, idx, self.world.q, self._on_beacons)
 
-    def _on_beacons(self, parsed: ParsedBatch, senders, receivers, delivered) -> None:
-        alive = self.world.alive[receivers]
-        self.controllers.on_beacons(parsed, receivers, delivered & alive[None, :], self.env.now)
+    def _on_beacons(self, parsed: ParsedBatch, senders, frame, receiver) -> None:
+        """Delivered beacon copies (pairs frame[n] → MAP receiver[n]) into the live MAPs."""
+        alive = self.world.alive[receiver]
+        if not alive.all():
+            frame, receiver = frame[alive], receiver[alive]
+        self.controllers.on_beacons(parsed, frame, receiver, self.env.now)
 
     def _rx_reports(self) -> None:
         """Once a second each MAP logs whose beacons it heard (for tlog replay only)."""
@@ -317,7 +320,7 @@ class CoSimulation:
         if fuzzer is None:
             self.controllers.receive_centers(batch, receivers)
             return
-        hit = fuzzer.hit_copies(np.ones((1, len(receivers)), dtype=bool))[0]
+        hit = fuzzer.hit_copies(len(receivers))
         self.controllers.receive_centers(batch, receivers[~hit])
         if hit.any():
             copies = fuzzer.damage(batch, np.zeros(int(hit.sum()), dtype=np.intp))

@@ -159,11 +159,11 @@ def control_heard(
 ):  # fmt: skip
     """u (complex, per MAP in ids) of MAPs that know only what reached them (SPEC §5).
 
-    Row i of kq/kp/knu is what MAP i received (complex x + iy); entries heard at or after
-    `since_us` are its neighbour candidates, its own column excepted. Only the columns
-    in MAP i's heard list (`heard[i, :count[i]]`, ascending) are visited, so a tick costs
-    the entries heard, not L; the expired ones are dropped from the list on the way
-    (order kept, so the terms are summed in ascending j as over the full row) and
+    Row i lists the MAPs that MAP i heard, `heard[i, :count[i]]` ascending, and in the
+    same slots what it heard of each (kq/kp complex x + iy, knu, heard_us); slots heard
+    at or after `since_us` are its neighbour candidates, its own id excepted. A tick
+    costs the entries heard, not L; the expired ones are dropped from the row on the way
+    (order kept, so the terms are summed in ascending j as over a full row) and
     floor_us[i] raised to `since_us`: what is listed from then on.
     `centers` is L×K×2: the centres each MAP received.
     """
@@ -175,14 +175,18 @@ def control_heard(
         sx = sy = 0.0
         kept = 0
         for s in range(count[i]):
-            j = heard[i, s]
-            if heard_us[i, j] >= since_us:  # still fresh: stays in the list
-                heard[i, kept] = j
-                kept += 1
-            if j == i or heard_us[i, j] < since_us:
+            j, t_us = heard[i, s], heard_us[i, s]
+            if t_us < since_us:
+                continue  # expired: dropped from the row
+            q, p, nu = kq[i, s], kp[i, s], knu[i, s]
+            if kept < s:  # compact: the kept slots stay first, in order
+                heard[i, kept], heard_us[i, kept] = j, t_us
+                kq[i, kept], kp[i, kept], knu[i, kept] = q, p, nu
+            kept += 1
+            if j == i:
                 continue
-            dq, dp = kq[i, j] - qi, kp[i, j] - pi
-            ux, uy = pair_term(dq.real, dq.imag, dp.real, dp.imag, knu[i, j], law)
+            dq, dp = q - qi, p - pi
+            ux, uy = pair_term(dq.real, dq.imag, dp.real, dp.imag, nu, law)
             sx += ux
             sy += uy
         count[i] = kept

@@ -14,24 +14,40 @@ from cosim.mavlink.messages import (
     SETPOINT,
     SETPOINT_TYPE_MASK,
 )
-from cosim.sim.controller import ControllerBank, beacon_fields
+from cosim.sim.controller import NEVER_US, ControllerBank, KnowledgeTables, beacon_fields
 from tests.reference.law import pair_accel_c, sum_by_row
 
 
-def control(bank: ControllerBank, ids: np.ndarray, t_us: int) -> np.ndarray:
-    """u of MAPs ids from their knowledge tables (`ControllerBank.control`)."""
+class Dense:
+    """The MAPs' knowledge as dense L×L tables: the semantics the sparse store keeps."""
+
+    def __init__(self, n: int) -> None:
+        self.kq = np.zeros((n, n), dtype=np.complex128)
+        self.kp = np.zeros((n, n), dtype=np.complex128)
+        self.knu = np.zeros((n, n))
+        self.heard_us = np.full((n, n), NEVER_US, dtype=np.int64)
+        self.rx_count = np.zeros((n, n), dtype=np.int64)
+
+    def tables(self) -> KnowledgeTables:
+        return KnowledgeTables(self.kq, self.kp, self.knu, self.heard_us)
+
+
+def control(bank: ControllerBank, ids: np.ndarray, t_us: int, known=None) -> np.ndarray:
+    """u of MAPs ids from dense knowledge tables (`known`, default the bank's own as
+    tables) and the bank's own states (`ControllerBank.control`)."""
     prm, n = bank.params, bank.n
-    heard = bank.heard_us if len(ids) == n else bank.heard_us[ids]
+    known = bank.knowledge_tables() if known is None else known
+    heard = known.heard_us if len(ids) == n else known.heard_us[ids]
     row, j = np.divmod(np.flatnonzero(heard >= t_us - bank.timeout_us), n)
     i = ids[row]
     own = i == j
     if own.any():
         row, i, j = row[~own], i[~own], j[~own]
     lin = i * n + j
-    dq = bank.kq.ravel().take(lin) - bank.own_q.take(i)
-    dp = bank.kp.ravel().take(lin) - bank.own_p.take(i)
+    dq = known.kq.ravel().take(lin) - bank.own_q.take(i)
+    dp = known.kp.ravel().take(lin) - bank.own_p.take(i)
     neighbor = dq.real * dq.real + dq.imag * dq.imag <= prm.r * prm.r
-    pair = pair_accel_c(dq, dp, bank.knu.ravel().take(lin), neighbor, prm)
+    pair = pair_accel_c(dq, dp, known.knu.ravel().take(lin), neighbor, prm)
     sel = slice(None) if len(ids) == n else ids
     q, p, centers = bank.own_q[sel], bank.own_p[sel], bank.centers[sel]
     diff = q[:, None] - centers
@@ -75,18 +91,19 @@ def beacons(bank: ControllerBank, ids: np.ndarray, t_us: int) -> FrameBatch:
     return DEBUG_ARRAY.pack(fields, sysid=bank.sysids[ids], compid=COMPANION_COMPID, seq=seq)
 
 
-def on_beacons(bank, parsed: ParsedBatch, receivers, delivered, t_us: int) -> None:
-    """`ControllerBank.on_beacons` from the parsed field views."""
+def on_beacons(dense: Dense, parsed: ParsedBatch, frame, receiver, t_us: int) -> None:
+    """`ControllerBank.on_beacons` into dense tables, from the parsed field views."""
     f = parsed.fields
-    is_beacon = parsed.valid & (f["name"] == BEACON_NAME) & (f["array_id"] < bank.n)
-    k, r = np.nonzero(delivered & is_beacon[:, None])
+    n = dense.kq.shape[0]
+    is_beacon = parsed.valid & (f["name"] == BEACON_NAME) & (f["array_id"] < n)
+    keep = is_beacon[frame]
+    k, rid = np.asarray(frame)[keep], np.asarray(receiver)[keep]
     if len(k) == 0:
         return
     sender = f["array_id"][k].astype(np.intp)
-    rid = receivers[r]
     data = f["data"][k].astype(np.float64)
-    bank.kq[rid, sender] = data[:, 0] + 1j * data[:, 1]
-    bank.kp[rid, sender] = data[:, 2] + 1j * data[:, 3]
-    bank.knu[rid, sender] = data[:, 4]
-    bank.heard_us[rid, sender] = t_us
-    np.add.at(bank.rx_count, (rid, sender), 1)
+    dense.kq[rid, sender] = data[:, 0] + 1j * data[:, 1]
+    dense.kp[rid, sender] = data[:, 2] + 1j * data[:, 3]
+    dense.knu[rid, sender] = data[:, 4]
+    dense.heard_us[rid, sender] = t_us
+    np.add.at(dense.rx_count, (rid, sender), 1)
