@@ -23,7 +23,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: name → extra `cosim run paper` arguments (every case writes to its own --out)
+#: name → `cosim run` arguments after the scenario: `paper`, unless the first names
+#: another (every case writes to its own --out)
 CASES: dict[str, list[str]] = {
     "paper": [],
     "paper-kernel": ["--mode", "kernel"],
@@ -38,14 +39,23 @@ CASES: dict[str, list[str]] = {
     "L=3000": ["--set", "L=3000", "--set", "duration_s=0.3", "--no-figures"],
     "L=6000-kernel": ["--mode", "kernel", "--set", "L=6000", "--set", "duration_s=0.2",
                       "--no-figures"],
+    "scale-1000": ["scale-1000", "--set", "duration_s=5", "--no-figures"],
+    "scale-1000-kernel": ["scale-1000", "--mode", "kernel", "--set", "duration_s=5",
+                          "--no-figures"],
+    "scale-10000": ["scale-10000", "--set", "duration_s=3", "--no-figures"],
+    "scale-10000-kernel": ["scale-10000", "--mode", "kernel", "--set", "duration_s=3",
+                           "--no-figures"],
+    "scale-1000-rrd": ["scale-1000", "--set", "duration_s=5", "--no-figures", "--rrd", "RRD"],
 }  # fmt: skip
 QUICK = ("paper", "M=3e5")
 
 
 def measure(args: list[str], out: Path) -> tuple[float, float, float, float]:
-    """(peak RSS, its estimate, wall seconds, their estimate) of `cosim run paper ARGS`."""
+    """(peak RSS, its estimate, wall seconds, their estimate) of `cosim run [SCENARIO] ARGS`."""
     args = [str(out.with_suffix(".rrd")) if a == "RRD" else a for a in args]
-    cmd = [sys.executable, "-m", "cosim", "run", "paper", *args, "--out", str(out), "--quiet"]
+    named = bool(args) and not args[0].startswith("-")
+    scenario, args = (args[0], args[1:]) if named else ("paper", args)
+    cmd = [sys.executable, "-m", "cosim", "run", scenario, *args, "--out", str(out), "--quiet"]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)

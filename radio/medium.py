@@ -118,6 +118,11 @@ class LinkCounters:
         ).astype(np.int64)
         self._pending, self._n_pending = [], 0
 
+    def keyed(self) -> tuple[np.ndarray, np.ndarray]:
+        """(sorted keys sender · n + receiver, counts[k, FIELDS]) of every link counted."""
+        self._merge()
+        return self._keys, self._counts
+
     def pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(sender, receiver, counts[k, FIELDS]) of every link counted at least once."""
         self._merge()

@@ -53,6 +53,27 @@ def test_control_pairs_equals_numpy_reference(law, seed):
     np.testing.assert_array_equal(got[:, 1], want.imag)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_control_pairs_with_unmatched_directions_equals_numpy_reference(seed):
+    """Directed pairs whose mirror is missing (a third dropped at random) and overloaded
+    neighbours: the shape shared by the two directions of a pair (`pair_mates`) still
+    gives one `pair_term` per directed pair, bit for bit."""
+    params = Params(pair_force="lattice", **UNEVEN)
+    q, p, _, centers = _swarm(seed, 60, 90.0)
+    n_users = _overloaded(np.random.default_rng(seed + 7), params, len(q))
+    i, j = neighbor_pairs(q, params.r + 3.0)
+    keep = np.random.default_rng(seed).random(len(i)) < 0.67
+    i, j = i[keep], j[keep]
+    mate = swarm_law.pair_mates(i, j, len(q))
+    assert (mate < 0).sum() > 50 and (mate >= 0).sum() > 100
+    np.testing.assert_array_equal(i[mate[mate >= 0]], j[mate >= 0])  # mirrors, both ways
+    neighbor = ((q[j] - q[i]) ** 2).sum(axis=1) <= params.r**2
+    want = ref_law.control_from_pairs(q, p, n_users, centers, i, j, neighbor, params)
+    got = swarm_law.control_mated(q, p, n_users, centers, i, j, mate, params.law_record)
+    np.testing.assert_array_equal(got[:, 0], want.real)
+    np.testing.assert_array_equal(got[:, 1], want.imag)
+
+
 #: a ≠ b: the load term's gain a differs from the sigmoid's b
 UNEVEN = {"a": 3.0, "b": 7.0}
 

@@ -47,7 +47,7 @@ def test_huge_msd_count_is_refused_in_one_line_naming_m_and_the_estimate(tmp_pat
 
 def test_huge_map_count_is_refused_before_it_runs_silently(tmp_path):
     line = one_line_error(cosim("run", "paper", "--set", "L=100000000", "--out", str(tmp_path)))
-    assert "L=1e8" in line and "L×L tables" in line
+    assert "L=1e8" in line and "MAP tables" in line
 
 
 def test_infinite_r_is_refused_naming_r():
@@ -127,9 +127,14 @@ def test_estimate_grows_linearly_in_msds_and_quadratically_in_maps_in_cosim():
     est = runner.estimate_resources
     msd = [est(paper(f"M={m}"), "cosim").parts["MSDs"] for m in (1000, 2000, 4000)]
     assert msd[2] / msd[1] == pytest.approx(2.0) and msd[1] / msd[0] == pytest.approx(2.0)
-    tables = [est(paper(f"L={n}"), "cosim").parts["L×L tables"] for n in (1000, 2000)]
-    assert tables[1] / tables[0] == pytest.approx(4.0, rel=0.01)
-    assert est(paper(), "kernel").parts["L×L tables"] == 0.0  # the kernel has none
+    # in the paper's fixed world a larger swarm is a denser one: each MAP hears more
+    tables = [est(paper(f"L={n}"), "cosim").parts["MAP tables"] for n in (1000, 2000)]
+    assert 2.5 < tables[1] / tables[0] <= 4.0
+    assert est(paper(), "kernel").parts["MAP tables"] == 0.0  # the kernel has none
+    # a world scaled with the swarm (scale-1000, scale-10000): a MAP hears a few dozen
+    scaled = [est(scenarios.load(n).params, "cosim").parts["MAP tables"]
+              for n in ("scale-1000", "scale-10000")]  # fmt: skip
+    assert scaled[1] / scaled[0] < 10 * 1.5 and scaled[1] < 1e9
     with_rrd = est(paper(), "cosim", recording=True, figures=True)
     assert with_rrd.memory_bytes > est(paper(), "cosim").memory_bytes + runner.RERUN_BYTES
 

@@ -244,16 +244,32 @@ def test_served_mask_equals_the_assignment():
     np.testing.assert_array_equal(served_mask(snap, prm), mask)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_served_mask_keeps_the_nearest_with_ties_as_the_assignment(seed):
+    """Positions on a coarse grid (many equal distances) and small N_max: the capped
+    MAPs keep their N_max nearest, ties to the lower MSD index, as the matching does."""
+    prm = Params(M=900, L=15, n_max=8 + seed)
+    rng = np.random.default_rng(seed)
+    y = np.round(rng.normal(0, 12, (900, 2)))
+    q = np.round(rng.normal(0, 12, (15, 2)))
+    assignment, n_users, _ = match(y, q, prm)
+    assert np.count_nonzero(n_users > prm.n_max) >= 3
+    snap = SimpleNamespace(
+        world=SimpleNamespace(y=y, q=q), alive_idx=np.arange(15), n_users=n_users
+    )
+    np.testing.assert_array_equal(served_mask(snap, prm), assignment >= 0)
+
+
 def test_delivery_window_counts_both_directions_over_the_window():
     w = DeliveryWindow(3, samples=2)
     sent, got = np.zeros((3, 3), int), np.zeros((3, 3), int)
     i, j = np.array([0, 1]), np.array([1, 2])
-    assert np.all(np.isnan(w.ratio(sent, got, i, j)))
+    assert np.all(np.isnan(w.ratio(w.sparse(sent, got), i, j)))
     sent[0, 1], sent[1, 0], got[0, 1] = 2, 2, 3
-    np.testing.assert_allclose(w.ratio(sent, got, i, j), [0.75, np.nan])
-    w.ratio(sent, got, i, j)
+    np.testing.assert_allclose(w.ratio(w.sparse(sent, got), i, j), [0.75, np.nan])
+    w.ratio(w.sparse(sent, got), i, j)
     sent[1, 2], got[1, 2] = 4, 1  # the 0–1 counts are now older than the window
-    np.testing.assert_allclose(w.ratio(sent, got, i, j), [np.nan, 0.25])
+    np.testing.assert_allclose(w.ratio(w.sparse(sent, got), i, j), [np.nan, 0.25])
 
 
 def test_ramp_and_event_text():

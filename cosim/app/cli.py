@@ -81,6 +81,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--rings", action="store_true", help="rerun: draw each MAP's coverage ring of radius r"
     )
     run.add_argument(
+        "--rrd-msds",
+        type=int,
+        default=None,
+        metavar="N",
+        help="rerun: show at most N MSDs (a fixed 1-in-k subset; default 20000, 0: none); "
+        "the metrics always count every MSD",
+    )
+    run.add_argument(
         "--no-figures",
         dest="figures",
         action="store_false",
@@ -296,16 +304,24 @@ def _recording(args: argparse.Namespace, scenario, seed: int, mode: str) -> list
         return []
     if args.rrd is not None and args.rrd.is_dir():
         raise ScenarioError(f"--rrd {args.rrd}: is a directory; give a file name")
-    from cosim.observe.record import RecordingError, RerunObserver  # rerun only when asked for
+    from cosim.observe.record import (  # rerun only when asked for
+        MSD_DISPLAY_MAX,
+        RecordingError,
+        RerunObserver,
+    )
 
     title = f"{scenario.name} · seed {seed} · {mode}"
     rings = getattr(args, "rings", False)
+    msds = getattr(args, "rrd_msds", None)
+    msds = MSD_DISPLAY_MAX if msds is None else msds
+    if msds < 0:
+        raise ScenarioError(f"--rrd-msds {msds}: must be 0 (no MSDs) or more")
     per_second = max(1, round(1.0 / scenario.params.sample_period_s))  # a kill loses ≤ 1 s
     try:
         return [
             RerunObserver(
                 args.rrd, scenario.params, spawn=args.spawn, cosim=mode != "kernel",
-                rings=rings, title=title, flush_every=per_second,
+                rings=rings, title=title, flush_every=per_second, msd_display_max=msds,
             )
         ]  # fmt: skip
     except RecordingError as exc:

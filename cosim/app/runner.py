@@ -31,6 +31,7 @@ from cosim.core.types import ProgressHook, RunResult, SampleHook, Snapshot
 from cosim.mavlink.tlog import TlogWriter
 from cosim.observe.figures import SNAPSHOTS, SnapshotObserver, render
 from cosim.observe.output import MetricsCsv, recovery, write_summary
+from cosim.observe.views import MSD_DISPLAY_MAX
 from cosim.sim.kernel import Kernel
 from scenarios import Scenario
 
@@ -70,22 +71,25 @@ FIGURE_BYTES = 40e6  # matplotlib and the two figures (measured +26 MB import)
 MSD_BYTES = 24 + 56 + 56 + 32  # world y, group; two trackers' state; a walk step's temporaries
 MSD_LLOYD_BYTES = 24  # per MSD and centre: Lloyd's candidate matrix and its (point, site) pairs
 PAIR_SLOT_BYTES = 100  # per MAP and neighbour candidate: Verlet matrix, pair lists, adjacency
-LINK_BYTES = 56 + 32 + 30  # per MAP pair (L², cosim): knowledge tables, link counters, a round
+#: per MAP and MAP it hears (cosim): knowledge slots (56 B, rows doubled), link counters
+#: (40 B and their merge), a round's links and deliveries, the RXCOUNT key log
+LINK_BYTES = 2 * 56 + 2 * 40 + 60 + 16
 MAP_BYTES = 2000  # per MAP (cosim): its generator, dynamics, endpoint, frames of one tick
 SAMPLE_BYTES = 300  # per metrics sample: the Sample kept for the summary (twice referenced)
 SAMPLE_FIGURE_BYTES = 600  # per sample, when the figures read metrics.csv back
 RRD_MSD_BYTES = 9 + 50  # per MSD and buffered frame: float32 xy + class, and the send copies
 RRD_FLUSH_WALL_S = 5.0  # the CLI's recorder sends every simulated second or 5 s of wall time
-DELIVERY_BYTES, DELIVERY_CAP_BYTES = 8 * 11, 64e6  # the rrd's delivery window (cosim, L²)
+DELIVERY_BYTES, DELIVERY_CAP_BYTES = 24 * 11, 64e6  # the rrd's delivery window, per link
 SNAPSHOT_MSD_BYTES = 6 * 9 * 2 + 40  # figures: six kept snapshots, stacked, and the scatter
 # Seconds (measured on this 2-core VM, within ~3×): the time estimate
 SETUP_MSD_S, SETUP_MAP_S = 1.2e-6, 6e-5  # k-means of the MSDs; a generator per vehicle (cosim)
 STEP_S = {"kernel": 1e-4, "cosim": 1.5e-4}  # one step, apart from what follows
 STEP_MSD_S = {"kernel": 5e-8, "cosim": 6e-8}  # the kernel re-matches, re-clusters every step
-STEP_LINK_S = {"kernel": 1.7e-8, "cosim": 2.4e-8}  # per L²: pairs in the start box; L×L tables
+STEP_LINK_S = {"kernel": 3e-8, "cosim": 3e-8}  # per MAP pair in reach: the law, the radio
 RRD_MSD_S, FIGURE_MSD_S, FIGURES_S = 2e-6, 4e-5, 2.0  # per MSD recorded per sample, drawn; figures
 LONG_RUN_S = 60.0  # a run estimated longer than this is announced with its estimate
 MAP_SKIN_M = 2.0  # the MAP pair tracker's Verlet skin (PairTracker)
+PAPER_MSD_SPREAD_M2 = 669.0  # Σ √(var_x · var_y) of the paper's three MSD groups
 CGROUP = Path("/sys/fs/cgroup")  # v2 files at its root, v1 under memory/
 MEMINFO = Path("/proc/meminfo")
 
@@ -118,7 +122,11 @@ def _disk_count(params: Params, radius_m: float) -> float:
     lo, hi = params.init_pos_box_m
     disk = math.pi * radius_m * radius_m
     start = params.L * min(1.0, disk / max((hi - lo) ** 2, 1e-300))
-    packed = 4.5 * math.sqrt(params.L) * max(1.0, (radius_m / 36.0) ** 2)
+    # the converged swarm packs like the paper's (L MAPs over its MSD spread) scaled
+    # to this world's MSD spread: a world grown with the swarm keeps its density
+    spread = sum(math.sqrt(vx * vy) for vx, vy in params.msd_vars_m2)
+    crowd = params.L * PAPER_MSD_SPREAD_M2 / max(spread, 1e-300)
+    packed = 4.5 * math.sqrt(crowd) * max(1.0, (radius_m / 36.0) ** 2)
     return float(min(params.L, max(2.0, start, packed)))
 
 
@@ -130,11 +138,12 @@ def estimate_resources(
     memory ≈ 200 MB (+ 90 MB rerun, + 40 MB figures, + 170 MB if numba must compile)
            + M · (168 + 24·k)                             MSDs: state, trackers, Lloyd
            + L · W_map · 100                               MAP pair structures
-           + cosim: 118 · L² + 2000 · L                    L×L tables, per-vehicle state
-           + rrd: F · M · 59 + min(88 · L², 64 MB + 16 · L²)   buffered frames, delivery
+           + cosim: 268 · L · W_radio + 2000 · L           knowledge, links, per-vehicle state
+           + rrd: F · min(M, 20 000) · 59 + min(264 · L · W_radio, 64 MB)   frames, delivery
            + figures: 148 · M + 600 · samples              snapshots, scatter, CSV read
            + 300 · samples                                 the samples the summary keeps
-    W_map is the most MAPs within r + 2 m of a point (`_disk_count`), F
+    W_map is the most MAPs within r + 2 m of a point (`_disk_count`), W_radio within the
+    radio's reach r (every MAP with the ideal radio), F
     the frames the recorder buffers (a simulated second's, fewer when samples are slow,
     as `cosim run --rrd` sets it up). Against the peak RSS of real runs
     (benchmarks/bench_memory.py: M up to 1e6, L up to 6000, kernel, cosim, rrd,
@@ -147,7 +156,8 @@ def estimate_resources(
     samples = params.duration_s / params.sample_period_s + 1
     steps = params.n_steps
     kind = "kernel" if mode == "kernel" else "cosim"
-    step_s = STEP_S[kind] + STEP_MSD_S[kind] * M + STEP_LINK_S[kind] * L * L
+    w_radio = float(L) if params.radio_model == "ideal" else _disk_count(params, params.r)
+    step_s = STEP_S[kind] + STEP_MSD_S[kind] * M + STEP_LINK_S[kind] * L * w_map
     record_s = RRD_MSD_S * M if recording else 0.0  # per sample
     sample_s = step_s * params.sample_every + record_s  # wall time between two samples
     work_s = SETUP_MSD_S * M + (SETUP_MAP_S * L if cosim else 0.0) + steps * step_s
@@ -157,20 +167,19 @@ def estimate_resources(
         "runtime": BASE_BYTES + (RERUN_BYTES if recording else 0.0) + compiling * COMPILE_BYTES,
         "MSDs": M * (MSD_BYTES + MSD_LLOYD_BYTES * k),
         "MAP pairs": L * w_map * PAIR_SLOT_BYTES,
-        "L×L tables": (LINK_BYTES * L * L + MAP_BYTES * L) if cosim else 0.0,
+        "MAP tables": (LINK_BYTES * L * w_radio + MAP_BYTES * L) if cosim else 0.0,
         "samples": SAMPLE_BYTES * samples,
     }
     lloyd = MSD_LLOYD_BYTES * k > 0.5 * parts["MSDs"] / max(M, 1)  # many centres
     drivers = {"MSDs": ("M", "k") if lloyd else ("M",), "MAP pairs": ("L", "r")}
-    drivers["L×L tables"] = ("L",)
+    drivers["MAP tables"] = ("L", "r")
     drivers["samples"] = ("duration_s", "sample_period_s")
     if recording:
         per_second = max(1.0, round(1.0 / params.sample_period_s))
         frames = min(per_second, max(1.0, RRD_FLUSH_WALL_S / max(sample_s, 1e-9)))
-        window = DELIVERY_BYTES * L * L if cosim else 0.0
-        parts["recording"] = RRD_MSD_BYTES * M * frames + min(
-            window, DELIVERY_CAP_BYTES + 16.0 * L * L
-        )
+        window = DELIVERY_BYTES * L * w_radio if cosim else 0.0
+        shown = min(M, MSD_DISPLAY_MAX)
+        parts["recording"] = RRD_MSD_BYTES * shown * frames + min(window, DELIVERY_CAP_BYTES)
         drivers["recording"] = ("M", "L")
     if figures:
         parts["figures"] = FIGURE_BYTES + SNAPSHOT_MSD_BYTES * M + SAMPLE_FIGURE_BYTES * samples

@@ -74,6 +74,17 @@ def _tlog() -> None:
     scan_tlog(bytes(data))
 
 
+def _views() -> None:
+    """The recording's per-sample loops (`--rrd`): capped served MSDs, delivery ratios."""
+    from cosim.observe.views import cap_served, window_ratio
+
+    xy = np.zeros((3, 2))
+    cap_served(np.ones(3, dtype=bool), np.zeros(3, np.int64), xy, xy[:1], np.ones(1, bool), 1)
+    keys = np.array([1, 2], dtype=np.int64)
+    pair = np.array([0], dtype=np.int64)
+    window_ratio(keys, keys, keys, keys, keys, keys, pair, pair + 1, 2)
+
+
 @cache
 def _exercise() -> None:
     Kernel(TINY.model_copy(update={"jamming": ()}), 0).run()  # the kernel has no radio
@@ -82,6 +93,7 @@ def _exercise() -> None:
     _public_law()
     _codec()
     _tlog()
+    _views()
 
 
 def warm_up(announce: bool = True) -> float:

@@ -60,8 +60,9 @@ class Snapshot:
     local_assignment: Callable[[], np.ndarray]
     extra: dict[str, float] | None = None  # mode-specific columns (e.g. radio counters)
     events: tuple[dict, ...] = ()  # run events so far (failures, jamming, refusals), in order
-    #: co-simulation only: cumulative per-link (sent, delivered) counts, L×L over all MAPs
-    link_counts: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None
+    #: co-simulation only: cumulative per-link counts, sparse: (sorted keys sender · L +
+    #: receiver, sent, delivered) of every link that carried a beacon
+    link_counts: Callable[[], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
     #: nearest rule: each MSD's aspired MAP (index into alive_idx) or −1, as the matching
     #: tracker holds it at this instant (read-only)
     aspirations: Callable[[], np.ndarray] | None = None

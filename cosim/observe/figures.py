@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -233,6 +234,38 @@ def snapshots_figure(out_dir: Path) -> Path:
     return path
 
 
+#: MSDs a snapshot panel draws at most (a fixed 1-in-k subset beyond)
+FIGURE_MSD_MAX = 20_000
+
+
+@dataclass(frozen=True)
+class Look:
+    """Marker sizes of a snapshot panel for a world of M MSDs and L MAPs: the paper's
+    look up to 80 MAPs and 20 000 MSDs; beyond, MSDs thinned and MAPs shrunk so a
+    swarm of thousands shows its structure instead of a carpet of markers."""
+
+    stride: int  # every stride-th MSD is drawn
+    msd_ms: float
+    msd_alpha: float
+    map_s: float  # MAP marker area (pt²)
+    edge_w: float
+    link_w: float  # link width factor
+
+
+def _look(n_msds: int, n_maps: int) -> Look:
+    stride = max(1, math.ceil(n_msds / FIGURE_MSD_MAX))
+    shrink = min(1.0, math.sqrt(80.0 / max(n_maps, 1)))
+    big = stride > 1
+    return Look(
+        stride=stride,
+        msd_ms=1.2 if big else 1.5,
+        msd_alpha=0.6 if big else 1.0,
+        map_s=16.0 * shrink,
+        edge_w=0.3 if shrink > 0.5 else 0.0,
+        link_w=max(shrink, 0.3),
+    )
+
+
 def snapshots_plot(out_dir: Path):
     """The Figure of snapshots.png, drawn from DIR/snapshots.npz (artists labelled by what
     they show: served MSD, unserved MSD, MAP, MAP over capacity, failed MAP, centre, links)."""
@@ -251,24 +284,33 @@ def snapshots_plot(out_dir: Path):
     lo = np.minimum(d["y"].min(axis=(0, 1)), d["q"].min(axis=(0, 1))) - 5
     hi = np.maximum(d["y"].max(axis=(0, 1)), d["q"].max(axis=(0, 1))) + 5
     off = d["link_offsets"]
+    look = _look(d["y"].shape[1], d["q"].shape[1])
     for k in range(n):
         ax = axes[k]
         y, q, alive, over = d["y"][k], d["q"][k], d["alive"][k], d["over"][k]
         served = d["served"][k]
-        ax.plot(*y[served].T, ls="", marker=".", ms=1.5, mew=0, color=MSD_SERVED, gid="served")
-        ax.plot(*y[~served].T, ls="", marker=".", ms=2.5, mew=0, color=MSD_UNSERVED, gid="unserved")
+        y, served = y[:: look.stride], served[:: look.stride]  # a fixed 1-in-k subset
+        msd = {"ls": "", "marker": ".", "mew": 0, "alpha": look.msd_alpha}
+        if look.stride > 1:  # a big world: unserved first, so neither hides the other's mass
+            ax.plot(*y[~served].T, ms=look.msd_ms, color=MSD_UNSERVED, gid="unserved", **msd)
+            ax.plot(*y[served].T, ms=look.msd_ms, color=MSD_SERVED, gid="served", **msd)
+        else:
+            ax.plot(*y[served].T, ms=1.5, color=MSD_SERVED, gid="served", **msd)
+            ax.plot(*y[~served].T, ms=2.5, color=MSD_UNSERVED, gid="unserved", **msd)
         sl = slice(off[k], off[k + 1])
         i, j, a = d["link_i"][sl], d["link_j"][sl], d["strength"][sl]
         segs = np.stack([q[i], q[j]], axis=1)
-        links = LineCollection(segs, colors="#303030", linewidths=0.3 + 0.9 * a, alpha=0.7)
+        links = LineCollection(
+            segs, colors="#303030", linewidths=look.link_w * (0.3 + 0.9 * a), alpha=0.7
+        )
         links.set_gid("links")
         ax.add_collection(links)
         ok = alive & ~over
-        mark = {"edgecolors": "k", "linewidths": 0.3, "zorder": 3}
-        ax.scatter(*q[ok].T, s=16, c=MAP_ALIVE, gid="map", **mark)
-        ax.scatter(*q[alive & over].T, s=16, c=MAP_OVER, gid="map over capacity", **mark)
-        ax.scatter(*q[~alive].T, s=22, c=MAP_FAILED, marker="x", linewidths=1.2, zorder=3,
-                   gid="failed map")  # fmt: skip
+        mark = {"edgecolors": "k", "linewidths": look.edge_w, "zorder": 3}
+        ax.scatter(*q[ok].T, s=look.map_s, c=MAP_ALIVE, gid="map", **mark)
+        ax.scatter(*q[alive & over].T, s=look.map_s, c=MAP_OVER, gid="map over capacity", **mark)
+        ax.scatter(*q[~alive].T, s=1.4 * look.map_s, c=MAP_FAILED, marker="x", zorder=3,
+                   linewidths=1.2 * look.link_w + 0.3, gid="failed map")  # fmt: skip
         ax.scatter(*d["centers"][k].T, s=70, c=CENTER, marker="+", linewidths=1.8, zorder=4,
                    gid="centre")  # fmt: skip
         ax.set_xlim(lo[0], hi[0])
@@ -293,6 +335,8 @@ def snapshots_plot(out_dir: Path):
     ]
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
     _, _, title = _events(out_dir)
+    if look.stride > 1:
+        title += f" · MSDs: 1 in {look.stride} shown (coverage counts all)"
     fig.suptitle(f"{title} · top views, x and y in m", fontsize=10)
     fig.subplots_adjust(left=0.05, right=0.99, bottom=0.09, top=0.92, wspace=0.06, hspace=0.14)
     return fig

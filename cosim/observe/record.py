@@ -42,7 +42,7 @@ from rerun.encodings import Vec3DBatch
 
 from cosim.core.params import Params
 from cosim.core.types import Snapshot
-from cosim.observe.views import link_pairs, served_mask
+from cosim.observe.views import MSD_DISPLAY_MAX, link_pairs, served_mask, window_ratio
 
 log = logging.getLogger(__name__)
 
@@ -529,23 +529,34 @@ def _lift(xy: np.ndarray, z: float) -> np.ndarray:
 
 
 class DeliveryWindow:
-    """Per-link delivery ratio over a sliding window of cumulative (sent, delivered) counts."""
+    """Per-link delivery ratio over a sliding window of cumulative (sent, delivered)
+    counts, kept sparse: per sample the sorted link keys sender · L + receiver and their
+    counts (`LinkCounters.pairs`), so 10 000 MAPs cost their links, not L²."""
 
     MAX_BYTES = 64_000_000
 
     def __init__(self, n_maps: int, samples: int) -> None:
-        cap = max(1, self.MAX_BYTES // max(1, 8 * n_maps * n_maps))
-        self.history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=min(samples, cap) + 1)
+        self.n_maps = n_maps
+        self.samples = samples
+        self.history: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque()
 
-    def ratio(self, sent: np.ndarray, delivered: np.ndarray, i: np.ndarray, j: np.ndarray):
-        """Delivered / sent over both directions of each pair (i, j); NaN where none sent."""
-        self.history.append((sent.astype(np.int32), delivered.astype(np.int32)))
-        s0, d0 = self.history[0]
-        s1, d1 = self.history[-1]
-        ns = (s1[i, j] - s0[i, j] + s1[j, i] - s0[j, i]).astype(float)
-        nd = (d1[i, j] - d0[i, j] + d1[j, i] - d0[j, i]).astype(float)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(ns > 0, nd / ns, np.nan)
+    @staticmethod
+    def sparse(sent: np.ndarray, delivered: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(keys, sent, delivered) of the links of L×L count matrices (rows: senders)."""
+        keys = np.flatnonzero(sent)
+        return keys, sent.ravel()[keys], delivered.ravel()[keys]
+
+    def ratio(self, counts: tuple[np.ndarray, ...], i: np.ndarray, j: np.ndarray):
+        """Delivered / sent over both directions of each pair (i, j) since the window's
+        first sample; NaN where none sent. counts = (sorted keys, sent, delivered)."""
+        keys, sent, delivered = (np.asarray(a, dtype=np.int64) for a in counts)
+        self.history.append((keys, sent, delivered))
+        cap = max(2, self.MAX_BYTES // max(1, 24 * len(keys)))
+        while len(self.history) > min(self.samples + 1, cap):
+            self.history.popleft()
+        k0, s0, d0 = self.history[0]
+        i, j = np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64)
+        return window_ratio(keys, sent, delivered, k0, s0, d0, i, j, self.n_maps)
 
 
 def event_text(e: dict) -> tuple[str, str]:
@@ -590,8 +601,14 @@ class RerunObserver:
         title: str = "",
         flush_every: int = 50,
         delivery_window_s: float = 1.0,
+        msd_display_max: int = MSD_DISPLAY_MAX,
     ) -> None:
         self.params = params
+        #: the MSDs drawn: every k-th, k = ⌈M / msd_display_max⌉ (MSD order is random)
+        stride = math.ceil(params.M / msd_display_max) if msd_display_max > 0 else 0
+        self._msds = np.arange(0, params.M, stride) if stride else np.zeros(0, np.intp)
+        if stride > 1:
+            title = f"{title} · MSDs shown: 1 in {stride} ({len(self._msds)} of {params.M})"
         series = ["coverage", "info_penetration", "fiedler", "alive_maps", "components"]
         if cosim:
             series.insert(2, "radio_pdr")
@@ -604,6 +621,7 @@ class RerunObserver:
             rings=rings,
             flush_every=flush_every,
             title=title,
+            msds=len(self._msds) > 0,
         )
         self.window = DeliveryWindow(
             params.L, max(1, round(delivery_window_s / params.sample_period_s))
@@ -627,8 +645,7 @@ class RerunObserver:
         i, j, a = link_pairs(q, w.alive, prm)
         delivery = None
         if snap.link_counts is not None:
-            sent, delivered = snap.link_counts()
-            delivery = self.window.ratio(sent, delivered, i, j)
+            delivery = self.window.ratio(snap.link_counts(), i, j)
         s = snap.sample
         metrics = {
             "coverage": s.coverage,
@@ -653,10 +670,23 @@ class RerunObserver:
                 metrics=metrics,
                 events=self._events(snap),
                 delivery=delivery,
-                msds_xy=w.y.astype(np.float32),
-                msd_served=served_mask(snap, prm),
+                msds_xy=self._msd_xy(w.y),
+                msd_served=self._msd_served(snap),
             )
         )
+
+    def _msd_xy(self, y: np.ndarray) -> np.ndarray | None:
+        """The drawn MSDs' positions (float32), or None if none are drawn."""
+        if len(self._msds) == 0:
+            return None
+        return (y if len(self._msds) == len(y) else y[self._msds]).astype(np.float32)
+
+    def _msd_served(self, snap: Snapshot) -> np.ndarray | None:
+        """Which drawn MSDs are served (the rule decided over all of them)."""
+        if len(self._msds) == 0:
+            return None
+        served = served_mask(snap, self.params)
+        return served if len(self._msds) == len(served) else served[self._msds]
 
     def _events(self, snap: Snapshot) -> list[tuple[float, str, str]]:
         """Run events due by this sample (refusals summed per sample), graph splits/merges."""

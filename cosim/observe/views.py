@@ -8,12 +8,16 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from cosim.core.jit import jit
 from cosim.core.params import Params
 from cosim.core.types import Snapshot
 from cosim.swarm.grid import neighbor_pairs, sq_norm
 from cosim.swarm.law import dense_adjacency, pair_strength
 from cosim.swarm.matching import coverage_radius
 from cosim.swarm.metrics import DENSE_EIG_MAX
+
+#: MSDs a recording draws at most (a fixed 1-in-k subset; the metrics count them all)
+MSD_DISPLAY_MAX = 20_000
 
 
 def link_pairs(q: np.ndarray, alive: np.ndarray, params: Params):
@@ -71,27 +75,93 @@ def served_mask(snap: Snapshot, params: Params) -> np.ndarray:
     if aspirations is not None:  # the matching tracker's exact answer: no scan at all
         j = aspirations()
         served = j >= 0
-        if len(over) == 0:
-            return served
-        d2 = np.zeros(len(y))  # needed only for the aspirants of overloaded MAPs
-        is_over = np.zeros(len(q) + 1, dtype=bool)
-        is_over[over] = True
-        near = np.flatnonzero(is_over[j])  # j = −1 reads the last (False) entry
-        diff = y[near] - q[j[near]]
-        d2[near] = diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1]
     else:
         radius = coverage_radius(params)
         j, d2 = nearest_site(y, q)
         served = d2 < radius * radius
-        if len(over) == 0:
-            return served
+    if len(over) == 0:
+        return served
     # an overloaded MAP serves only its N_max nearest aspirants
     is_over = np.zeros(len(q), dtype=bool)
     is_over[over] = True
-    msd = np.flatnonzero(served & is_over[j])
-    order = np.lexsort((msd, d2[msd], j[msd]))
-    jm = j[msd][order]
-    starts = np.flatnonzero(np.r_[True, jm[1:] != jm[:-1]])
-    rank = np.arange(len(jm)) - np.repeat(starts, np.diff(np.r_[starts, len(jm)]))
-    served[msd[order][rank >= params.n_max]] = False
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    cap_served(served, np.asarray(j, dtype=np.int64), y, q, is_over, int(params.n_max))
     return served
+
+
+@jit
+def cap_served(served, j, y, q, is_over, n_max):
+    """Unserve, at each overloaded site, all but its n_max nearest served points (squared
+    distance as `nearest_site` computes it; ties: lower index). Points are bucketed by
+    site in index order; a full bucket keeps those nearer than its n_max-th smallest
+    distance (a selection, not a sort) and, of those at it, the lowest indices."""
+    n_sites = is_over.shape[0]
+    count = np.zeros(n_sites + 1, dtype=np.int64)
+    for m in range(j.shape[0]):
+        if served[m] and is_over[j[m]]:
+            count[j[m] + 1] += 1
+    for s in range(n_sites):
+        count[s + 1] += count[s]
+    fill = count[:-1].copy()
+    members = np.empty(count[-1], dtype=np.int64)
+    for m in range(j.shape[0]):
+        if served[m] and is_over[j[m]]:
+            members[fill[j[m]]] = m
+            fill[j[m]] += 1
+    d2 = np.empty(count[-1])
+    for s in range(n_sites):
+        lo, hi = count[s], count[s + 1]
+        if hi - lo <= n_max:
+            continue
+        for k in range(lo, hi):
+            dx, dy = y[members[k], 0] - q[s, 0], y[members[k], 1] - q[s, 1]
+            d2[k] = dx * dx + dy * dy
+        cut = np.partition(d2[lo:hi], n_max - 1)[n_max - 1]
+        room = n_max  # what the bucket still serves: the nearer ones, then ties in order
+        for k in range(lo, hi):
+            room -= d2[k] < cut
+        for k in range(lo, hi):  # members ascend by index: ties go to the lower ones
+            if d2[k] > cut or (d2[k] == cut and room <= 0):
+                served[members[k]] = False
+            elif d2[k] == cut:
+                room -= 1
+
+
+@jit
+def _row_starts(keys, n):
+    """CSR row pointers of sorted link keys sender · n + receiver: row s is
+    keys[starts[s]:starts[s + 1]]."""
+    starts = np.zeros(n + 1, dtype=np.int64)
+    for k in range(keys.shape[0]):
+        starts[keys[k] // n + 1] += 1
+    for s in range(n):
+        starts[s + 1] += starts[s]
+    return starts
+
+
+@jit
+def _count_at(keys, starts, values, i, j, n):
+    """values of link (i, j) in the sorted keys (row i scanned: a MAP's few links), 0 if
+    it carried nothing."""
+    key = i * n + j
+    for k in range(starts[i], starts[i + 1]):
+        if keys[k] >= key:
+            return values[k] if keys[k] == key else 0
+    return 0
+
+
+@jit
+def window_ratio(keys, sent, delivered, k0, s0, d0, i, j, n):
+    """Per pair (i, j): delivered / sent over both directions between two cumulative
+    sparse counts (now: keys, sent, delivered; then: k0, s0, d0); NaN where none sent."""
+    r1, r0 = _row_starts(keys, n), _row_starts(k0, n)
+    out = np.empty(i.shape[0])
+    for p in range(i.shape[0]):
+        a, b = i[p], j[p]
+        ns = _count_at(keys, r1, sent, a, b, n) - _count_at(k0, r0, s0, a, b, n)
+        ns += _count_at(keys, r1, sent, b, a, n) - _count_at(k0, r0, s0, b, a, n)
+        nd = _count_at(keys, r1, delivered, a, b, n) - _count_at(k0, r0, d0, a, b, n)
+        nd += _count_at(keys, r1, delivered, b, a, n) - _count_at(k0, r0, d0, b, a, n)
+        out[p] = nd / ns if ns > 0 else np.nan
+    return out

@@ -373,9 +373,10 @@ class CoSimulation:
     def _aspirations(self) -> np.ndarray:
         return self.tracker.nearest
 
-    def _link_counts(self) -> tuple[np.ndarray, np.ndarray]:
-        c = self.medium.counters
-        return c.sent, c.delivered
+    def _link_counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(sorted keys sender · L + receiver, sent, delivered) of every link used."""
+        keys, counts = self.medium.counters.keyed()
+        return keys, counts[:, 0].copy(), counts[:, 1].copy()
 
     def _window_stats(self) -> dict[str, float]:
         """Radio and MAVLink columns over the window since the previous sample."""

@@ -19,7 +19,7 @@ from cosim.core.types import ProgressHook, RunResult, Sample, SampleHook, Snapsh
 from cosim.sim.world import choose_failures, failure_steps, initial_world, world_mobility
 from cosim.swarm.clustering import LloydTracker
 from cosim.swarm.grid import PairTracker
-from cosim.swarm.law import control_pairs, zoh_step
+from cosim.swarm.law import control_mated, zoh_step
 from cosim.swarm.matching import Candidates, CoverageTracker, assign
 from cosim.swarm.metrics import sample
 
@@ -68,7 +68,8 @@ class Kernel:
         if prm.wire_float32:
             q, p, centers = f32(q), f32(p), f32(centers)
         i, j = self.pair_tracker.candidates(q)
-        u = control_pairs(q, p, n_users, centers, i, j, prm.law_record)
+        mate = self.pair_tracker.mates(len(q))
+        u = control_mated(q, p, n_users, centers, i, j, mate, prm.law_record)
         return f32(u) if prm.wire_float32 else u
 
     def run(

@@ -174,6 +174,7 @@ class PairTracker:
         self.rebuilds = 0
         self._q_ref: np.ndarray | None = None
         self._pairs = (np.empty(0, dtype=np.intp), np.empty(0, dtype=np.intp))
+        self._mates: np.ndarray | None = None
 
     def pairs(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(i, j, neighbour mask ‖q_i − q_j‖ ≤ r) for the current positions."""
@@ -188,9 +189,18 @@ class PairTracker:
             cand, _ = candidate_matrix(q, q, self.r_m + self.skin_m)
             real = (cand < len(q)) & (cand != np.arange(len(q))[:, None])
             self._pairs = (np.nonzero(real)[0], cand[real])
+            self._mates = None
             self._q_ref = q.copy()
             self.rebuilds += 1
         return self._pairs
+
+    def mates(self, n: int) -> np.ndarray:
+        """`law.pair_mates` of the current candidates (n MAPs), kept until they change."""
+        if self._mates is None:
+            from cosim.swarm.law import pair_mates  # the law imports this module
+
+            self._mates = pair_mates(*self._pairs, n)
+        return self._mates
 
     def _stale(self, q: np.ndarray) -> bool:
         if self._q_ref is None or len(q) != len(self._q_ref):

@@ -103,13 +103,27 @@ def pair_term(dx, dy, dpx, dpy, nu_j, law):
     sq = dx * dx + dy * dy
     if sq > law.r2 * BEYOND:  # surely past r: a_ij = 0, no load term, exact zeros
         return 0.0, 0.0
+    root, a_ij, psi = pair_shape(sq, law)
+    return pair_finish(dx, dy, dpx, dpy, nu_j, sq, root, a_ij, psi, law)
+
+
+@jit
+def pair_shape(sq, law):
+    """What `pair_term` computes from the squared distance alone, the same both ways
+    of a pair: (√(1 + ε‖q_j − q_i‖²), a_ij, Ψ)."""
     root = math.sqrt(1.0 + law.eps * sq)  # n_ij = (q_j − q_i) / root
     z_sigma = (root - 1.0) / law.eps
     a_ij = bump_of(z_sigma / law.r_sigma, law.gamma, 1.0)
+    return root, a_ij, psi_of(z_sigma, a_ij, law)
+
+
+@jit
+def pair_finish(dx, dy, dpx, dpy, nu_j, sq, root, a_ij, psi, law):
+    """`pair_term` from its `pair_shape` and the neighbour's user count."""
     loaded = nu_j > law.n_max and sq <= law.r2
     if a_ij == 0.0 and not loaded:  # beyond r: every term is an exact (signed) zero
         return 0.0, 0.0
-    gradient = psi_of(z_sigma, a_ij, law)
+    gradient = psi
     if loaded:
         gradient += load_of(nu_j, law)
     g = gradient / root
@@ -131,20 +145,59 @@ def navigation_of(qx, qy, px, py, centers, law):
 
 
 @jit
+def pair_mates(i, j, n):
+    """For each directed pair k = (i[k], j[k]) (sorted by (i, j)) the index of (j[k], i[k])
+    in the same list, or −1 if it is not there."""
+    keys = i * n + j
+    mirrored = j * n + i
+    at = np.searchsorted(keys, mirrored)
+    mate = np.full(i.shape[0], -1, dtype=np.int64)
+    for k in range(i.shape[0]):
+        if at[k] < keys.shape[0] and keys[at[k]] == mirrored[k]:
+            mate[k] = at[k]
+    return mate
+
+
+@jit
 def control_pairs(q, p, n_users, centers, i, j, law_rec):
     """u = f + g + h (L×2) of MAPs that see each other exactly, from directed pairs (i, j)
     sorted by i (a superset of the neighbours is fine: pairs beyond r add exact zeros)."""
+    return control_mated(q, p, n_users, centers, i, j, pair_mates(i, j, q.shape[0]), law_rec)
+
+
+@jit
+def control_mated(q, p, n_users, centers, i, j, mate, law_rec):
+    """`control_pairs` given `pair_mates`: the shape of a pair (square root, cosine, Ψ)
+    is computed once for both directions. The mirrored pair's differences are the exact
+    negatives, so its term is the one `pair_term` gives; the terms are then summed in
+    the pairs' order, bit for bit as one `pair_term` per directed pair."""
     law = law_rec[0]
     n = q.shape[0]
+    tx = np.empty(i.shape[0])
+    ty = np.empty(i.shape[0])
+    for k in range(i.shape[0]):
+        m = mate[k]
+        if 0 <= m < k:
+            continue  # done with its mate
+        a, b = i[k], j[k]
+        dx, dy = q[b, 0] - q[a, 0], q[b, 1] - q[a, 1]
+        dpx, dpy = p[b, 0] - p[a, 0], p[b, 1] - p[a, 1]
+        sq = dx * dx + dy * dy
+        if sq > law.r2 * BEYOND:  # surely past r: exact zeros both ways
+            tx[k] = ty[k] = 0.0
+            if m >= 0:
+                tx[m] = ty[m] = 0.0
+            continue
+        root, a_ij, psi = pair_shape(sq, law)
+        tx[k], ty[k] = pair_finish(dx, dy, dpx, dpy, n_users[b], sq, root, a_ij, psi, law)
+        if m >= 0:
+            tx[m], ty[m] = pair_finish(
+                -dx, -dy, -dpx, -dpy, n_users[a], sq, root, a_ij, psi, law
+            )  # fmt: skip
     u = np.zeros((n, 2))
     for k in range(i.shape[0]):
-        a, b = i[k], j[k]
-        ux, uy = pair_term(
-            q[b, 0] - q[a, 0], q[b, 1] - q[a, 1], p[b, 0] - p[a, 0], p[b, 1] - p[a, 1],
-            n_users[b], law,
-        )  # fmt: skip
-        u[a, 0] += ux
-        u[a, 1] += uy
+        u[i[k], 0] += tx[k]
+        u[i[k], 1] += ty[k]
     for a in range(n):
         hx, hy = navigation_of(q[a, 0], q[a, 1], p[a, 0], p[a, 1], centers, law)
         u[a, 0] += hx
