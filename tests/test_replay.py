@@ -13,9 +13,18 @@ import pytest
 import scenarios
 from cosim.app.cli import main
 from cosim.app.runner import run_scenario
+from cosim.mavlink.messages import BEACON_NAME, DEBUG_ARRAY, RX_NAME
 from cosim.observe.output import read_metrics
 from cosim.observe.record import MAP_FAILED, MAP_OVER_CAPACITY, read_rrd
-from cosim.observe.replay import ReplayError, replay, scan
+from cosim.observe.replay import (
+    KEY_SHIFT,
+    LinkDelivery,
+    ReplayError,
+    _parse,
+    replay,
+    scan,
+    telemetry_timeline,
+)
 
 T_FAIL = 1.5
 OVERRIDES = ["duration_s=3", f'failures=[{{t_s={T_FAIL}, fraction=0.2, kind="random"}}]']
@@ -99,12 +108,13 @@ def test_rx_reports_in_the_tlog_count_every_delivered_beacon(tmp_path):
     writer.close()
     tl = telemetry_timeline(scan(tmp_path / "run.tlog"), 0.1)
     d = tl.delivery
-    assert d is not None and len(d.heard) == 2 * 80  # every MAP reports at 1 s and 2 s
-    # heard[k][j] is what report k's receiver heard from MAP j since its previous report
-    last = d.at[:, -1]  # each MAP's report at t = 2 s
-    first = d.at[:, 10]  # ... and at t = 1 s
+    assert d is not None and d.reports == 2 * 80  # every MAP reports at 1 s and 2 s
+    # heard(k, j) is what report k's receiver heard from MAP j since its previous report
+    last = d.at[:, -1, None]  # each MAP's report at t = 2 s
+    first = d.at[:, 10, None]  # ... and at t = 1 s
+    senders = np.arange(80)[None, :]
     counts_2s = delivered_before_round[2_000_000].T  # [receiver, sender], rounds ≤ 1.9 s
-    np.testing.assert_array_equal(d.heard[last] + d.heard[first], counts_2s)
+    np.testing.assert_array_equal(d.heard(last, senders) + d.heard(first, senders), counts_2s)
     vals = np.concatenate([f.delivery for f in frames(tl, replay_params([])) if f.t_s >= 1.0])
     assert np.nanmin(vals) >= 0.0 and np.nanmax(vals) <= 1.0 and np.isfinite(vals).any()
 
@@ -218,3 +228,87 @@ def test_cli_replay_writes_a_verified_file(replayed, tmp_path):
     assert "80 MAPs, 7 samples" in res.stdout
     t, _ = read_rrd(out)["/world/maps"]["Points3D:positions"]
     np.testing.assert_allclose(t, np.arange(7) * 0.5)
+
+
+# ---------------------------------------------------------------- the dense oracle
+
+
+def dense_delivery(dbg: dict, maps: np.ndarray, grid_us: np.ndarray):
+    """(at, heard, sent) as `LinkDelivery` computed them before it went sparse: dense R×n
+    arrays and a loop per MAP. Kept as the oracle for the sparse one (small runs only)."""
+    names = np.asarray(dbg["name"]).astype(bytes)
+    is_rx = names == RX_NAME
+    n = len(maps)
+    owner, known = rows_of(maps, dbg["array_id"][is_rx])
+    t_rx, data = dbg["t_us"][is_rx].astype(np.int64), np.asarray(dbg["data"])[is_rx]
+    owner, t_rx, data = owner[known], t_rx[known], data[known]
+    order = np.lexsort((t_rx, owner))
+    owner, t_rx, data = owner[order], t_rx[order], data[order]
+    uniq, report_of = np.unique(owner * KEY_SHIFT + t_rx, return_inverse=True)
+    r_owner, r_time = uniq // KEY_SHIFT, uniq % KEY_SHIFT
+    heard = np.zeros((len(uniq), n))
+    snd, cnt = data[:, 0::2].astype(np.int64), data[:, 1::2]
+    ok = cnt > 0
+    rows = np.repeat(report_of, ok.sum(axis=1))
+    cols, heard_known = rows_of(maps, snd[ok])
+    np.add.at(heard, (rows[heard_known], cols[heard_known]), cnt[ok][heard_known])
+    prev = np.where(np.r_[False, r_owner[1:] == r_owner[:-1]], np.r_[0, r_time[:-1]], 0)
+    is_b = names == BEACON_NAME
+    sender, b_known = rows_of(maps, dbg["array_id"][is_b])
+    sender = np.where(b_known, sender, -1)
+    t = dbg["t_us"][is_b].astype(np.int64)
+    sent = np.zeros((len(uniq), n))
+    for g in range(n):
+        tg = np.sort(t[sender == g])
+        sent[:, g] = np.searchsorted(tg, r_time, side="right") - np.searchsorted(
+            tg, prev, side="right"
+        )
+    at = np.full((n, len(grid_us)), -1, dtype=np.int64)
+    for g in np.unique(r_owner):
+        mine = np.flatnonzero(r_owner == g)
+        k = np.searchsorted(r_time[mine], grid_us, side="right") - 1
+        at[g] = np.where(k >= 0, mine[np.maximum(k, 0)], -1)
+    return at, heard, sent
+
+
+def rows_of(maps: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(row in the sorted `maps`, whether it is there) of each MAP id."""
+    ids = np.asarray(ids).astype(np.int64)
+    rows = np.searchsorted(maps, ids).clip(0, len(maps) - 1)
+    return rows, maps[rows] == ids
+
+
+def dense_ratio(at, heard, sent, s: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """The dense `LinkDelivery.ratio` of before."""
+    ki, kj = at[i, s], at[j, s]
+    known = (ki >= 0) & (kj >= 0)
+    ki, kj = np.maximum(ki, 0), np.maximum(kj, 0)
+    got = heard[ki, j] + heard[kj, i]
+    total = sent[ki, j] + sent[kj, i]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(known & (total > 0), got / total, np.nan)
+
+
+def test_sparse_delivery_equals_the_dense_oracle(replayed):
+    """On the recorded tlog (80 MAPs, 20 % failing at 1.5 s, so MAPs stop reporting):
+    every (report, sender) count heard and sent, the latest report of every MAP at every
+    sample, and the delivery of every pair of MAPs at every sample — pairs never heard,
+    pairs without reports yet, failed ends included — equal the dense computation."""
+    rec = scan(replayed.tlog)
+    tl = telemetry_timeline(rec, 0.1)
+    d = tl.delivery
+    assert isinstance(d, LinkDelivery)
+    dbg = _parse(rec, rec.msgid(), DEBUG_ARRAY, DEBUG_ARRAY.msg_id, ("name", "array_id", "data"))
+    grid_us = np.rint(tl.times_s * 1e6).astype(np.int64)
+    at, heard, sent = dense_delivery(dbg, tl.maps, grid_us)
+    np.testing.assert_array_equal(d.at, at)
+    assert d.reports == len(heard) == 3 * 80 - 2 * 16  # the failed miss the 2 s and 3 s ones
+    k, j = np.arange(d.reports)[:, None], np.arange(len(tl.maps))[None, :]
+    np.testing.assert_array_equal(d.heard(k, j), heard)
+    np.testing.assert_array_equal(d.sent(k, j), sent)
+    assert (heard == 0).any() and (heard > 0).any() and (sent == 0).any()
+    i, j = (x.ravel() for x in np.meshgrid(np.arange(80), np.arange(80), indexing="ij"))
+    want = [dense_ratio(at, heard, sent, s, i, j) for s in range(len(grid_us))]
+    for s, w in enumerate(want):
+        np.testing.assert_array_equal(d.ratio(s, i, j), w, err_msg=f"sample {s}")
+    assert np.isnan(want).any() and np.isfinite(want).any() and (np.array(want) == 0).any()

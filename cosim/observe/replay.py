@@ -67,6 +67,7 @@ log = logging.getLogger(__name__)
 LOST_PERIODS = 5.0
 LOST_MIN_S = 0.05
 KEY_SHIFT = np.int64(1) << np.int64(42)  # (group, µs) sort keys: times below ~50 days
+PARSE_ROWS = 1 << 15  # frames parsed per batch (the gather's index is 8 B per byte)
 WALL_CLOCK_US = 1 << 41  # a log whose first stamp is later than this is in Unix time
 LEGEND = """\
 **MAPs** from their LOCAL_POSITION_NED telemetry (id = 254 · network + sysid − 1, altitude
@@ -131,6 +132,11 @@ def scan(path: Path) -> Records:
         raw = path.read_bytes()
     except OSError as exc:
         raise ReplayError(f"{path}: cannot be read: {exc.strerror or exc}") from None
+    return _scan_bytes(path, np.frombuffer(raw, dtype=np.uint8))
+
+
+def _scan_bytes(path: Path, raw: np.ndarray) -> Records:
+    """`scan` of a tlog's bytes already read (`raw` is used in place, not copied)."""
     found = scan_tlog(raw)
     if not len(found.t_us):
         raise ReplayError(f"{path}: not a tlog (no MAVLink frame after an 8-byte timestamp)")
@@ -142,6 +148,26 @@ def scan(path: Path) -> Records:
             len(found.t_us),
         )
     return Records(found.data, found.t_us, found.start, found.length, found.damage)
+
+
+def read_files(paths: Sequence[Path]) -> tuple[np.ndarray, list[int], list[int]]:
+    """The bytes of several files in one buffer, file after file, and (offset, length)
+    of each: a run's tlogs are held once (no per-file copy to concatenate). A file still
+    being written is read as far as it was when this started."""
+    try:
+        sizes = [path.stat().st_size for path in paths]
+    except OSError as exc:
+        raise ReplayError(f"{exc.filename}: cannot be read: {exc.strerror or exc}") from None
+    buf = np.empty(sum(sizes), dtype=np.uint8)
+    offsets = np.cumsum([0, *sizes])[:-1].tolist()
+    lengths = []
+    for path, at, size in zip(paths, offsets, sizes, strict=True):
+        try:
+            with path.open("rb") as f:
+                lengths.append(f.readinto(memoryview(buf)[at : at + size]))
+        except OSError as exc:
+            raise ReplayError(f"{path}: cannot be read: {exc.strerror or exc}") from None
+    return buf, offsets, lengths
 
 
 def network_files(paths: Sequence[Path]) -> dict[int, Path]:
@@ -156,24 +182,33 @@ def network_files(paths: Sequence[Path]) -> dict[int, Path]:
     return dict(sorted(found.items()))
 
 
-def merge(parts: list[Records]) -> Records:
+def merge(parts: list[Records], networks: list[int], data: np.ndarray, base: list[int]) -> Records:
     """The records of several network tlogs as one log (file after file, each record
-    keeping its network). The ground station's frames, which every file holds, are kept
-    from the first file only."""
-    base = np.cumsum([0] + [len(r.data) for r in parts])[:-1].tolist()
+    keeping its network), in `data`, the buffer whose bytes from `base[k]` on are part
+    k's (`read_files`). The ground station's frames, which every file holds, are kept
+    from the first file only. The parts' per-record arrays are released as they merge."""
     keep = [np.ones(len(parts[0].t_us), dtype=bool)]
     keep += [r.header(5, 3) != GCS_SYSID for r in parts[1:]]
+    counts = [int(k.sum()) for k in keep]
 
-    def cat(values) -> np.ndarray:
-        return np.concatenate([v[k] for v, k in zip(values, keep, strict=True)])
+    def column(name: str, shift: list[int]) -> np.ndarray:
+        """One per-record column of every part, then dropped from the parts (one copy of
+        a column at a time, not two of every one)."""
+        out = np.concatenate(
+            [getattr(r, name)[k] + b for r, k, b in zip(parts, keep, shift, strict=True)]
+        )
+        for r in parts:
+            setattr(r, name, None)
+        return out
 
+    zero = [0] * len(parts)
     return Records(
-        np.concatenate([r.data for r in parts]),
-        cat([r.t_us for r in parts]),
-        cat([r.start + b for r, b in zip(parts, base, strict=True)]),
-        cat([r.length for r in parts]),
+        data,
+        column("t_us", zero),
+        column("start", base),
+        column("length", zero),
         _combined(list(zip(base, [r.damage for r in parts], strict=True))),
-        cat([r.network for r in parts]),
+        np.repeat(np.asarray(networks, dtype=np.int64), counts),
     )
 
 
@@ -193,17 +228,21 @@ def _combined(parts: list[tuple[int, TlogDamage]]) -> TlogDamage:
     )
 
 
-def scan_networks(paths: Sequence[Path]) -> tuple[Records, dict[int, tuple[Path, Records]]]:
-    """The records of a run's network tlogs as one log (`merge`), and each file's own
-    (for its damage)."""
-    scans = {}
-    for g, path in network_files(paths).items():
-        rec = scan(path)
-        rec.network = np.full(len(rec.t_us), g, dtype=np.int64)
-        scans[g] = (path, rec)
-    if len(scans) == 1:
-        return next(iter(scans.values()))[1], scans
-    return merge([rec for _, rec in scans.values()]), scans
+def scan_networks(
+    paths: Sequence[Path],
+) -> tuple[Records, dict[int, tuple[Path, TlogDamage]]]:
+    """The records of a run's network tlogs as one log (`merge`), and each file's damage."""
+    files = network_files(paths)
+    data, base, lengths = read_files(list(files.values()))
+    parts = [
+        _scan_bytes(path, data[at : at + size])
+        for path, at, size in zip(files.values(), base, lengths, strict=True)
+    ]
+    damage = {g: (path, r.damage) for (g, path), r in zip(files.items(), parts, strict=True)}
+    if len(parts) == 1:
+        parts[0].network = np.full(len(parts[0].t_us), next(iter(files)), dtype=np.int64)
+        return parts[0], damage
+    return merge(parts, list(files), data, base), damage
 
 
 def _parse_v1(rec: Records, rows: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -228,6 +267,19 @@ def _parse_v1(rec: Records, rows: np.ndarray, names: tuple[str, ...]) -> dict[st
     return {k: np.array(v) for k, v in out.items()}
 
 
+def _parse_v2(
+    rec: Records, rows: np.ndarray, codec: BatchCodec, names: tuple[str, ...]
+) -> dict[str, np.ndarray]:
+    """Fields, row, sysid and compid of the valid MAVLink 2 frames among `rows`."""
+    parsed = codec.parse(rec.batch(rows))
+    ok = parsed.valid
+    part = {k: np.asarray(parsed.fields[k])[ok] for k in names}
+    part.update(
+        row=rows[ok], sysid=np.asarray(parsed.sysid)[ok], compid=np.asarray(parsed.compid)[ok]
+    )
+    return part
+
+
 def _parse(
     rec: Records, msgid: np.ndarray, codec: BatchCodec, wanted: int, names: tuple[str, ...]
 ) -> dict[str, np.ndarray]:
@@ -235,15 +287,9 @@ def _parse(
     rows = np.flatnonzero(msgid == wanted)
     v2 = rec.data[rec.start[rows]] == MAGIC_V2
     parts = []
-    if v2.any():
-        r2 = rows[v2]
-        parsed = codec.parse(rec.batch(r2))
-        ok = parsed.valid
-        part = {k: np.asarray(parsed.fields[k])[ok] for k in names}
-        part.update(
-            row=r2[ok], sysid=np.asarray(parsed.sysid)[ok], compid=np.asarray(parsed.compid)[ok]
-        )
-        parts.append(part)
+    r2 = rows[v2]
+    for lo in range(0, len(r2), PARSE_ROWS):  # bounded gathers: 8 B of index per byte
+        parts.append(_parse_v2(rec, r2[lo : lo + PARSE_ROWS], codec, names))
     if (~v2).any():
         parts.append(_parse_v1(rec, rows[~v2], names))
     if not parts:
@@ -308,11 +354,18 @@ class LinkDelivery:
     beacons r heard from each sender; the beacons each sender put on the air in that
     window come from the BEACON frames. Delivery of a link at a sample time uses each
     end's latest report: (heard i←j + heard j←i) / (sent by j + sent by i).
+
+    Sparse, so that 10 000 MAPs fit: reports are numbered by (receiver, time); what was
+    heard is one sorted key per (report, sender) pair heard, and what was sent is counted
+    from the sorted beacon stamps only for the pairs asked for (`heard`, `sent`).
     """
 
     at: np.ndarray  # n×S: index of each receiver's latest report at each sample (−1: none)
-    heard: np.ndarray  # R×n: beacons heard from each sender in report k
-    sent: np.ndarray  # R×n: beacons each sender sent in report k's window
+    window_us: np.ndarray  # R×2: (previous report, this report] of each report's receiver
+    heard_key: np.ndarray  # sorted report · n + sender row, one per pair with beacons heard
+    heard_count: np.ndarray  # beacons heard of each pair of `heard_key`
+    beacon_key: np.ndarray  # sorted sender row · KEY_SHIFT + µs of every beacon
+    n: int  # MAPs (rows)
 
     @staticmethod
     def from_reports(
@@ -327,37 +380,61 @@ class LinkDelivery:
         n = len(maps)
         owner, known = _rows_of(maps, dbg["array_id"][is_rx])
         t_rx, data = dbg["t_us"][is_rx].astype(np.int64), np.asarray(dbg["data"])[is_rx]
-        owner, t_rx, data = owner[known], t_rx[known], data[known]
-        order = np.lexsort((t_rx, owner))
-        owner, t_rx, data = owner[order], t_rx[order], data[order]
         # one report per (receiver, time) — a receiver's report may span several frames
-        key = owner * KEY_SHIFT + t_rx
-        uniq, report_of = np.unique(key, return_inverse=True)
-        r_owner, r_time = uniq // KEY_SHIFT, uniq % KEY_SHIFT
-        heard = np.zeros((len(uniq), n))
-        snd, cnt = data[:, 0::2].astype(np.int64), data[:, 1::2]
-        ok = cnt > 0
-        rows = np.repeat(report_of, ok.sum(axis=1))
-        cols, heard_known = _rows_of(maps, snd[ok])
-        np.add.at(heard, (rows[heard_known], cols[heard_known]), cnt[ok][heard_known])
-        prev = np.where(np.r_[False, r_owner[1:] == r_owner[:-1]], np.r_[0, r_time[:-1]], 0)
-        sent = _beacons_between(dbg, maps, prev, r_time)
-        at = np.full((n, len(grid_us)), -1, dtype=np.int64)
-        for g in np.unique(r_owner):  # once per MAP
-            mine = np.flatnonzero(r_owner == g)
-            k = np.searchsorted(r_time[mine], grid_us, side="right") - 1
-            at[g] = np.where(k >= 0, mine[np.maximum(k, 0)], -1)
-        return LinkDelivery(at, heard, sent)
+        keys, report_of = np.unique(owner[known] * KEY_SHIFT + t_rx[known], return_inverse=True)
+        r_owner, r_time = keys // KEY_SHIFT, keys % KEY_SHIFT
+        first = np.r_[True, r_owner[1:] != r_owner[:-1]]
+        window = np.stack([np.where(first, 0, np.r_[0, r_time[:-1]]), r_time], axis=1)
+        heard_key, heard_count = _heard_pairs(report_of, data[known], maps)
+        sender, t = _beacon_stamps(dbg, maps)
+        at = latest_index(keys, np.arange(n), grid_us)
+        return LinkDelivery(at, window, heard_key, heard_count, _group_keys(sender, t)[1], n)
+
+    @property
+    def reports(self) -> int:
+        """How many reports (receiver, time) there are."""
+        return len(self.window_us)
+
+    def heard(self, k: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Beacons report k's receiver heard from MAP row j (arrays broadcast together)."""
+        key = np.asarray(k, dtype=np.int64) * self.n + np.asarray(j, dtype=np.int64)
+        if not len(self.heard_key):
+            return np.zeros(key.shape)
+        pos = np.searchsorted(self.heard_key, key).clip(0, len(self.heard_key) - 1)
+        return np.where(self.heard_key[pos] == key, self.heard_count[pos], 0.0)
+
+    def sent(self, k: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Beacons MAP row j put on the air in report k's window (arrays broadcast)."""
+        k = np.asarray(k, dtype=np.int64)
+        base = np.asarray(j, dtype=np.int64) * KEY_SHIFT
+        lo, hi = self.window_us[k, 0], self.window_us[k, 1]
+        found = np.searchsorted(self.beacon_key, base + hi, side="right")
+        return (found - np.searchsorted(self.beacon_key, base + lo, side="right")).astype(float)
 
     def ratio(self, s: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Delivery of the links (i, j) (MAP rows) at sample s; NaN where unknown."""
         ki, kj = self.at[i, s], self.at[j, s]
         known = (ki >= 0) & (kj >= 0)
+        if not known.any():
+            return np.full(len(ki), np.nan)
         ki, kj = np.maximum(ki, 0), np.maximum(kj, 0)
-        got = self.heard[ki, j] + self.heard[kj, i]
-        sent = self.sent[ki, j] + self.sent[kj, i]
+        got = self.heard(ki, j) + self.heard(kj, i)
+        sent = self.sent(ki, j) + self.sent(kj, i)
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(known & (sent > 0), got / sent, np.nan)
+
+
+def _heard_pairs(
+    report_of: np.ndarray, data: np.ndarray, maps: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted report · n + sender row, beacons heard) of the (sender, count) pairs of
+    RXCOUNT frames (frame f belongs to report `report_of[f]`), summed per pair."""
+    snd, cnt = data[:, 0::2].astype(np.int64), data[:, 1::2]
+    ok = cnt > 0
+    cols, known = _rows_of(maps, snd[ok])
+    rows = np.repeat(report_of, ok.sum(axis=1))[known]
+    keys, pair = np.unique(rows * len(maps) + cols[known], return_inverse=True)
+    return keys, np.bincount(pair, weights=cnt[ok][known], minlength=len(keys))
 
 
 def _rows_of(maps: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -368,22 +445,11 @@ def _rows_of(maps: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return rows, known
 
 
-def _beacons_between(
-    dbg: dict[str, np.ndarray], maps: np.ndarray, lo_us: np.ndarray, hi_us: np.ndarray
-) -> np.ndarray:
-    """R×n: beacons each MAP sent in (lo, hi] of each report window."""
-    names = np.asarray(dbg["name"]).astype(bytes)
-    is_b = names == BEACON_NAME
+def _beacon_stamps(dbg: dict[str, np.ndarray], maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sender row, µs) of every BEACON frame of a MAP in `maps`."""
+    is_b = np.asarray(dbg["name"]).astype(bytes) == BEACON_NAME
     sender, known = _rows_of(maps, dbg["array_id"][is_b])
-    sender = np.where(known, sender, -1)
-    t = dbg["t_us"][is_b].astype(np.int64)
-    out = np.zeros((len(lo_us), len(maps)))
-    for g in range(len(maps)):  # once per MAP
-        tg = np.sort(t[sender == g])
-        out[:, g] = np.searchsorted(tg, hi_us, side="right") - np.searchsorted(
-            tg, lo_us, side="right"
-        )
-    return out
+    return sender[known], dbg["t_us"][is_b][known].astype(np.int64)
 
 
 def telemetry_timeline(rec: Records, sample_period_s: float) -> Timeline:
@@ -414,7 +480,7 @@ def telemetry_timeline(rec: Records, sample_period_s: float) -> Timeline:
     xy[~seen] = np.nan
     z = -tel["z"][src].astype(np.float64)
     last_us = tel["t_us"][src]
-    lost = seen & ((grid_us[None, :] - last_us) > _lost_after_us(group, tel["t_us"], len(maps)))
+    lost = seen & ((grid_us[None, :] - last_us) > _lost_after_us(keys, len(maps)))
     dbg = _parse(rec, msgid, DEBUG_ARRAY, DEBUG_ARRAY.msg_id, ("name", "array_id", "data"))
     users, rate = _beacons(dbg, maps, grid_us, sample_period_s)
     centers = _centers(dbg, grid_us)
@@ -422,13 +488,22 @@ def telemetry_timeline(rec: Records, sample_period_s: float) -> Timeline:
     return Timeline(times, maps, xy, z, seen, lost, users, rate, centers, delivery)
 
 
-def _lost_after_us(group: np.ndarray, t_us: np.ndarray, n: int) -> np.ndarray:
-    """Per MAP (n×1): silence after which it counts as failed."""
+def _lost_after_us(keys: np.ndarray, n: int) -> np.ndarray:
+    """Per MAP (n×1): silence after which it counts as failed — `LOST_PERIODS` of its
+    median telemetry period (distinct stamps; at least `LOST_MIN_S`), all MAPs at once
+    from the sorted (MAP row, µs) keys of its telemetry."""
+    u = keys[np.r_[True, keys[1:] != keys[:-1]]]  # sorted: each stamp once
+    g, t = u // KEY_SHIFT, u % KEY_SHIFT
+    same = g[1:] == g[:-1]
+    dg, dt = g[1:][same], np.diff(t)[same]  # periods, grouped by MAP
+    dt = dt[np.lexsort((dt, dg))]  # sorted within each MAP
+    m = np.bincount(dg, minlength=n)
+    start = np.cumsum(m) - m
     out = np.full(n, LOST_MIN_S * 1e6)
-    for g in range(n):  # once per MAP, not per sample
-        t = np.unique(t_us[group == g])
-        if len(t) > 2:
-            out[g] = max(LOST_PERIODS * float(np.median(np.diff(t))), LOST_MIN_S * 1e6)
+    has = m > 1  # more than two stamps, as np.median of their periods
+    lo = dt[start[has] + (m[has] - 1) // 2].astype(np.float64)
+    hi = dt[start[has] + m[has] // 2].astype(np.float64)
+    out[has] = np.maximum(LOST_PERIODS * ((lo + hi) / 2), LOST_MIN_S * 1e6)
     return out[:, None]
 
 
@@ -615,8 +690,8 @@ def replay(
     fr = frames(tl, params)
     fr[0].events.insert(0, (0.0, "INFO", _intro(paths[0].name, tl, rec, files)))
     shift_us = first_us - int(rec.t_us.min())  # as telemetry_timeline shifted the stamps
-    for path, part in scans.values():
-        _mark_damage(fr, path.name, part.damage, shift_us, sample_period_s)
+    for path, damage in scans.values():
+        _mark_damage(fr, path.name, damage, shift_us, sample_period_s)
     seen = tl.xy[tl.seen]
     recorder = TopologyRecorder(
         params,
