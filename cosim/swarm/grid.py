@@ -168,7 +168,7 @@ class PairTracker:
     """Directed MAP pairs within r + skin, re-queried (from the grid) only after some MAP
     travelled more than skin/2: always a superset of the neighbour pairs."""
 
-    def __init__(self, r_m: float, skin_m: float = 2.0) -> None:
+    def __init__(self, r_m: float, skin_m: float = 6.0) -> None:
         self.r_m = r_m
         self.skin_m = skin_m
         self.rebuilds = 0
