@@ -664,7 +664,7 @@ def mixed_batches(draw: st.DrawFn) -> tuple[type, FrameBatch]:
         frames[i] = draw(_damaged(frames[i], msg_class.crc_extra))
     frames = [frames[i] for i in draw(st.permutations(range(len(frames))))]
     if len(set(map(len, frames))) == 1:
-        frames.append(frames[0][:-1])  # one more length: never the equal-length path
+        frames.append(frames[0] + b"\x00")  # one more length (also after cuts to nothing)
     return msg_class, FrameBatch.from_frames(frames)
 
 

@@ -164,6 +164,20 @@ def pairs_within(y: np.ndarray, q: np.ndarray, radius_m: float) -> tuple[np.ndar
     return pt[order], site[order]
 
 
+@jit
+def pair_mates(i, j, n):
+    """For each directed pair k = (i[k], j[k]) (sorted by (i, j)) the index of (j[k], i[k])
+    in the same list, or −1 if it is not there."""
+    keys = i * n + j
+    mirrored = j * n + i
+    at = np.searchsorted(keys, mirrored)
+    mate = np.full(i.shape[0], -1, dtype=np.int64)
+    for k in range(i.shape[0]):
+        if at[k] < keys.shape[0] and keys[at[k]] == mirrored[k]:
+            mate[k] = at[k]
+    return mate
+
+
 class PairTracker:
     """Directed MAP pairs within r + skin, re-queried (from the grid) only after some MAP
     travelled more than skin/2: always a superset of the neighbour pairs."""
@@ -195,10 +209,8 @@ class PairTracker:
         return self._pairs
 
     def mates(self, n: int) -> np.ndarray:
-        """`law.pair_mates` of the current candidates (n MAPs), kept until they change."""
+        """`pair_mates` of the current candidates (n MAPs), kept until they change."""
         if self._mates is None:
-            from cosim.swarm.law import pair_mates  # the law imports this module
-
             self._mates = pair_mates(*self._pairs, n)
         return self._mates
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from cosim.core.jit import jit
 from cosim.core.params import Params
-from cosim.swarm.grid import neighbor_pairs
+from cosim.swarm.grid import neighbor_pairs, pair_mates
 
 #: d² > r²·BEYOND means d > r by far more than rounding: the bump is exactly 0 there
 #: (its σ-ratio is ≥ 1 with a margin of ~1e-9 against errors of ~1e-16)
@@ -142,20 +142,6 @@ def navigation_of(qx, qy, px, py, centers, law):
         if d2 < best:
             best, gx, gy = d2, centers[c, 0], centers[c, 1]
     return law.c1 * (gx - qx) - law.c2 * px, law.c1 * (gy - qy) - law.c2 * py
-
-
-@jit
-def pair_mates(i, j, n):
-    """For each directed pair k = (i[k], j[k]) (sorted by (i, j)) the index of (j[k], i[k])
-    in the same list, or −1 if it is not there."""
-    keys = i * n + j
-    mirrored = j * n + i
-    at = np.searchsorted(keys, mirrored)
-    mate = np.full(i.shape[0], -1, dtype=np.int64)
-    for k in range(i.shape[0]):
-        if at[k] < keys.shape[0] and keys[at[k]] == mirrored[k]:
-            mate[k] = at[k]
-    return mate
 
 
 @jit
