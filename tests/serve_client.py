@@ -43,8 +43,9 @@ from pymavlink.dialects.v20 import common as mav
 mavutil.set_dialect("common")
 
 REPO = Path(__file__).resolve().parents[1]
-BLOCK = 100  # ports per server: vehicles at +0, push ports at +30, the GCS at +60, spares
-API_OFFSET, GCS_OFFSET, SPARE_OFFSET = 30, 60, 70
+BLOCK = 130  # ports per server: vehicles at +0, push ports at +30, the GCS at +60, spares
+#: at +70, radio ports at +100 (L ≤ 30 per server)
+API_OFFSET, GCS_OFFSET, SPARE_OFFSET, RADIO_OFFSET = 30, 60, 70, 100
 PORT_LO, PORT_HI = 26000, 32000
 LOCK_DIR = Path(tempfile.gettempdir()) / "cosim-test-serve-ports"
 _held_locks: list = []  # lock files kept open (locked) for this process's life
@@ -128,6 +129,7 @@ class Server:
         self.api_base = self.base + API_OFFSET
         self.gcs_port = self.base + GCS_OFFSET if gcs else None
         self.spare = self.base + SPARE_OFFSET  # free ports of this block for the test's use
+        self.radio_base = self.base + RADIO_OFFSET
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.endpoints_json = self.out / "endpoints.json"
@@ -138,6 +140,7 @@ class Server:
             "--duration-s", repr(float(duration_s)),
             "--vehicle-base-port", str(self.vehicle_base),
             "--api-base-port", str(self.api_base),
+            "--radio-base-port", str(self.radio_base),
             "--gcs", "none" if self.gcs_port is None else f"127.0.0.1:{self.gcs_port}",
             "--out", str(self.out / "run"),
             "--no-figures",
@@ -204,6 +207,9 @@ class Server:
 
     def api_port(self, i: int) -> int:
         return self.api_base + i
+
+    def radio_port(self, i: int) -> int:
+        return self.radio_base + i
 
     def wait_exit(self, timeout_s: float) -> int:
         """The exit code once the run ends by itself (its --duration-s)."""

@@ -1195,6 +1195,7 @@ def job_bad_input(job: Job) -> None:
                     sys.executable, "-m", "cosim", "serve", "paper", "--set", "L=8",
                     "--set", "M=200", "--duration-s", "2",
                     "--vehicle-base-port", str(base + 10 * k), "--api-base-port", str(base + 60),
+                    "--radio-base-port", str(base + 100 + 10 * k),
                     "--gcs", "none", "--out", str(job.root / str(k)), "--no-figures",
                     *[a.format(**fmt) for a in args],
                 ]  # fmt: skip

@@ -36,7 +36,8 @@ except Exception:  # no mavsdk: those tests skip
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "mavsdk_fly_map.py"
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
-VEHICLE_BASE, API_BASE = 35000, 34000  # this file's port ranges (tests/test_serve.py: 26000+)
+VEHICLE_BASE, API_BASE, RADIO_BASE = 35000, 34000, 36000  # this file's port ranges
+# (tests/test_serve.py: 26000+)
 BLOCK = 20  # ports per server and range: vehicles of one server at base … base + L − 1
 LOCK_DIR = Path(tempfile.gettempdir()) / "cosim-test-serve-clients-ports"
 SPEED = 4.0  # ×real time: a 40 s flight in 10 s
@@ -64,20 +65,20 @@ def _udp_free(port: int) -> bool:
 _locks: list = []  # lock files held (open) for this process's life
 
 
-def _port_bases(n: int) -> tuple[int, int]:
-    """(vehicle base, api base): n free consecutive UDP ports each, locked for this process."""
+def _port_bases(n: int) -> tuple[int, int, int]:
+    """(vehicle, api, radio base): n free consecutive UDP ports each, locked for this process."""
     LOCK_DIR.mkdir(exist_ok=True)
     for k in range(50):
-        vb, ab = VEHICLE_BASE + k * BLOCK, API_BASE + k * BLOCK
+        vb, ab, rb = VEHICLE_BASE + k * BLOCK, API_BASE + k * BLOCK, RADIO_BASE + k * BLOCK
         lock = open(LOCK_DIR / f"{vb}.lock", "w")  # noqa: SIM115 (kept open: the lock)
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             lock.close()
             continue
-        if all(_udp_free(vb + i) and _udp_free(ab + i) for i in range(n)):
+        if all(_udp_free(vb + i) and _udp_free(ab + i) and _udp_free(rb + i) for i in range(n)):
             _locks.append(lock)
-            return vb, ab
+            return vb, ab, rb
         lock.close()
     raise RuntimeError(f"no free UDP ports for {n} vehicles from {VEHICLE_BASE}/{API_BASE}")
 
@@ -87,7 +88,7 @@ class Serve:
 
     def __init__(self, tmp: Path, scenario: str, sets: tuple[str, ...], n: int, speed: float):
         tmp.mkdir(parents=True, exist_ok=True)
-        self.vehicle_base, self.api_base = _port_bases(n)
+        self.vehicle_base, self.api_base, self.radio_base = _port_bases(n)
         self.out = tmp / "out"
         self.endpoints_json = tmp / "endpoints.json"
         self.stdout_path, self.stderr_path = tmp / "serve.stdout", tmp / "serve.stderr"
@@ -97,6 +98,7 @@ class Serve:
             "--speed", repr(speed),
             "--vehicle-base-port", str(self.vehicle_base),
             "--api-base-port", str(self.api_base),
+            "--radio-base-port", str(self.radio_base),
             "--gcs", "none",
             "--out", str(self.out),
             "--no-figures",

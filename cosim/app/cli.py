@@ -95,6 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="skip metrics.png / snapshots.png in the output directory",
     )
     run.add_argument("--quiet", action="store_true", help="no progress, no summary")
+    for flag in ("--companion", "--vehicle"):  # refused: outside parts need cosim serve
+        run.add_argument(flag, action="append", default=[], help=argparse.SUPPRESS)
     run.add_argument("--force", action="store_true", help=FORCE_HELP)
     rep = sub.add_parser(
         "replay", help="rebuild the MAP topology timeline of a tlog as a rerun recording"
@@ -156,6 +158,19 @@ SERVE_FLAGS: tuple[tuple[str, dict], ...] = (
     ("--gcs", {"default": "127.0.0.1:14550", "metavar": "HOST:PORT",
                "help": "every vehicle's ground-station link (≤ 10 Hz streams); none: off"}),
     ("--bind", {"default": "127.0.0.1", "metavar": "ADDR", "help": "address to bind"}),
+    ("--radio-base-port", {"type": int, "default": 16540, "metavar": "R",
+                           "help": "MAP i's radio port (its companion's window onto the "
+                                   "simulated D2D radio) is R + i (default 16540)"}),
+    ("--companion", {"action": "append", "default": [], "metavar": "[IDS=]external",
+                     "help": "external: no built-in controller on any MAP, their vehicle and "
+                             "radio ports wait for your companion programs; 0,3,5=external: "
+                             "on those MAPs only; repeatable"}),
+    ("--vehicle", {"action": "append", "default": [], "metavar": "I=URL[,origin=N,E]",
+                   "help": "MAP I's vehicle is the MAVLink autopilot at URL (a pymavlink "
+                           "connection string: PX4 or ArduPilot SITL, or hardware), its local "
+                           "frame's origin at N m north, E m east in the swarm frame (default: "
+                           "the MAP's start); e.g. 3=udpin:127.0.0.1:14560,origin=10,-5; "
+                           "repeatable"}),
     ("--duration-s", {"type": float, "default": None, "metavar": "T",
                       "help": "stop after T simulated seconds (default: run until Ctrl-C)"}),
     ("--out", {"type": Path, "default": None, "help": "output directory (default out/NAME-serve)"}),
@@ -255,6 +270,13 @@ def _cmd_keys() -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    outside = [f"{flag} {v}" for flag, vs in (("--companion", args.companion),
+               ("--vehicle", args.vehicle)) for v in vs]  # fmt: skip
+    if outside:
+        raise ScenarioError(
+            f"cosim run: {outside[0]}: outside companions and vehicles run only in real time, "
+            "with cosim serve (no lockstep with outside processes)"
+        )
     scenario = load(args.scenario, args.overrides)
     seed = _seed(args, scenario)
     if args.rrd is not None and args.rrd.is_dir():
@@ -358,7 +380,13 @@ def _serve_resources(args: argparse.Namespace, scenario):
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    from cosim.app.serve import Served, ServeOptions, parse_gcs
+    from cosim.app.serve import (
+        Served,
+        ServeOptions,
+        parse_companions,
+        parse_gcs,
+        parse_vehicles,
+    )
 
     scenario = _serve_scenario(args)
     seed = _seed(args, scenario)
@@ -372,13 +400,16 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             raise ScenarioError(str(exc)) from None
     last = scenario.params.L - 1
     for flag, port in (("--vehicle-base-port", args.vehicle_base_port),
-                       ("--api-base-port", args.api_base_port)):  # fmt: skip
+                       ("--api-base-port", args.api_base_port),
+                       ("--radio-base-port", args.radio_base_port)):  # fmt: skip
         if not (port > 0 and port + last <= 65535):
             raise ScenarioError(f"{flag} {port}: ports {port}…{port + last} are not all valid")
     options = ServeOptions(
         speed=args.speed, vehicle_base_port=args.vehicle_base_port,
         api_base_port=args.api_base_port, gcs=parse_gcs(args.gcs), bind=args.bind,
-        signing_key=key,
+        signing_key=key, radio_base_port=args.radio_base_port,
+        external_companions=parse_companions(args.companion, scenario.params.L),
+        vehicles=parse_vehicles(args.vehicle, scenario.params.L),
     )  # fmt: skip
     out = args.out if args.out is not None else Path("out") / f"{scenario.name}-serve"
 

@@ -5,6 +5,14 @@ The simulated swarm inside is the one `cosim run` builds; this mode adds the PX4
 to its vehicles, the UDP edge, and a loop that advances the simpy clock to
 speed × wall time, reading sockets between slices. The wall clock is read only here,
 at the edge; the simulation itself stays on its own clock.
+
+Outside parts (issue 13): every MAP has a radio port onto the simulated D2D radio
+(`cosim.app.radio_ports`); `--companion` removes the built-in controller of some MAPs,
+whose vehicle and radio ports then wait for the user's programs; `--vehicle i=URL`
+replaces simulated vehicle i by an outside autopilot (`vehicles.external`), which its
+MAP controller commands and whose reported position the swarm uses. Such runs exist only
+here, paced to the wall clock: outside processes cannot run in lockstep with the
+simulation, so `cosim run` refuses them.
 """
 
 from __future__ import annotations
@@ -12,19 +20,22 @@ from __future__ import annotations
 import json
 import logging
 import math
+import select
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from cosim.app.radio_ports import RadioBridge, RadioPorts
 from cosim.core.clock import US
 from cosim.core.errors import ScenarioError
 from cosim.core.params import Params
 from cosim.core.types import ProgressHook, RunResult, SampleHook
 from cosim.mavlink.codec import FrameBatch
-from cosim.mavlink.messages import MAX_SYSID, network_of, networks_for
+from cosim.mavlink.messages import MAX_SYSID, network_of, networks_for, sysid_of
 from cosim.sim.engine import CoSimulation, Phase, everyone
+from vehicles.external import ExternalError, ExternalVehicle
 from vehicles.px4 import KINDS, Px4Dynamics, Px4Fleet, mode_name
 from vehicles.udp import EdgeError, UdpEdge
 
@@ -44,6 +55,84 @@ class ServeOptions:
     gcs: tuple[str, int] | None = ("127.0.0.1", 14550)
     bind: str = "127.0.0.1"
     signing_key: bytes | None = None
+    radio_base_port: int = 16540
+    #: MAPs whose companion is the user's program (`--companion`), not the built-in one
+    external_companions: frozenset[int] = frozenset()
+    #: outside vehicles (`--vehicle`)
+    vehicles: tuple[VehicleSpec, ...] = ()
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """`--vehicle i=URL[,origin=N,E]`: MAP i's vehicle is the autopilot at URL, its local
+    frame's origin at (N, E) m in the swarm frame (None: the MAP's start position)."""
+
+    map: int
+    url: str
+    origin_m: tuple[float, float] | None = field(default=None)
+
+
+URL_SCHEMES = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:", "/dev/", "com")
+
+
+def parse_companions(values: list[str], n_maps: int) -> frozenset[int]:
+    """`--companion external` (every MAP) or `--companion i,j,k=external`; repeatable."""
+    out: set[int] = set()
+    for text in values:
+        ids, sep, what = text.strip().rpartition("=")
+        if not sep:
+            ids, what = "", text.strip()
+        if what != "external":
+            raise ScenarioError(
+                f"--companion {text!r}: expected external or IDS=external (e.g. 0,3,5=external)"
+            )
+        out |= set(range(n_maps)) if not ids else _map_ids(ids, n_maps, f"--companion {text!r}")
+    return frozenset(out)
+
+
+def _map_ids(text: str, n_maps: int, flag: str) -> set[int]:
+    ids = set()
+    for part in text.split(","):
+        part = part.strip()
+        if not part.isdigit() or not int(part) < n_maps:
+            raise ScenarioError(f"{flag}: {part!r} is not a MAP id (0 … {n_maps - 1})")
+        ids.add(int(part))
+    return ids
+
+
+def parse_vehicles(values: list[str], n_maps: int) -> tuple[VehicleSpec, ...]:
+    """`--vehicle i=URL[,origin=N,E]` (repeatable): one line for anything malformed."""
+    specs: dict[int, VehicleSpec] = {}
+    for text in values:
+        flag = f"--vehicle {text!r}"
+        head, sep, rest = text.partition("=")
+        if not sep or not rest:
+            raise ScenarioError(f"{flag}: expected I=URL[,origin=N,E] (e.g. "
+                                "3=udpin:127.0.0.1:14560,origin=10,-5)")  # fmt: skip
+        ids = _map_ids(head, n_maps, flag)
+        if len(ids) != 1:
+            raise ScenarioError(f"{flag}: one MAP id per --vehicle")
+        (i,) = ids
+        url, _, origin_text = rest.partition(",origin=")
+        origin = None
+        if origin_text:
+            try:
+                n, e = (float(v) for v in origin_text.split(","))
+            except ValueError:
+                raise ScenarioError(f"{flag}: origin={origin_text}: expected N,E in metres "
+                                    "(two numbers)") from None  # fmt: skip
+            if not (math.isfinite(n) and math.isfinite(e)):
+                raise ScenarioError(f"{flag}: origin={origin_text}: must be finite")
+            origin = (n, e)
+        if not url.lower().startswith(URL_SCHEMES):  # (a serial device may have ",BAUD")
+            raise ScenarioError(
+                f"{flag}: {url!r} is not a pymavlink connection string "
+                "(udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, /dev/…)"
+            )
+        if i in specs:
+            raise ScenarioError(f"{flag}: MAP {i} already has a vehicle ({specs[i].url})")
+        specs[i] = VehicleSpec(i, url, origin)
+    return tuple(specs[i] for i in sorted(specs))
 
 
 def parse_gcs(text: str) -> tuple[str, int] | None:
@@ -99,6 +188,17 @@ class Served:
             )
         except EdgeError as exc:
             raise ScenarioError(str(exc)) from None
+        try:
+            self.radio = RadioPorts(params.L, options.bind, options.radio_base_port)
+        except EdgeError as exc:
+            self.edge.close()
+            raise ScenarioError(str(exc)) from None
+        self.wall0 = time.monotonic()  # reset when the loop starts
+        self.bridge = RadioBridge(sim, self.radio, self._sim_us)
+        self.companion_external = np.zeros(params.L, dtype=bool)
+        self.companion_external[sorted(options.external_companions)] = True
+        sim.builtin[self.companion_external] = False
+        self._open_external(options.vehicles)
         if taps:
             self.edge.taps.append(self._tlog_tap())
         sim.every(params.ts, Phase.TELEMETRY, self._streams)
@@ -107,6 +207,43 @@ class Served:
         self.extra_columns = (*CoSimulation.extra_columns, "maps_taken_over")
         self.lag_warned = False
         self.max_lag_s = 0.0  # most simulated seconds behind speed × wall time, over the run
+
+    def _sim_us(self, t_mono: float) -> int:
+        """The simulated µs the loop maps a monotonic wall time to."""
+        return round((t_mono - self.wall0) * self.options.speed * US)
+
+    def _open_external(self, specs: tuple[VehicleSpec, ...]) -> None:
+        """The outside vehicles' links; their MAPs wait, not alive, for a first HEARTBEAT."""
+        sim = self.sim
+        self.external: dict[int, ExternalVehicle] = {}
+        self.link_down: set[int] = set()
+        self.vehicle_external = np.zeros(self.params.L, dtype=bool)
+        self.forwarded_s = np.full(self.params.L, -math.inf)  # last setpoint time sent on
+        try:
+            for spec in specs:
+                origin = sim.world.q[spec.map] if spec.origin_m is None else spec.origin_m
+                self.external[spec.map] = ExternalVehicle(
+                    spec.url, np.array(origin, dtype=float), float(self.params.h),
+                    int(sysid_of(spec.map)), commanded=not self.companion_external[spec.map],
+                )  # fmt: skip
+        except ExternalError as exc:
+            self.close()
+            raise ScenarioError(str(exc)) from None
+        if not self.external:
+            return
+        ids = np.array(sorted(self.external))
+        self.vehicle_external[ids] = True
+        sim.world.alive[ids] = False  # until its link is up
+        self.link_down = set(ids.tolist())  # MAPs down because their link is (not yet) up
+        sim.endpoint.blocked[ids] = False
+        sim.dynamics = ExternalDynamics(sim.dynamics, self.vehicle_external, self.external)
+
+    def close(self) -> None:
+        """Every socket and link (safe to call twice)."""
+        self.edge.close()
+        self.radio.close()
+        for ext in getattr(self, "external", {}).values():
+            ext.close()
 
     def _tlog_tap(self):
         """The edge's datagrams (either way) to the co-simulation's taps, on link "udp"."""
@@ -132,6 +269,9 @@ class Served:
                 "sysid": int(e.sysids[i]),
                 "vehicle_port": e.ports[i],
                 "push_port": e.api[i].addr[1],
+                "radio_port": self.radio.ports[i],
+                "companion": "external" if self.companion_external[i] else "builtin",
+                "vehicle": self.external[i].url if i in self.external else "simulated",
             }
             for i in range(e.n)
         ]
@@ -142,11 +282,12 @@ class Served:
         lines = [
             f"cosim serve: {self.params.L} vehicle(s) on {o.bind}, speed {o.speed:g}x; "
             f"GCS link {gcs}; signing {'on' if o.signing_key else 'off'}",
-            f"{'MAP':>4} {'net':>3} {'sysid':>5} {'vehicle port':>12} {'push port':>9}",
+            f"{'MAP':>4} {'net':>3} {'sysid':>5} {'vehicle port':>12} {'push port':>9} "
+            f"{'radio port':>10} {'companion':>9}  vehicle",
         ]
         lines += [
             f"{r['map']:>4} {r['network']:>3} {r['sysid']:>5} {r['vehicle_port']:>12} "
-            f"{r['push_port']:>9}"
+            f"{r['push_port']:>9} {r['radio_port']:>10} {r['companion']:>9}  {r['vehicle']}"
             for r in self.endpoints()
         ]
         return "\n".join(lines)
@@ -157,6 +298,7 @@ class Served:
             "bind": o.bind,
             "gcs": None if o.gcs is None else f"{o.gcs[0]}:{o.gcs[1]}",
             "speed": o.speed,
+            "radio_base_port": o.radio_base_port,
             "vehicles": self.endpoints(),
         }
         path.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
@@ -168,10 +310,11 @@ class Served:
         sim, px4, edge = self.sim, self.px4, self.edge
         t_s = sim.env.now / US
         q, p, alive = sim.world.q, sim.world.p, sim.world.alive
+        self._forward_setpoints(t_s)
         for kind in KINDS:
             if kind == "gcs" and edge.gcs is None:
                 continue
-            active = alive.copy()
+            active = alive & ~self.vehicle_external  # an outside vehicle speaks for itself
             if kind == "peer":
                 active &= edge.has_peer
             queued: dict[int, list[bytes]] = {}
@@ -195,10 +338,20 @@ class Served:
         """Datagrams that arrived: handled by the PX4 layer at the current time, answered."""
         sim, px4, edge = self.sim, self.px4, self.edge
         t_s = sim.env.now / US
-        arrived = edge.poll(timeout_s)
+        ready = [edge.selector, self.radio]
+        if timeout_s > 0:  # one wait for the vehicle ports and the radio ports
+            ready = select.select(ready, [], [], timeout_s)[0]
+        if self.radio in ready:
+            self.bridge.poll()
+        if self.external:
+            self._external_links()
+        arrived = edge.poll(0.0) if edge.selector in ready else []
         if not arrived:
             return
         for i, peer, msg in arrived:
+            if self.vehicle_external[i]:  # its simulated stand-in is not served
+                edge.counters[i]["dropped: vehicle is external"] += 1
+                continue
             if not sim.world.alive[i]:  # a failed MAP neither sends nor receives
                 continue
             try:
@@ -213,7 +366,32 @@ class Served:
                 edge.send_frames(i, [reply.link], [frame])
         # only messages move a vehicle to or from its controller (a lost stream goes to hold:
         # blocked either way)
-        sim.endpoint.blocked[:] = px4.blocked()
+        sim.endpoint.blocked[:] = px4.blocked() & ~self.vehicle_external
+
+    def _external_links(self) -> None:
+        """Read the outside vehicles; a lost HEARTBEAT fails its MAP, its return revives it."""
+        now = time.monotonic()
+        world = self.sim.world
+        for i, ext in self.external.items():
+            if ext.poll(now) == "lost" and world.alive[i]:
+                self.sim.set_alive([i], False, {"reason": "heartbeat lost", "vehicle": ext.url})
+                self.link_down.add(i)
+            elif i in self.link_down and ext.ready():  # first heard, or back
+                world.q[i] = ext.pos_m
+                self.link_down.discard(i)
+                self.sim.set_alive([i], True, {"reason": "heartbeat", "vehicle": ext.url})
+            ext.tick(now)
+
+    def _forward_setpoints(self, t_s: float) -> None:
+        """The built-in controllers' newest setpoints on to the outside vehicles they fly."""
+        sp = self.sim.endpoint.setpoints
+        now = time.monotonic()
+        for i, ext in self.external.items():
+            fresh = sp.t_target_s[i] > self.forwarded_s[i] and sp.use_pos[i].all()
+            if ext.commanded and self.sim.world.alive[i] and fresh:
+                t_ms = round(sp.t_target_s[i] * 1e3)
+                if ext.send_setpoint(sp.pos[i], sp.vel[i], sp.acc[i], t_ms, now):
+                    self.forwarded_s[i] = sp.t_target_s[i]
 
     # ------------------------------------------------------------------ the loop
 
@@ -224,22 +402,30 @@ class Served:
         sampler = sim.start(on_sample, progress, samples)
         speed = self.options.speed
         slice_us = max(1, round(self.params.ts * US))  # the simulation advances in steps of ts
-        wall0 = time.monotonic()
+        wall0 = self.wall0 = time.monotonic()
         next_us = slice_us
         try:
             while not sampler.triggered:
-                due_s = wall0 + next_us / US / speed
+                stop_us = self._next_stop(next_us)
+                due_s = wall0 + stop_us / US / speed
                 self._inbound(min(max(due_s - time.monotonic(), 0.0), MAX_POLL_S))
                 if time.monotonic() < due_s:
                     continue  # keep listening until the slice is due
-                env.run(until=next_us)
-                next_us += slice_us
+                env.run(until=stop_us)
+                if stop_us == next_us:
+                    next_us += slice_us
                 self._check_lag(wall0, speed)
         finally:
-            self.edge.close()
+            self.close()
         wall = time.monotonic() - wall0
         return RunResult(samples, sim.world, wall, self.params.n_steps, self.stats_so_far(),
                          sim.events)  # fmt: skip
+
+    def _next_stop(self, next_us: int) -> int:
+        """Where the loop next stops the clock: the slice's end, or, while radio ports are
+        in use, the next event before it (a delivery leaves its port at its own instant)."""
+        due = self.bridge.next_due_us() if self.radio.in_use else None
+        return next_us if due is None or due >= next_us else due + 1
 
     def stats_so_far(self) -> dict:
         """The co-simulation's counters plus the edge's and the PX4 layer's, up to now."""
@@ -248,6 +434,8 @@ class Served:
             "udp": self.udp_counters(),
             "px4": dict(self.px4.counters),
             "modes": self.modes(),
+            "radio_ports": self.bridge.stats(),
+            "external_vehicles": {str(i): e.stats() for i, e in self.external.items()},
         }
 
     def _check_lag(self, wall0: float, speed: float) -> None:
@@ -274,3 +462,20 @@ class Served:
             mode_name(int(m), int(s)) for m, s in zip(self.px4.main, self.px4.sub, strict=True)
         ]
         return {name: names.count(name) for name in sorted(set(names))}
+
+
+class ExternalDynamics:
+    """The served dynamics but for the outside vehicles, whose state is what they report
+    (`ExternalVehicle.pos_m`, `vel_mps`: the swarm frame)."""
+
+    def __init__(self, inner, external_mask: np.ndarray, links: dict[int, ExternalVehicle]):
+        self.inner, self.mask, self.links = inner, external_mask, links
+
+    def step(self, q, p, sp, idx: np.ndarray, t_s: float, dt_s: float) -> None:
+        idx = np.asarray(idx)
+        outside = self.mask[idx]
+        self.inner.step(q, p, sp, idx[~outside] if outside.any() else idx, t_s, dt_s)
+        for i in idx[outside].tolist():
+            link = self.links[i]
+            if link.pos_m is not None:
+                q[i], p[i] = link.pos_m, link.vel_mps

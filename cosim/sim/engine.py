@@ -142,7 +142,11 @@ class CoSimulation:
         self.taps: list[FrameTap] = list(taps or [])
         # the vehicle links, both ways: vehicle → companion and companion → vehicle; the
         # taps see their frames in `_on_link` (the link index is the owner)
-        self.uplink = MemoryTransport(self.controllers.receive, (), self.fuzzers.get("controller"))
+        #: MAPs whose companion is the built-in controller (`cosim serve --companion`
+        #: clears some): the others get no telemetry into the bank, so they never beacon
+        #: or act, and send no companion heartbeat; their knowledge rows stay unused
+        self.builtin = np.ones(params.L, dtype=bool)
+        self.uplink = MemoryTransport(self._to_controllers, (), self.fuzzers.get("controller"))
         self.downlink = MemoryTransport(
             lambda batch, link: self.endpoint.receive(batch, link, self.t_s),
             (),
@@ -154,6 +158,9 @@ class CoSimulation:
         self.taken_over: Callable[[], np.ndarray] | None = None
         #: more per-sample columns (name → value), e.g. `cosim serve`'s MAPs taken over
         self.column_hooks: list[Callable[[], dict[str, float]]] = []
+        #: more receivers of each CENTERS broadcast: (frame, MAPs it reached), e.g. the
+        #: radio ports of `cosim serve`
+        self.ground_sinks: list[Callable[[FrameBatch, np.ndarray], None]] = []
         self._window = {"sent": 0, "delivered": 0, "refused": 0, "corrupted": 0}
         self._matched_at = -1
 
@@ -239,6 +246,30 @@ class CoSimulation:
 
         return act
 
+    def _to_controllers(self, batch: FrameBatch, link: np.ndarray) -> None:
+        """Vehicle frames into the built-in controllers: only those of MAPs that have one."""
+        if not self.builtin.all():
+            keep = self.builtin[link]
+            batch, link = batch.select(np.flatnonzero(keep)), link[keep]
+        if len(batch):
+            self.controllers.receive(batch, link)
+
+    def set_alive(self, ids: np.ndarray, alive: bool, info: dict) -> None:
+        """Fail or revive MAPs ids now (an external vehicle whose link was lost or came
+        back): as a failure does, or undoes; an event records it (`info` names why)."""
+        ids = np.asarray(ids, dtype=np.intp)
+        w = self.world
+        w.alive[ids] = alive
+        self._alive_idx = None
+        w.fail_time_s[ids] = np.nan if alive else self.t_s
+        if not alive:
+            w.p[ids] = 0.0
+        self.tracker.reset()
+        self._matched_at = -1
+        kind = "revived" if alive else "failure"
+        self.events.append({"t_s": self.t_s, "kind": kind, "maps": ids.tolist(), **info})
+        log.info("t=%.2f s: MAP(s) %s %s (%s)", self.t_s, ids.tolist(), kind, info)
+
     def _move_msds(self) -> None:
         self.world.y = self.mobility.step(self.world.y)
 
@@ -273,7 +304,8 @@ class CoSimulation:
         """1 Hz HEARTBEATs both ways on every vehicle link (autopilot and companion)."""
         idx = self.alive
         self._on_link(self.uplink, self.endpoint.heartbeat(idx), idx)
-        self._on_link(self.downlink, self.controllers.heartbeat(idx), idx)
+        own = idx[self.builtin[idx]]
+        self._on_link(self.downlink, self.controllers.heartbeat(own), own)
 
     def _beacons(self) -> None:
         self._match()
@@ -309,7 +341,10 @@ class CoSimulation:
         idx = idx[got[0]]
 
         def deliver(_ev: simpy.Event) -> None:
-            self._deliver_centers(batch, idx[self.world.alive[idx]])
+            reached = idx[self.world.alive[idx]]
+            self._deliver_centers(batch, reached)
+            for sink in self.ground_sinks:
+                sink(batch, reached)
 
         wake(self.env, 0, Phase.GROUND_RX).callbacks.append(deliver)
 

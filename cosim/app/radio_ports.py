@@ -1,0 +1,395 @@
+"""`cosim serve`'s radio ports: each MAP's UDP window onto the simulated D2D radio.
+
+MAP i binds `radio_base_port + i`; whoever speaks to it first is learned as its
+companion (as the vehicle ports learn their clients). A datagram arriving there holds
+MAVLink 2 frames that MAP i puts on the air: each goes through the same radio model as
+the built-in beacons (loss model and link states, jamming, latency, airtime, bit errors,
+per-link counters, the tlog's "radio" link) and every copy the medium delivers comes
+out of the receiving MAP's radio port, byte for byte. The built-in MAPs' beacons and the
+ground station's CENTERS come out of the radio ports too, and beacons that reach a
+built-in MAP from a port go into its controller, so built-in and outside companions
+fly one swarm.
+
+Timing: a datagram is put on the air at the simulated instant of its arrival (the
+kernel's receive timestamp, mapped through the serve loop's speed × wall clock), and
+the serve loop runs the simulation to each delivery's own instant while ports are in
+use (`Served.run`), so a frame leaves the receiving port latency + airtime after it
+entered the sending one, not at the next slice. Rounds: the medium takes at most one
+frame per sender and round, so the frames that arrived at one instant go out as round
+0 (each sender's first frame), round 1 (each sender's second), … at that instant.
+
+What arrives is checked before it is put on the air: a datagram that is not whole
+MAVLink 2 frames, or a frame that fails `AnyFrameCodec` (bad CRC, unknown message id,
+…) is dropped and counted per port (`stats.radio_ports`); so are frames from a failed
+MAP. Every MAP's radio-port payload also reports its own user count once per beacon
+period to its companion (DEBUG_FLOAT_ARRAY `USERS`, array_id = MAP id, data[0] = N_u),
+as the access point on board would: what the built-in controller reads from the
+matching.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import heapq
+import logging
+import selectors
+import socket
+import struct
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from cosim.core.clock import US
+from cosim.core.rng import stream
+from cosim.mavlink import wire
+from cosim.mavlink.anyframe import (
+    REASONS,
+    AnyFrameCodec,
+    AnyParsedBatch,
+    frame_codes,
+    frame_reasons,
+    split_datagram,
+)
+from cosim.mavlink.codec import _BYTE_TABLE, FrameBatch, ParsedBatch
+from cosim.mavlink.messages import DEBUG_ARRAY, DEBUG_FLOATS, sysid_of
+from cosim.sim.engine import CoSimulation, Phase, wake
+from radio.medium import Medium
+from vehicles.udp import MAX_DATAGRAM, MAX_PEERS, MAX_PER_POLL, EdgeError
+
+log = logging.getLogger(__name__)
+
+USERS_NAME = b"USERS"  # DEBUG_FLOAT_ARRAY from a MAP's payload: array_id = MAP, data[0] = N_u
+PAYLOAD_COMPID = mav.MAV_COMP_ID_USER1  # the access point on board that reports it
+_SO_TIMESTAMPNS = 35  # Linux: SO_TIMESTAMPNS == SCM_TIMESTAMPNS (not in Python's socket)
+_TIMESPEC = struct.Struct("@ll")
+
+
+def _kernel_timestamps(sock: socket.socket) -> bool:
+    """Ask the kernel to stamp each datagram's arrival (Linux); False if it cannot."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+    except OSError:
+        return False
+    return True
+
+
+class RadioPorts:
+    """The UDP sockets of n MAPs' radio ports: learned companions, whole-frame datagrams."""
+
+    def __init__(self, n: int, bind: str, base_port: int) -> None:
+        self.n = n
+        self.ports = [base_port + i for i in range(n)]
+        self.peers: list[dict[tuple[str, int], None]] = [{} for _ in range(n)]
+        self.counters: list[Counter[str]] = [Counter() for _ in range(n)]
+        self.selector = selectors.DefaultSelector()
+        self.sockets: list[socket.socket] = []
+        self.stamped = False
+        try:
+            for i, port in enumerate(self.ports):
+                self.sockets.append(self._open(bind, port, i))
+        except BaseException:
+            self.close()
+            raise
+
+    def _open(self, bind: str, port: int, i: int) -> socket.socket:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind((bind, port))
+        except OSError as exc:
+            sock.close()
+            reason = "already in use" if exc.errno == 98 else (exc.strerror or str(exc))
+            raise EdgeError(
+                f"MAP {i}: radio port {bind}:{port} cannot be bound: {reason} (--radio-base-port)"
+            ) from None
+        sock.setblocking(False)
+        self.stamped = _kernel_timestamps(sock)
+        self.selector.register(sock, selectors.EVENT_READ, i)
+        return sock
+
+    def fileno(self) -> int:
+        """The selector's descriptor: readable when any port is (for one outer wait)."""
+        return self.selector.fileno()
+
+    def close(self) -> None:
+        for sock in self.sockets:
+            with contextlib.suppress(KeyError, ValueError):
+                self.selector.unregister(sock)
+            sock.close()
+        self.sockets = []
+
+    @property
+    def in_use(self) -> bool:
+        """Has any port learned a companion (then deliveries need their own instants)."""
+        return any(self.peers)
+
+    def poll(self) -> list[tuple[int, float, list[bytes]]]:
+        """(MAP, arrival time on the monotonic clock, frames) of each datagram waiting."""
+        out = []
+        offset = time.time() - time.monotonic()  # kernel stamps are on the realtime clock
+        for key, _ in self.selector.select(0):
+            i = key.data
+            for _ in range(MAX_PER_POLL):
+                try:
+                    data, anc, _flags, addr = key.fileobj.recvmsg(MAX_DATAGRAM + 1, 64)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    self.counters[i]["socket errors"] += 1
+                    continue
+                t = time.monotonic()
+                for level, kind, payload in anc:
+                    if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+                        sec, nsec = _TIMESPEC.unpack(payload[: _TIMESPEC.size])
+                        t = min(t, sec + nsec * 1e-9 - offset)
+                frames = self._accept(i, data, addr)
+                if frames:
+                    out.append((i, t, frames))
+        return out
+
+    def _accept(self, i: int, data: bytes, addr: tuple[str, int]) -> list[bytes]:
+        """The datagram's frames, or none (counted) if it is not whole MAVLink 2 frames."""
+        c = self.counters[i]
+        c["datagrams in"] += 1
+        if len(data) > MAX_DATAGRAM:
+            c["dropped: oversize datagram"] += 1
+            return []
+        frames, rest = split_datagram(data)
+        if rest or not frames:
+            c["dropped: not whole MAVLink 2 frames"] += 1
+            return []
+        code, _, _ = frame_codes(FrameBatch.from_frames(frames))
+        if code.any():
+            for k in code[code > 0].tolist():
+                c[f"dropped: {REASONS[k]}"] += 1
+            frames = [f for f, k in zip(frames, code.tolist(), strict=True) if k == 0]
+        if frames:
+            self._learn(i, addr)
+            c["frames in"] += len(frames)
+        return frames
+
+    def _learn(self, i: int, addr: tuple[str, int]) -> None:
+        peers = self.peers[i]
+        if addr in peers:
+            return
+        if len(peers) >= MAX_PEERS:
+            peers.pop(next(iter(peers)))
+        peers[addr] = None
+        log.info("radio port of MAP %d: companion %s:%d", i, *addr)
+
+    def send(self, i: int, frames: list[bytes]) -> None:
+        """Frames out of MAP i's radio port to its companions, one datagram each."""
+        if not self.peers[i]:
+            return
+        sock = self.sockets[i]
+        for frame in frames:
+            for addr in self.peers[i]:
+                try:
+                    sock.sendto(frame, addr)
+                except OSError:
+                    self.counters[i]["send errors"] += 1
+        self.counters[i]["frames out"] += len(frames)
+
+    def totals(self) -> dict[str, int]:
+        total: Counter[str] = Counter()
+        for c in self.counters:
+            total.update(c)
+        return dict(sorted(total.items()))
+
+
+def valid_frame_bytes(parsed: ParsedBatch, crc_extra: int) -> list[bytes]:
+    """The wire bytes of every frame of a one-message `parsed` (its valid frames are
+    unsigned: header, payload, then the checksum, recomputed because parsing rows of
+    differing lengths zeroes it)."""
+    rows = np.ascontiguousarray(parsed.rows)
+    ends = wire.HEADER_LEN + rows[:, 1].astype(np.int64)
+    crc = wire._crcs(rows, ends, crc_extra, _BYTE_TABLE)
+    return [
+        rows[k, :end].tobytes() + int(c).to_bytes(2, "little")
+        for k, (end, c) in enumerate(zip(ends.tolist(), crc.tolist(), strict=True))
+    ]
+
+
+class TeeMedium:
+    """The co-simulation's medium, whose every delivery is also handed to `also`
+    (the built-in beacons out of the receivers' radio ports); all else delegated."""
+
+    def __init__(self, inner: Medium, also: Callable) -> None:
+        self.inner, self.also = inner, also
+
+    def broadcast(self, t_s, batch, senders, receivers, pos, on_deliver) -> None:
+        def both(parsed, senders_, frame, receiver) -> None:
+            on_deliver(parsed, senders_, frame, receiver)
+            self.also(parsed, senders_, frame, receiver)
+
+        self.inner.broadcast(t_s, batch, senders, receivers, pos, both)
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
+
+
+class RadioBridge:
+    """Wires the radio ports into a co-simulation: ingress rounds, deliveries, reports."""
+
+    def __init__(
+        self, sim: CoSimulation, ports: RadioPorts, clock_us: Callable[[float], int]
+    ) -> None:
+        self.sim, self.ports, self.clock_us = sim, ports, clock_us
+        inner = sim.medium
+        #: the same channel for outside frames: the same loss model (and its link states),
+        #: latency, airtime, bit errors and fuzzer, its own generator, the same counters
+        self.medium = Medium(
+            sim.params, inner.model, AnyFrameCodec(), stream(sim.seed, "radio", 1),
+            self._schedule, fuzzer=inner.fuzzer, classify=frame_reasons,
+        )  # fmt: skip
+        self.medium.counters, self.medium.rejected = inner.counters, inner.rejected
+        inner.schedule = self._schedule  # the built-in beacons' deliveries are noted too
+        sim.medium = TeeMedium(inner, self._beacons_out)
+        self._due_us: list[int] = []  # instants of the radio events to come (a heap)
+        sim.ground_sinks.append(self._centers_out)
+        sim.every(sim.params.beacon_period_s, Phase.RADIO_TX, self._report_users)
+        self.sysids = sysid_of(np.arange(sim.params.L)).astype(np.uint8)
+        self.users_seq = np.zeros(sim.params.L, dtype=np.int64)
+        self.counters: Counter[str] = Counter()
+
+    # ------------------------------------------------------------------ timing
+
+    def _schedule(self, delay_us: int, callback: Callable[[], None]) -> None:
+        """The medium's scheduler: the co-simulation's, noting the instant."""
+        heapq.heappush(self._due_us, int(self.sim.env.now) + int(delay_us))
+        self.sim._schedule_rx(delay_us, callback)
+
+    def next_due_us(self) -> int | None:
+        """The next radio event's instant not yet run (ingress or a delivery), if any."""
+        now = int(self.sim.env.now)
+        while self._due_us and self._due_us[0] < now:
+            heapq.heappop(self._due_us)
+        return self._due_us[0] if self._due_us else None
+
+    # ------------------------------------------------------------------ in
+
+    def poll(self) -> None:
+        """Datagrams that arrived: put on the air at their arrival instants."""
+        env = self.sim.env
+        by_time: dict[int, list[tuple[int, list[bytes]]]] = {}
+        for i, t_mono, frames in self.ports.poll():
+            t_us = max(int(env.now), self.clock_us(t_mono))
+            by_time.setdefault(t_us, []).append((i, frames))
+        for t_us, arrived in sorted(by_time.items()):
+            heapq.heappush(self._due_us, t_us)
+            ev = wake(env, t_us - int(env.now), Phase.RADIO_TX)
+            ev.callbacks.append(lambda _ev, arrived=arrived: self._on_air(arrived))
+
+    def _on_air(self, arrived: list[tuple[int, list[bytes]]]) -> None:
+        """One instant's frames as rounds: round k holds each sender's k-th frame."""
+        sim = self.sim
+        alive = sim.world.alive
+        per_sender: dict[int, list[bytes]] = {}
+        for i, frames in arrived:
+            if not alive[i]:
+                self.ports.counters[i]["dropped: MAP failed"] += len(frames)
+                continue
+            per_sender.setdefault(i, []).extend(frames)
+        receivers = sim.alive
+        k = 0
+        while per_sender:
+            senders = np.array(sorted(per_sender), dtype=np.intp)
+            batch = FrameBatch.from_frames([per_sender[int(s)][k] for s in senders])
+            sim._send("radio", batch, senders)  # the tlog's radio link, as the beacons
+            self.medium.broadcast(sim.t_s, batch, senders, receivers, sim.world.q, self._deliver)
+            self.counters["rounds"] += 1
+            k += 1
+            per_sender = {s: f for s, f in per_sender.items() if len(f) > k}
+
+    # ------------------------------------------------------------------ out
+
+    def _deliver(self, parsed: AnyParsedBatch, senders, frame, receiver) -> None:
+        """Outside frames the medium delivered: out of the receivers' radio ports, and the
+        beacons among them into the built-in controllers (and RXCOUNT)."""
+        alive = self.sim.world.alive[receiver]
+        frame, receiver = frame[alive], receiver[alive]
+        for k, j in zip(frame.tolist(), receiver.tolist(), strict=True):
+            self.ports.send(j, [parsed.frame_bytes(k)])
+        is_beacon = parsed.msgid[frame] == DEBUG_ARRAY.msg_id
+        if not is_beacon.any():
+            return
+        rows = np.unique(frame[is_beacon])
+        beacons = DEBUG_ARRAY.parse(parsed.batch.select(rows))
+        local = np.full(len(parsed.valid), -1, dtype=np.intp)
+        local[rows] = np.arange(len(rows))
+        f, r = local[frame[is_beacon]], receiver[is_beacon]
+        ok = beacons.valid[f]  # signed beacons: relayed, but no built-in controller reads them
+        self.sim._on_beacons(beacons, senders[rows], f[ok], r[ok])
+
+    def _beacons_out(self, parsed: ParsedBatch, senders, frame, receiver) -> None:
+        """Built-in beacons the medium delivered: out of the receivers' radio ports."""
+        if not self.ports.in_use or not len(frame):
+            return
+        keep = self.sim.world.alive[receiver]
+        frame, receiver = frame[keep], receiver[keep]
+        used = np.unique(frame)
+        wire_bytes = valid_frame_bytes(_rows(parsed, used), DEBUG_ARRAY.crc_extra)
+        data = dict(zip(used.tolist(), wire_bytes, strict=True))
+        for k, j in zip(frame.tolist(), receiver.tolist(), strict=True):
+            self.ports.send(j, [data[k]])
+
+    def _centers_out(self, batch: FrameBatch, receivers: np.ndarray) -> None:
+        """The ground station's CENTERS out of the radio ports of the MAPs it reached."""
+        if not self.ports.in_use:
+            return
+        frames = batch.frames()
+        for j in receivers.tolist():
+            self.ports.send(j, frames)
+
+    def _report_users(self) -> None:
+        """Each MAP's user count to its companion (`USERS`; module doc)."""
+        if not self.ports.in_use:
+            return
+        ids = np.array([i for i in range(self.ports.n) if self.ports.peers[i]], dtype=np.intp)
+        ids = ids[self.sim.world.alive[ids]]
+        if not len(ids):
+            return
+        data = np.zeros((len(ids), DEBUG_FLOATS), dtype=np.float32)
+        data[:, 0] = self.sim.n_users[ids]
+        fields = {"time_usec": int(self.sim.env.now), "name": USERS_NAME, "array_id": ids,
+                  "data": data}  # fmt: skip
+        batch = DEBUG_ARRAY.pack(
+            fields, sysid=self.sysids[ids], compid=PAYLOAD_COMPID, seq=self.users_seq[ids] & 0xFF
+        )
+        self.users_seq[ids] += 1
+        for i, frame in zip(ids.tolist(), batch.frames(), strict=True):
+            self.ports.send(i, [frame])
+
+    # ------------------------------------------------------------------ stats
+
+    def stats(self) -> dict:
+        """Per-port counters (totals and per MAP) and every radio link's counts."""
+        sender, receiver, counts = self.medium.counters.pairs()
+        return {
+            "totals": self.ports.totals(),
+            "per_map": {
+                str(i): dict(sorted(c.items())) for i, c in enumerate(self.ports.counters) if c
+            },
+            "rounds": int(self.counters["rounds"]),
+            "kernel_timestamps": self.ports.stamped,
+            "links": [
+                [int(s), int(r), *map(int, c)]
+                for s, r, c in zip(sender.tolist(), receiver.tolist(), counts.tolist(), strict=True)
+            ],
+            "link_fields": ["sender", "receiver", "sent", "delivered", "dropped", "corrupted"],
+        }
+
+
+def _rows(parsed: ParsedBatch, idx: np.ndarray) -> ParsedBatch:
+    """A view of some frames of `parsed` (rows only: what `valid_frame_bytes` reads)."""
+    return ParsedBatch._make({}, parsed.valid[idx], parsed.rows[idx], parsed.payload_len)
+
+
+def sim_clock(wall0: float, speed: float) -> Callable[[float], int]:
+    """Monotonic wall time → the simulated µs the serve loop maps it to."""
+    return lambda t_mono: round((t_mono - wall0) * speed * US)
