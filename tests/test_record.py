@@ -315,3 +315,31 @@ def test_events_wait_for_their_time_and_refusals_are_summed(tmp_path):
     assert texts[3] == ["merge: MAP graph now 1 component(s) (was 2)"]
     assert texts[4] == ["jamming ends: disk at (0, 0) m"]
     obs.close()
+
+
+def test_recording_thread_writes_what_the_inline_recorder_writes(tmp_path):
+    """Big swarms build their frames on a recording thread: the recording read back is
+    the inline one's, value for value (a 600-MSD subset of 1 500 drawn, capped MAPs)."""
+    scenario = scenarios.load("paper", [*OVERRIDES, "M=1500", "n_max=10"])
+    data = {}
+    for threaded in (False, True):
+        rrd = tmp_path / f"{threaded}.rrd"
+        obs = RerunObserver(rrd, scenario.params, title="t", threaded=threaded, msd_display_max=600)
+        assert (obs._pool is not None) == threaded
+        run_scenario(scenario, 0, tmp_path / str(threaded), "cosim", observers=[obs],
+                     figures=False)  # fmt: skip
+        data[threaded] = read_rrd(rrd)
+    inline, thread = data[False], data[True]
+    assert inline.keys() == thread.keys() and "/world/msds" in inline
+    for entity, components in inline.items():
+        if entity.startswith("/__"):
+            continue  # the recording's own properties (its start time)
+        assert components.keys() == thread[entity].keys(), entity
+        for name, (t, rows) in components.items():
+            t2, rows2 = thread[entity][name]
+            np.testing.assert_array_equal(t, t2)
+            assert len(rows) == len(rows2), (entity, name)
+            for a, b in zip(rows, rows2, strict=True):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=entity)
+    _, shown = inline["/world/msds"]["Points3D:positions"]
+    assert all(len(rows) == 500 for rows in shown)  # every 3rd of 1 500

@@ -87,6 +87,7 @@ STEP_S = {"kernel": 1e-4, "cosim": 1.5e-4}  # one step, apart from what follows
 STEP_MSD_S = {"kernel": 5e-8, "cosim": 6e-8}  # the kernel re-matches, re-clusters every step
 STEP_LINK_S = {"kernel": 3e-8, "cosim": 3e-8}  # per MAP pair in reach: the law, the radio
 RRD_MSD_S, FIGURE_MSD_S, FIGURES_S = 2e-6, 4e-5, 2.0  # per MSD recorded per sample, drawn; figures
+RRD_SERVED_S = 4e-8  # per MSD and recorded sample: the served rule over all of them
 LONG_RUN_S = 60.0  # a run estimated longer than this is announced with its estimate
 MAP_SKIN_M = 6.0  # the MAP pair tracker's Verlet skin (PairTracker)
 PAPER_MSD_SPREAD_M2 = 669.0  # Σ √(var_x · var_y) of the paper's three MSD groups
@@ -158,7 +159,8 @@ def estimate_resources(
     kind = "kernel" if mode == "kernel" else "cosim"
     w_radio = float(L) if params.radio_model == "ideal" else _disk_count(params, params.r)
     step_s = STEP_S[kind] + STEP_MSD_S[kind] * M + STEP_LINK_S[kind] * L * w_map
-    record_s = RRD_MSD_S * M if recording else 0.0  # per sample
+    shown = min(M, MSD_DISPLAY_MAX)  # the MSDs a recording draws
+    record_s = (RRD_MSD_S * shown + RRD_SERVED_S * M) if recording else 0.0  # per sample
     sample_s = step_s * params.sample_every + record_s  # wall time between two samples
     work_s = SETUP_MSD_S * M + (SETUP_MAP_S * L if cosim else 0.0) + steps * step_s
     work_s += samples * record_s
@@ -178,7 +180,6 @@ def estimate_resources(
         per_second = max(1.0, round(1.0 / params.sample_period_s))
         frames = min(per_second, max(1.0, RRD_FLUSH_WALL_S / max(sample_s, 1e-9)))
         window = DELIVERY_BYTES * L * w_radio if cosim else 0.0
-        shown = min(M, MSD_DISPLAY_MAX)
         parts["recording"] = RRD_MSD_BYTES * shown * frames + min(window, DELIVERY_CAP_BYTES)
         drivers["recording"] = ("M", "L")
     if figures:

@@ -29,8 +29,10 @@ import sys
 import time
 import uuid
 from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -587,8 +589,27 @@ def event_text(e: dict) -> tuple[str, str]:
     return "INFO", f"{kind}: {e}"
 
 
+@dataclass
+class _Taken:
+    """What a sample's frame is built from: copies, so the run may go on meanwhile."""
+
+    t_s: float
+    q: np.ndarray
+    alive: np.ndarray
+    cls: np.ndarray
+    users: np.ndarray
+    centers: np.ndarray
+    metrics: dict[str, float]
+    events: list[tuple[float, str, str]]
+    counts: tuple[np.ndarray, ...] | None  # the medium's link counts (sparse, copied)
+    msd_xy: np.ndarray | None
+    served: Any  # the served mask of the drawn MSDs, or the inputs to decide it
+
+
 class RerunObserver:
     """Runner observer: records each metrics sample of a run to rerun."""
+
+    QUEUED = 4  # samples at most waiting for the recording thread
 
     def __init__(
         self,
@@ -602,8 +623,12 @@ class RerunObserver:
         flush_every: int = 50,
         delivery_window_s: float = 1.0,
         msd_display_max: int = MSD_DISPLAY_MAX,
+        threaded: bool | None = None,
     ) -> None:
         self.params = params
+        #: build frames on a recording thread: worth it for big swarms only (for small
+        #: ones the handover and the GIL cost more than the frame; None: decide by size)
+        self.threaded = (params.L >= 300 or params.M > 50_000) if threaded is None else threaded
         #: the MSDs drawn: every k-th, k = ⌈M / msd_display_max⌉ (MSD order is random)
         stride = math.ceil(params.M / msd_display_max) if msd_display_max > 0 else 0
         self._msds = np.arange(0, params.M, stride) if stride else np.zeros(0, np.intp)
@@ -631,21 +656,25 @@ class RerunObserver:
         self._components: int | None = None
         self._title = title
         self._ids = np.arange(params.L)
+        #: one recording thread: frames are built and sent in sample order, off the run's
+        #: thread (the compiled loops and rerun's encoder release the GIL)
+        self._pool = (
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="rerun-frames")
+            if self.threaded
+            else None
+        )
+        self._jobs: deque[Future] = deque()
 
     def on_sample(self, snap: Snapshot) -> None:
-        """Copy what the recording needs from the snapshot and buffer it."""
+        """Copy what the recording needs from the snapshot; the recording thread turns it
+        into a frame (links, delivery, served MSDs) and buffers it, while the run goes on."""
         prm, w = self.params, snap.world
-        q = w.q.copy()
         cls = np.full(prm.L, MAP_FAILED, dtype=np.uint16)
         users = np.full(prm.L, -1, dtype=np.int64)
         cls[snap.alive_idx] = np.where(snap.n_users > prm.n_max, MAP_OVER_CAPACITY, MAP_ALIVE)
         if snap.taken_over is not None:
             cls[snap.taken_over() & w.alive] = MAP_TAKEN_OVER
         users[snap.alive_idx] = snap.n_users
-        i, j, a = link_pairs(q, w.alive, prm)
-        delivery = None
-        if snap.link_counts is not None:
-            delivery = self.window.ratio(snap.link_counts(), i, j)
         s = snap.sample
         metrics = {
             "coverage": s.coverage,
@@ -656,22 +685,58 @@ class RerunObserver:
         }
         if snap.extra is not None:
             metrics["radio_pdr"] = snap.extra.get("pdr", math.nan)
+        taken = _Taken(
+            t_s=snap.t_s,
+            q=w.q.copy(),
+            alive=w.alive.copy(),
+            cls=cls,
+            users=users,
+            centers=np.array(w.centers, dtype=float),
+            metrics=metrics,
+            events=self._events(snap),
+            counts=None if snap.link_counts is None else snap.link_counts(),
+            msd_xy=self._msd_xy(w.y),
+            served=self._served_inputs(snap),
+        )
+        self._submit(taken)
+
+    def _submit(self, taken: _Taken) -> None:
+        """Hand a sample to the recording thread (in order; at most QUEUED pending, so a
+        slow recording holds the run back instead of piling up copies)."""
+        if self._pool is None:
+            self._frame(taken)
+            return
+        while self._jobs and self._jobs[0].done():
+            self._jobs.popleft().result()  # raises here what the thread raised
+        if len(self._jobs) >= self.QUEUED:
+            self._jobs.popleft().result()
+        self._jobs.append(self._pool.submit(self._frame, taken))
+
+    def _frame(self, t: _Taken) -> None:
+        """(recording thread) The sample's frame, into the recorder."""
+        i, j, a = link_pairs(t.q, t.alive, self.params)
+        delivery = None if t.counts is None else self.window.ratio(t.counts, i, j)
+        served = t.served
+        if served is not None and not isinstance(served, np.ndarray):
+            served = served_mask(served, self.params)
+        if served is not None and len(served) != len(self._msds):
+            served = served[self._msds]
         self.recorder.add(
             Frame(
-                t_s=snap.t_s,
-                maps_xy=q,
-                map_class=cls,
+                t_s=t.t_s,
+                maps_xy=t.q,
+                map_class=t.cls,
                 map_ids=self._ids,
-                map_values={"users": users},
+                map_values={"users": t.users},
                 link_i=i,
                 link_j=j,
                 strength=a,
-                centers_xy=np.array(w.centers, dtype=float),
-                metrics=metrics,
-                events=self._events(snap),
+                centers_xy=t.centers,
+                metrics=t.metrics,
+                events=t.events,
                 delivery=delivery,
-                msds_xy=self._msd_xy(w.y),
-                msd_served=self._msd_served(snap),
+                msds_xy=t.msd_xy,
+                msd_served=served,
             )
         )
 
@@ -681,12 +746,20 @@ class RerunObserver:
             return None
         return (y if len(self._msds) == len(y) else y[self._msds]).astype(np.float32)
 
-    def _msd_served(self, snap: Snapshot) -> np.ndarray | None:
-        """Which drawn MSDs are served (the rule decided over all of them)."""
+    def _served_inputs(self, snap: Snapshot):
+        """What the served rule needs, copied: a snapshot-like view for the recording
+        thread (the nearest rule with the tracker's answers), else the mask itself."""
         if len(self._msds) == 0:
             return None
-        served = served_mask(snap, self.params)
-        return served if len(self._msds) == len(served) else served[self._msds]
+        aspirations = getattr(snap, "aspirations", None)
+        if self.params.matching != "nearest" or aspirations is None:
+            return served_mask(snap, self.params)  # reads live state: decided now
+        j = aspirations().copy()
+        world = SimpleNamespace(y=snap.world.y.copy(), q=snap.world.q.copy())
+        return SimpleNamespace(
+            world=world, alive_idx=snap.alive_idx.copy(), n_users=snap.n_users.copy(),
+            aspirations=lambda: j,
+        )  # fmt: skip
 
     def _events(self, snap: Snapshot) -> list[tuple[float, str, str]]:
         """Run events due by this sample (refusals summed per sample), graph splits/merges."""
@@ -739,8 +812,15 @@ class RerunObserver:
         return []
 
     def close(self) -> None:
-        """Write what is buffered and close the recording."""
-        self.recorder.close()
+        """Finish the samples handed over, write what is buffered, close the recording
+        (also after an interruption: every sample taken is written)."""
+        try:
+            while self._jobs:
+                self._jobs.popleft().result()
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
+            self.recorder.close()
 
 
 # ---------------------------------------------------------------- reading back
