@@ -167,14 +167,24 @@ def pairs_within(y: np.ndarray, q: np.ndarray, radius_m: float) -> tuple[np.ndar
 @jit
 def pair_mates(i, j, n):
     """For each directed pair k = (i[k], j[k]) (sorted by (i, j)) the index of (j[k], i[k])
-    in the same list, or −1 if it is not there."""
-    keys = i * n + j
-    mirrored = j * n + i
-    at = np.searchsorted(keys, mirrored)
+    in the same list, or −1 if it is not there: a binary search in row j[k] only."""
+    starts = np.zeros(n + 1, dtype=np.int64)
+    for k in range(i.shape[0]):
+        starts[i[k] + 1] += 1
+    for a in range(n):
+        starts[a + 1] += starts[a]
     mate = np.full(i.shape[0], -1, dtype=np.int64)
     for k in range(i.shape[0]):
-        if at[k] < keys.shape[0] and keys[at[k]] == mirrored[k]:
-            mate[k] = at[k]
+        a, b = i[k], j[k]
+        lo, hi = starts[b], starts[b + 1]
+        while lo < hi:  # first entry of row b whose column is ≥ a
+            mid = (lo + hi) // 2
+            if j[mid] < a:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo < starts[b + 1] and j[lo] == a:
+            mate[k] = lo
     return mate
 
 
