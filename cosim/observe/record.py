@@ -73,6 +73,7 @@ STRENGTH_RAMP = ((0.0, (50, 70, 90)), (1.0, (120, 255, 255)))
 DELIVERY_RAMP = ((0.0, (230, 40, 40)), (0.5, (250, 190, 30)), (1.0, (40, 210, 90)))
 NO_DELIVERY_COLOR = (110, 110, 110, 255)  # no beacon sent over the link in the window
 
+LABELS_MAX = 200  # MAPs up to which their id labels are drawn (always on hover)
 LIVE_FLUSH_S = 3.0  # a viewer that does not take the data within this is given up
 MSD_RADIUS, MAP_RADIUS, CENTER_RADIUS = -1.5, -5.0, -9.0  # negative: UI points
 CENTER_LIFT_M = 0.3  # centres drawn just above the MSDs they sit among
@@ -325,7 +326,8 @@ class TopologyRecorder:
         rec.log("/world/maps", rr.AnnotationContext(MAP_CLASSES), static=True)
         rec.log(
             "/world/maps",
-            rr.Points3D.from_fields(radii=MAP_RADIUS, show_labels=True),
+            # ids drawn up to LABELS_MAX MAPs; past that they would bury the swarm (hover)
+            rr.Points3D.from_fields(radii=MAP_RADIUS, show_labels=self.params.L <= LABELS_MAX),
             static=True,
         )
         if self.msds:
