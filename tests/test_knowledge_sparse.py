@@ -84,6 +84,8 @@ def _random_round(bank: ControllerBank, dense, rng: np.random.Generator, t_us: i
     bank.own_p[:] = rng.normal(0, 1, n) + 1j * rng.normal(0, 1, n)
     bank.own_users[:] = rng.integers(0, 40, n)
     senders = np.flatnonzero(rng.random(n) < 0.5)
+    if rng.random() < 0.5:  # frames in any order: the store's ascending-sender hint off
+        senders = rng.permutation(senders)
     receivers = np.flatnonzero(rng.random(n) < 0.8)
     frame, col = np.nonzero(rng.random((len(senders), len(receivers))) < 0.3)
     parsed = DEBUG_ARRAY.parse(bank.beacons(senders, t_us))

@@ -171,11 +171,12 @@ def beacon_verdicts(valid, rows, payload_len, at_rec, name, n, compid):
 
 
 @jit
-def heard_slot(known, i, j):
+def heard_slot(known, i, j, lo=0):
     """The slot of MAP j in MAP i's list, inserted (ascending; later slots shifted) if
-    it is not listed; row i must have a free slot (`heard_room`)."""
+    it is not listed; row i must have a free slot (`heard_room`). `lo`: a slot known to
+    hold a column below j (a search hint), or 0."""
     cols, c = known.cols, known.count[i]
-    lo, hi = 0, c
+    hi = c
     while lo < hi:  # first slot whose column is ≥ j
         mid = (lo + hi) // 2
         if cols[i, mid] < j:
@@ -195,13 +196,16 @@ def heard_slot(known, i, j):
     return lo
 
 
-def heard_room(count: np.ndarray, receiver: np.ndarray) -> int:
+@jit
+def heard_room(count, receiver):
     """Slots a row may need after storing copies to `receiver`: its entries plus the
     copies it receives."""
-    if len(receiver) == 0:
-        return 0
-    ids, copies = np.unique(receiver, return_counts=True)
-    return int((count[ids] + copies).max())
+    copies = np.zeros(count.shape[0], dtype=np.int64)
+    need = 0
+    for r in receiver:
+        copies[r] += 1
+        need = max(need, count[r] + copies[r])
+    return need
 
 
 @jit
@@ -224,13 +228,19 @@ def store_beacons(valid, rows, payload_len, at_rec, name, frame, receiver, known
         if sender_of[k] >= 0:
             for c in range(5):
                 v[k, c] = wire.read_f32(rows, k, payload_len, at.data + 4 * c, scratch)
+    # a receiver's copies usually come in ascending sender order (frames by MAP id):
+    # its next slot is then searched from past its last one
+    last_sender = np.full(n, -1, dtype=np.int64)
+    last_slot = np.zeros(n, dtype=np.int64)
     for m in range(frame.shape[0]):
         k = frame[m]
         sender = sender_of[k]
         if sender < 0:
             continue
         rid = receiver[m]
-        s = heard_slot(known, rid, sender)
+        hint = last_slot[rid] + 1 if sender > last_sender[rid] >= 0 else 0
+        s = heard_slot(known, rid, sender, hint)
+        last_sender[rid], last_slot[rid] = sender, s
         known.q[rid, s] = complex(v[k, 0], v[k, 1])
         known.p[rid, s] = complex(v[k, 2], v[k, 3])
         known.nu[rid, s] = v[k, 4]
