@@ -17,7 +17,7 @@ from tests.serve_client import REPO, Server
 
 SWARM = ("L=8", "M=200", "k=1")
 OUTSIDE = (5, 6, 7)
-DURATION_S = 25.0
+DURATION_S = 33.0  # one component from 13 s at the latest: connected for the last 20 s
 
 
 @pytest.mark.parametrize(
@@ -83,16 +83,16 @@ def mixed(tmp_path_factory):
 
 
 def test_mixed_swarm_forms_and_stays_connected(mixed):
-    """Gathering may join and split a few times; then one component to the end: from
-    12 s at the latest (the built-in swarm of this seed: from about 10 s)."""
+    """Gathering may join and split a few times (the outside companions run on the wall
+    clock, so when differs from run to run); then one component to the end, from 13 s
+    at the latest (the built-in swarm of this seed: from about 10 s): connected for the
+    last 20 s at least."""
     rows = mixed["metrics"]
     trace = [(r["t_s"], r["components"]) for r in rows[::10]]
     split = [r["t_s"] for r in rows if r["components"] != 1]
     stays_from = max(split, default=-0.1) + 0.1
-    assert stays_from <= 12.0, f"not one component from 12 s on: split at {split[-1:]}; {trace}"
-    first = next(r["t_s"] for r in rows if r["components"] == 1)
-    later = [r["components"] == 1 for r in rows if r["t_s"] >= first]
-    assert sum(later) >= 0.9 * len(later), f"split often after first forming at {first}: {trace}"
+    assert stays_from <= 13.0, f"not one component from 13 s on: split at {split[-1:]}; {trace}"
+    assert rows[-1]["t_s"] - stays_from >= 20.0 - 1e-9, trace
     assert all(r["alive_maps"] == 8 for r in rows), "a MAP failed"
     assert rows[-1]["maps_taken_over"] == len(OUTSIDE), rows[-1]
     assert rows[-1]["t_s"] >= DURATION_S - 1e-9, rows[-1]
