@@ -125,9 +125,9 @@ class LinkCounters:
 
     def pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(sender, receiver, counts[k, FIELDS]) of every link counted at least once."""
-        self._merge()
-        sender, receiver = np.divmod(self._keys, self.n_maps)
-        return sender, receiver, self._counts
+        keys, counts = self.keyed()
+        sender, receiver = np.divmod(keys, self.n_maps)
+        return sender, receiver, counts
 
     def dense(self, field: str) -> np.ndarray:
         """One count as an L×L matrix (rows: senders), zero where nothing was sent."""

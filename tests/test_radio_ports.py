@@ -323,3 +323,22 @@ def test_garbage_is_dropped_and_counted(probed):
         for m in mav.MAVLink(None).parse_buffer(data) or []
     )
     assert heard == 0, f"{heard} damaged frames came out of a radio port"
+
+
+def test_frame_bytes_gives_back_the_beacons_as_packed():
+    """Built-in beacons leave the radio ports as the bytes their sender packed: rebuilt
+    from the medium's parsed rows (frames of several truncated lengths in one batch)."""
+    import numpy as np
+
+    from cosim.app.radio_ports import frame_bytes
+    from cosim.core.params import Params
+    from cosim.mavlink.messages import DEBUG_ARRAY
+    from cosim.sim.controller import ControllerBank
+
+    bank = ControllerBank(Params(L=6), 6)
+    bank.own_q[:] = np.arange(6) * (1.5 - 2j)
+    bank.own_users[:] = [0, 3, 0, 0, 7, 1]  # zero counts: shorter frames
+    bank.own_p[2] = 0.0
+    batch = bank.beacons(np.arange(6), 123_456)
+    assert len(set(map(len, batch.frames()))) > 1
+    assert frame_bytes(DEBUG_ARRAY.parse(batch), DEBUG_ARRAY) == batch.frames()

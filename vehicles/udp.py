@@ -35,6 +35,30 @@ class EdgeError(OSError):
     """A socket that cannot be opened (e.g. a port already taken); one line for the user."""
 
 
+def open_udp(selector, bind: str, port: int, key: int, what: str, hint: str = "") -> socket.socket:
+    """A non-blocking UDP socket bound to (bind, port), registered with `selector` under
+    `key`; an `EdgeError` naming `what` (and `hint`) if it cannot be bound."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((bind, port))
+    except OSError as exc:
+        sock.close()
+        reason = "already in use" if exc.errno == 98 else (exc.strerror or str(exc))
+        raise EdgeError(f"{what} {bind}:{port} cannot be bound: {reason}{hint}") from None
+    sock.setblocking(False)
+    selector.register(sock, selectors.EVENT_READ, key)
+    return sock
+
+
+def close_udp(selector, sockets: list[socket.socket]) -> None:
+    """Unregister and close `sockets` (emptied: safe to call twice)."""
+    for sock in sockets:
+        with contextlib.suppress(KeyError, ValueError):
+            selector.unregister(sock)
+        sock.close()
+    sockets.clear()
+
+
 @dataclass(frozen=True)
 class Peer:
     """A destination of one vehicle's frames: address and link kind (api, gcs, peer)."""
@@ -80,26 +104,11 @@ class UdpEdge:
         self.taps: list[Callable[[list[bytes]], None]] = []
 
     def _open(self, bind: str, port: int, i: int) -> socket.socket:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.bind((bind, port))
-        except OSError as exc:
-            sock.close()
-            reason = "already in use" if exc.errno == 98 else (exc.strerror or str(exc))
-            raise EdgeError(
-                f"vehicle {i}: UDP port {bind}:{port} cannot be bound: {reason}"
-            ) from None
-        sock.setblocking(False)
-        self.selector.register(sock, selectors.EVENT_READ, i)
-        return sock
+        return open_udp(self.selector, bind, port, i, f"vehicle {i}: UDP port")
 
     def close(self) -> None:
         """Close every socket (safe to call twice)."""
-        for sock in self.sockets:
-            with contextlib.suppress(KeyError, ValueError):
-                self.selector.unregister(sock)
-            sock.close()
-        self.sockets = []
+        close_udp(self.selector, self.sockets)
 
     # ------------------------------------------------------------------ peers
 

@@ -29,7 +29,6 @@ matching.
 
 from __future__ import annotations
 
-import contextlib
 import heapq
 import logging
 import selectors
@@ -54,11 +53,11 @@ from cosim.mavlink.anyframe import (
     frame_reasons,
     split_datagram,
 )
-from cosim.mavlink.codec import _BYTE_TABLE, FrameBatch, ParsedBatch
+from cosim.mavlink.codec import BatchCodec, FrameBatch, ParsedBatch
 from cosim.mavlink.messages import DEBUG_ARRAY, DEBUG_FLOATS, sysid_of
 from cosim.sim.engine import CoSimulation, Phase, wake
 from radio.medium import Medium
-from vehicles.udp import MAX_DATAGRAM, MAX_PEERS, MAX_PER_POLL, EdgeError
+from vehicles.udp import MAX_DATAGRAM, MAX_PEERS, MAX_PER_POLL, close_udp, open_udp
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +85,8 @@ class RadioPorts:
         self.n = n
         self.ports = [base_port + i for i in range(n)]
         self.peers: list[dict[tuple[str, int], None]] = [{} for _ in range(n)]
+        #: which ports have learned a companion (peers[i] non-empty), for array filters
+        self.listening = np.zeros(n, dtype=bool)
         self.counters: list[Counter[str]] = [Counter() for _ in range(n)]
         self.selector = selectors.DefaultSelector()
         self.sockets: list[socket.socket] = []
@@ -98,18 +99,9 @@ class RadioPorts:
             raise
 
     def _open(self, bind: str, port: int, i: int) -> socket.socket:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.bind((bind, port))
-        except OSError as exc:
-            sock.close()
-            reason = "already in use" if exc.errno == 98 else (exc.strerror or str(exc))
-            raise EdgeError(
-                f"MAP {i}: radio port {bind}:{port} cannot be bound: {reason} (--radio-base-port)"
-            ) from None
-        sock.setblocking(False)
+        what = f"MAP {i}: radio port"
+        sock = open_udp(self.selector, bind, port, i, what, " (--radio-base-port)")
         self.stamped = _kernel_timestamps(sock)
-        self.selector.register(sock, selectors.EVENT_READ, i)
         return sock
 
     def fileno(self) -> int:
@@ -117,16 +109,12 @@ class RadioPorts:
         return self.selector.fileno()
 
     def close(self) -> None:
-        for sock in self.sockets:
-            with contextlib.suppress(KeyError, ValueError):
-                self.selector.unregister(sock)
-            sock.close()
-        self.sockets = []
+        close_udp(self.selector, self.sockets)
 
     @property
     def in_use(self) -> bool:
         """Has any port learned a companion (then deliveries need their own instants)."""
-        return any(self.peers)
+        return bool(self.listening.any())
 
     def poll(self) -> list[tuple[int, float, list[bytes]]]:
         """(MAP, arrival time on the monotonic clock, frames) of each datagram waiting."""
@@ -180,6 +168,7 @@ class RadioPorts:
         if len(peers) >= MAX_PEERS:
             peers.pop(next(iter(peers)))
         peers[addr] = None
+        self.listening[i] = True
         log.info("radio port of MAP %d: companion %s:%d", i, *addr)
 
     def send(self, i: int, frames: list[bytes]) -> None:
@@ -202,17 +191,16 @@ class RadioPorts:
         return dict(sorted(total.items()))
 
 
-def valid_frame_bytes(parsed: ParsedBatch, crc_extra: int) -> list[bytes]:
-    """The wire bytes of every frame of a one-message `parsed` (its valid frames are
-    unsigned: header, payload, then the checksum, recomputed because parsing rows of
-    differing lengths zeroes it)."""
-    rows = np.ascontiguousarray(parsed.rows)
-    ends = wire.HEADER_LEN + rows[:, 1].astype(np.int64)
-    crc = wire._crcs(rows, ends, crc_extra, _BYTE_TABLE)
-    return [
-        rows[k, :end].tobytes() + int(c).to_bytes(2, "little")
-        for k, (end, c) in enumerate(zip(ends.tolist(), crc.tolist(), strict=True))
-    ]
+def frame_bytes(parsed: ParsedBatch, codec: BatchCodec) -> list[bytes]:
+    """The wire bytes of every frame of an unsigned one-message `parsed`, as its sender
+    packed them: header and payload back into untruncated rows, then the codec's own
+    truncation and checksum (`finish_rows`)."""
+    n, width = parsed.rows.shape
+    rows = np.zeros((n, codec.frame_size), dtype=np.uint8)
+    rows[:, : min(width, codec.frame_size)] = parsed.rows[:, : codec.frame_size]
+    ends = wire.HEADER_LEN + parsed.rows[:, 1].astype(np.int64)  # past the payload: CRC
+    rows[np.arange(codec.frame_size)[None, :] >= ends[:, None]] = 0
+    return codec.finish_rows(rows).frames()
 
 
 class TeeMedium:
@@ -330,10 +318,12 @@ class RadioBridge:
         """Built-in beacons the medium delivered: out of the receivers' radio ports."""
         if not self.ports.in_use or not len(frame):
             return
-        keep = self.sim.world.alive[receiver]
+        keep = self.sim.world.alive[receiver] & self.ports.listening[receiver]
         frame, receiver = frame[keep], receiver[keep]
+        if not len(frame):
+            return
         used = np.unique(frame)
-        wire_bytes = valid_frame_bytes(_rows(parsed, used), DEBUG_ARRAY.crc_extra)
+        wire_bytes = frame_bytes(_rows(parsed, used), DEBUG_ARRAY)
         data = dict(zip(used.tolist(), wire_bytes, strict=True))
         for k, j in zip(frame.tolist(), receiver.tolist(), strict=True):
             self.ports.send(j, [data[k]])
@@ -343,15 +333,14 @@ class RadioBridge:
         if not self.ports.in_use:
             return
         frames = batch.frames()
-        for j in receivers.tolist():
+        for j in receivers[self.ports.listening[receivers]].tolist():
             self.ports.send(j, frames)
 
     def _report_users(self) -> None:
         """Each MAP's user count to its companion (`USERS`; module doc)."""
         if not self.ports.in_use:
             return
-        ids = np.array([i for i in range(self.ports.n) if self.ports.peers[i]], dtype=np.intp)
-        ids = ids[self.sim.world.alive[ids]]
+        ids = np.flatnonzero(self.ports.listening & self.sim.world.alive)
         if not len(ids):
             return
         data = np.zeros((len(ids), DEBUG_FLOATS), dtype=np.float32)
@@ -386,7 +375,7 @@ class RadioBridge:
 
 
 def _rows(parsed: ParsedBatch, idx: np.ndarray) -> ParsedBatch:
-    """A view of some frames of `parsed` (rows only: what `valid_frame_bytes` reads)."""
+    """A view of some frames of `parsed` (rows only: what `frame_bytes` reads)."""
     return ParsedBatch._make({}, parsed.valid[idx], parsed.rows[idx], parsed.payload_len)
 
 
