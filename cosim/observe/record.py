@@ -73,6 +73,9 @@ STRENGTH_RAMP = ((0.0, (50, 70, 90)), (1.0, (120, 255, 255)))
 DELIVERY_RAMP = ((0.0, (230, 40, 40)), (0.5, (250, 190, 30)), (1.0, (40, 210, 90)))
 NO_DELIVERY_COLOR = (110, 110, 110, 255)  # no beacon sent over the link in the window
 
+#: swarms from which frames are built on a recording thread (measured: +57 % → +12 %
+#: at 1 000 MAPs with two cores; for the paper's 80 the handover cost more, +19 % → +51 %)
+THREAD_FROM_MAPS, THREAD_FROM_MSDS = 300, 50_000
 LABELS_MAX = 200  # MAPs up to which their id labels are drawn (always on hover)
 LIVE_FLUSH_S = 3.0  # a viewer that does not take the data within this is given up
 MSD_RADIUS, MAP_RADIUS, CENTER_RADIUS = -1.5, -5.0, -9.0  # negative: UI points
@@ -630,7 +633,8 @@ class RerunObserver:
         self.params = params
         #: build frames on a recording thread: worth it for big swarms only (for small
         #: ones the handover and the GIL cost more than the frame; None: decide by size)
-        self.threaded = (params.L >= 300 or params.M > 50_000) if threaded is None else threaded
+        big = params.L >= THREAD_FROM_MAPS or params.M > THREAD_FROM_MSDS
+        self.threaded = big if threaded is None else threaded
         #: the MSDs drawn: every k-th, k = ⌈M / msd_display_max⌉ (MSD order is random)
         stride = math.ceil(params.M / msd_display_max) if msd_display_max > 0 else 0
         self._msds = np.arange(0, params.M, stride) if stride else np.zeros(0, np.intp)
