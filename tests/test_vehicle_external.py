@@ -21,7 +21,7 @@ import time
 import numpy as np
 import pytest
 
-from tests.serve_client import OFFBOARD, Client, Job, mav, wait_for
+from tests.serve_client import OFFBOARD, Client, Job, mav, mode_name, wait_for
 
 SWARM = ("L=8", "M=200", "k=1")
 EXTERNAL = 3  # the MAP whose vehicle is the outside one
@@ -118,6 +118,25 @@ def _beacons_of(server, i: int, window_s: float) -> list:
     return out
 
 
+def _offboard_for(server, hold_s: float, timeout_s: float) -> tuple[float, list]:
+    """Seconds until the vehicle's own HEARTBEATs (its push port, not through the relay)
+    show it armed in OFFBOARD for hold_s on end, with what they said meanwhile;
+    AssertionError if not within timeout_s."""
+    t0, since, said = time.monotonic(), None, []
+    with Client.listen(server.api_port(0)) as c:
+        while time.monotonic() - t0 < timeout_s:
+            m = c.recv("HEARTBEAT", 1.5)
+            if m is None:
+                continue
+            now = time.monotonic() - t0
+            flying = m.custom_mode == OFFBOARD and bool(m.base_mode & 128)
+            said.append((round(now, 2), mode_name(m.custom_mode), bool(m.base_mode & 128)))
+            since = (now if since is None else since) if flying else None
+            if since is not None and now - since >= hold_s:
+                return since, said
+    raise AssertionError(f"not armed in OFFBOARD for {hold_s} s within {timeout_s} s: {said}")
+
+
 def _fly(job: Job, loss: float, delay_s: float, blackout: bool) -> None:
     vehicle = job.server("single", "vehicle", duration_s=120.0)
     vehicle.wait_ready()
@@ -154,9 +173,14 @@ def _fly(job: Job, loss: float, delay_s: float, blackout: bool) -> None:
                 time.sleep(5.0)
                 facts["t_back"] = _sim_time_s(swarm)
                 relay.blackout.clear()
-                time.sleep(3.0)
+                facts["offboard_again_s"], _ = _offboard_for(vehicle, 0.0, 10.0)
+                time.sleep(2.0)
         else:
-            time.sleep(3.0)
+            with job.part("settled"):  # the loss ends: whatever it did last, it flies again
+                time.sleep(3.0)
+                relay.loss = 0.0
+                facts["settled_s"], facts["said"] = _offboard_for(vehicle, 4.0, 20.0)
+                facts["t_vehicle_settled"] = _sim_time_s(vehicle)  # on the vehicle's clock
     finally:
         swarm.stop()
         vehicle.stop()
@@ -164,6 +188,7 @@ def _fly(job: Job, loss: float, delay_s: float, blackout: bool) -> None:
         relay.join(2)
     facts["summary"] = swarm.summary()
     facts["metrics"] = swarm.metrics()
+    facts["vehicle_events"] = vehicle.summary()["events"]
 
 
 JOBS = {
@@ -241,18 +266,45 @@ def test_heartbeat_loss_fails_the_map_and_its_return_revives_it(flights):
     after = [r for r in f["metrics"] if r["t_s"] >= revives[0]["t_s"] + 0.2]
     assert dark and all(r["alive_maps"] == 7 for r in dark), [r["alive_maps"] for r in dark]
     assert after and all(r["alive_maps"] == 8 for r in after), [r["alive_maps"] for r in after]
+    # flown again: OFFBOARD asked for once the setpoints run again (STREAM_LEAD_S), its ACK
+    # and the next HEARTBEAT — not a refusal and a whole retry later
+    assert f["offboard_again_s"] <= 3.5, f"back in OFFBOARD {f['offboard_again_s']:.2f} s late"
+
+
+def _handbacks_retaken(vehicle_events: list, within_s: float) -> list:
+    """The vehicle's handbacks to its autopilot (offboard lost: hold) not followed by a
+    takeover within within_s, on the vehicle's own clock."""
+    late = []
+    for e in vehicle_events:
+        if e["kind"] == "handback":
+            back = [t["t_s"] for t in vehicle_events
+                    if t["kind"] == "takeover" and t["t_s"] > e["t_s"]]  # fmt: skip
+            if not back or back[0] - e["t_s"] > within_s:
+                late.append((e["t_s"], back[:1]))
+    return late
 
 
 def test_slow_lossy_link_still_flies(flights):
     """20 % loss each way and 20–60 ms of delay: the requests are retried until
-    acknowledged, the vehicle flies; a loss long enough is a failure, then a revival."""
-    f = _done(flights, "lossy")
+    acknowledged, the vehicle flies; a loss long enough is a failure, then a revival, and
+    the vehicle is flown again; once the loss ends it is in OFFBOARD and its MAP alive.
+    (With 20 % loss a 3 s heartbeat gap comes every ~15 s: the end state is checked after
+    the loss, not at a moment inside it.)"""
+    _done(flights, "lossy")
+    job = flights["lossy"]
+    job.outcome("settled", timeout_s=150.0)
+    f = job.facts
     assert f["relay"]["lost"] > 50, f["relay"]
+    events = [e for e in f["summary"]["events"] if EXTERNAL in e.get("maps", [])]
+    history = f"MAP {EXTERNAL}: {events}; the vehicle: {f['vehicle_events']}"
+    assert f["settled_s"] <= 6.0, f"OFFBOARD again only {f['settled_s']:.1f} s on: {f['said']}"
+    flown = [e for e in f["vehicle_events"] if e["t_s"] <= f["t_vehicle_settled"]]
+    late = _handbacks_retaken(flown, 6.0)
+    assert not late, f"offboard lost and not retaken within 6 s: {late}; {history}"
     ext = f["summary"]["stats"]["external_vehicles"][str(EXTERNAL)]
-    assert ext["armed"] and ext["custom_mode"] == OFFBOARD, ext  # as its HEARTBEAT says
+    assert ext["armed"] and ext["custom_mode"] == OFFBOARD, f"{ext}; {history}"  # its HEARTBEAT
     for cmd in (mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_DO_SET_MODE):
         assert 1 <= ext.get(f"sent {cmd}", 0) <= 15, ext  # an ACK lost: asked again, not spammed
-    events = [e for e in f["summary"]["events"] if EXTERNAL in e.get("maps", [])]
     fails = sum(e["kind"] == "failure" for e in events)
     revives = sum(e["kind"] == "revived" for e in events)
     assert revives == fails + 1, f"first connection then one revival per failure: {events}"

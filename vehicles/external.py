@@ -6,7 +6,7 @@ from it: LOCAL_POSITION_NED (x north, y east) plus `origin_m` (where its local f
 lies in the swarm frame) is the MAP's position for the radio model, coverage and
 metrics. Until the vehicle flies the way the controller needs, the link asks for it and
 retries every `RETRY_S` until the autopilot acknowledges: arm, then OFFBOARD (PX4,
-custom main mode 6, after the setpoint stream has started, as PX4 requires) or GUIDED
+custom main mode 6, once the setpoint stream has run `STREAM_LEAD_S`, as PX4 requires) or GUIDED
 (ArduPilot, `MAV_AUTOPILOT_ARDUPILOTMEGA`, copter mode 4) and a takeoff to the swarm's
 altitude. Losing its HEARTBEAT for `HEARTBEAT_LOSS_S` marks the link lost; its return
 marks it back (the serve loop turns both into MAP failure and revival).
@@ -34,6 +34,8 @@ RETRY_S = 1.0  # an unacknowledged request is sent again after this long
 SETTLE_S = 2.5  # an acknowledged one, if the HEARTBEAT does not show it after this long
 HEARTBEAT_PERIOD_S = 1.0  # our own HEARTBEAT to the vehicle (companion computer)
 SETPOINT_MIN_GAP_S = 0.05  # setpoints forwarded at most at 20 Hz (PX4 needs > 2 Hz)
+STREAM_LEAD_S = 0.2  # requests wait until the setpoint stream has run this long (again)
+STREAM_GAP_S = 0.5  # a longer gap between setpoints: the stream stopped (PX4: < 2 Hz)
 MAX_MESSAGES_PER_POLL = 500
 PX4_OFFBOARD = 6  # PX4 main mode (custom_mode >> 16 & 0xFF)
 ARDUPILOT_GUIDED = 4  # ArduCopter custom mode
@@ -82,6 +84,7 @@ class ExternalVehicle:
         self.acked: dict[int, float] = {}  # command → when it was last acknowledged
         self.next_hb_s = -math.inf
         self.last_sp_s = -math.inf
+        self.stream_since_s = math.inf  # the stream's start since the link was (re)gained
         self.setpoints_sent = 0
 
     # ------------------------------------------------------------------ in
@@ -101,6 +104,7 @@ class ExternalVehicle:
         if now_s - self.last_hb_s > HEARTBEAT_LOSS_S and self.connected:
             self.connected = False
             self.pending.clear()
+            self.stream_since_s = math.inf
             return "lost"
         if now_s - self.last_hb_s <= HEARTBEAT_LOSS_S and not self.connected:
             self.connected = True
@@ -163,8 +167,15 @@ class ExternalVehicle:
             self._send(lambda m: m.heartbeat_send(
                 mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0,
                 mav.MAV_STATE_ACTIVE))  # fmt: skip
-        if self.commanded and self.connected and self.setpoints_sent:
+        if self.commanded and self.connected and self._streaming(now_s):
             self._requests(now_s)
+
+    def _streaming(self, now_s: float) -> bool:
+        """The setpoint stream runs, and has for STREAM_LEAD_S since the link was gained or
+        regained: PX4 accepts OFFBOARD only then, so a request sent before would be refused
+        and wait a whole RETRY_S."""
+        fresh = now_s - self.last_sp_s < STREAM_GAP_S
+        return fresh and now_s - self.stream_since_s >= STREAM_LEAD_S
 
     def _requests(self, now_s: float) -> None:
         """What the controller needs of the autopilot, in order; one request at a time."""
@@ -204,6 +215,10 @@ class ExternalVehicle:
         at most every SETPOINT_MIN_GAP_S; True if sent."""
         if self.sysid is None or now_s - self.last_sp_s < SETPOINT_MIN_GAP_S:
             return False
+        if not self.connected:
+            self.stream_since_s = math.inf
+        elif math.isinf(self.stream_since_s) or now_s - self.last_sp_s >= STREAM_GAP_S:
+            self.stream_since_s = now_s  # the stream (re)starts
         self.last_sp_s = now_s
         x, y = (np.asarray(pos_m, dtype=float) - self.origin_m).tolist()
         vx, vy = np.asarray(vel_mps, dtype=float).tolist()

@@ -1,0 +1,111 @@
+"""The outside-vehicle link's requests (vehicles/external.py), on its own clock: a pymavlink
+autopilot on a loopback UDP socket answers; the times passed to the link are made up, so
+each rule is checked at its exact edge.
+
+PX4 accepts OFFBOARD only while a setpoint stream runs: the link asks for it
+STREAM_LEAD_S after the stream started, and again after the link was lost and regained
+(a request sent before the stream would be refused and wait a whole RETRY_S).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mav
+
+from vehicles import external as ext_mod
+from vehicles.external import ExternalVehicle
+
+LOITER = 0x03040000
+OFFBOARD = 0x00060000
+
+
+@pytest.fixture
+def link():
+    ap = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1, source_component=1,
+                                    dialect="common")  # fmt: skip
+    port = ap.port.getsockname()[1]
+    ext = ExternalVehicle(f"udpout:127.0.0.1:{port}", np.zeros(2), 20.0, source_system=4)
+    ext.tick(0.0)  # its HEARTBEAT first: the autopilot answers whoever spoke to it
+    assert ap.recv_match(type="HEARTBEAT", blocking=True, timeout=2.0) is not None
+    yield ap, ext
+    ext.close()
+    ap.close()
+
+
+def _heartbeat(ap, ext, now_s: float, armed: bool = True, mode: int = LOITER) -> str | None:
+    """The autopilot's HEARTBEAT, read by the link at now_s."""
+    base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED * armed)
+    ap.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, mode, 4)
+    deadline = time.monotonic() + 2.0
+    while ext.counters["heartbeats"] == getattr(ext, "_seen", 0):
+        state = ext.poll(now_s)
+        if state is not None:
+            ext._seen = ext.counters["heartbeats"]
+            return state
+        assert time.monotonic() < deadline, "the link did not read the HEARTBEAT"
+        time.sleep(0.005)
+    ext._seen = ext.counters["heartbeats"]
+    return None
+
+
+def _commands(ap, window_s: float = 0.15) -> list[int]:
+    """COMMAND_LONGs the autopilot received (the link's own HEARTBEATs skipped)."""
+    got, deadline = [], time.monotonic() + window_s
+    while time.monotonic() < deadline:
+        m = ap.recv_match(blocking=True, timeout=0.02)
+        if m is not None and m.get_type() == "COMMAND_LONG":
+            got.append(int(m.command))
+    return got
+
+
+def _stream(ext, t0_s: float, t1_s: float, step_s: float = 0.05) -> None:
+    """Setpoints every step_s over [t0, t1), with a tick after each."""
+    for t in np.arange(t0_s, t1_s, step_s):
+        ext.send_setpoint(np.zeros(2), np.zeros(2), np.zeros(2), int(t * 1e3), float(t))
+        ext.tick(float(t))
+
+
+def test_offboard_asked_for_only_once_the_stream_runs(link):
+    ap, ext = link
+    assert _heartbeat(ap, ext, 10.0) == "back"
+    ext.tick(10.0)
+    assert _commands(ap) == [], "asked for something with no setpoint stream"
+    _stream(ext, 10.0, 10.0 + ext_mod.STREAM_LEAD_S - 0.06)
+    assert _commands(ap) == [], "asked before the stream had run STREAM_LEAD_S"
+    _stream(ext, 10.2, 10.3)
+    assert _commands(ap) == [mav.MAV_CMD_DO_SET_MODE]
+    assert ext.counters[f"sent {mav.MAV_CMD_DO_SET_MODE}"] == 1
+
+
+def test_after_a_loss_the_stream_leads_again(link):
+    ap, ext = link
+    _heartbeat(ap, ext, 10.0)
+    _stream(ext, 10.0, 10.3)
+    assert _commands(ap) == [mav.MAV_CMD_DO_SET_MODE]
+    # 3 s without a HEARTBEAT: lost (the serve loop fails the MAP; no setpoints meanwhile)
+    assert ext.poll(10.0 + ext_mod.HEARTBEAT_LOSS_S + 0.01) == "lost"
+    assert _heartbeat(ap, ext, 13.05) == "back"
+    ext.tick(13.05)
+    assert _commands(ap) == [], "asked before the setpoint stream restarted"
+    _stream(ext, 13.05, 13.2)
+    assert _commands(ap) == [], "asked before the restarted stream had run STREAM_LEAD_S"
+    _stream(ext, 13.25, 13.35)
+    assert _commands(ap) == [mav.MAV_CMD_DO_SET_MODE]
+
+
+def test_a_stalled_stream_stops_the_requests(link):
+    ap, ext = link
+    _heartbeat(ap, ext, 10.0, armed=False)
+    _stream(ext, 10.0, 10.3)
+    assert _commands(ap) == [mav.MAV_CMD_COMPONENT_ARM_DISARM]
+    ext.tick(11.5)  # retry due, but no setpoint for 1.2 s
+    assert _commands(ap) == []
+    _stream(ext, 11.5, 11.8)  # restarted: the lead again, then the retry
+    assert _commands(ap) == [mav.MAV_CMD_COMPONENT_ARM_DISARM]
