@@ -250,7 +250,7 @@ class RadioBridge:
     def _schedule(self, delay_us: int, callback: Callable[[], None]) -> None:
         """The medium's scheduler: the co-simulation's, noting the instant."""
         heapq.heappush(self._due_us, int(self.sim.env.now) + int(delay_us))
-        self.sim._schedule_rx(delay_us, callback)
+        self.sim.schedule_rx(delay_us, callback)
 
     def next_due_us(self) -> int | None:
         """The next radio event's instant not yet run (ingress or a delivery), if any."""
@@ -288,7 +288,7 @@ class RadioBridge:
         while per_sender:
             senders = np.array(sorted(per_sender), dtype=np.intp)
             batch = FrameBatch.from_frames([per_sender[int(s)][k] for s in senders])
-            sim._send("radio", batch, senders)  # the tlog's radio link, as the beacons
+            sim.tap("radio", batch, senders)  # the tlog's radio link, as the beacons
             self.medium.broadcast(sim.t_s, batch, senders, receivers, sim.world.q, self._deliver)
             self.counters["rounds"] += 1
             k += 1
@@ -312,7 +312,7 @@ class RadioBridge:
         local[rows] = np.arange(len(rows))
         f, r = local[frame[is_beacon]], receiver[is_beacon]
         ok = beacons.valid[f]  # signed beacons: relayed, but no built-in controller reads them
-        self.sim._on_beacons(beacons, senders[rows], f[ok], r[ok])
+        self.sim.deliver_beacons(beacons, senders[rows], f[ok], r[ok])
 
     def _beacons_out(self, parsed: ParsedBatch, senders, frame, receiver) -> None:
         """Built-in beacons the medium delivered: out of the receivers' radio ports."""

@@ -133,7 +133,7 @@ class CoSimulation:
         self.controllers = ControllerBank(params, params.L)
         self.fuzzers = make_fuzzers(params, seed)
         self.medium = Medium(
-            params, make_loss_model(params), DEBUG_ARRAY, stream(seed, "radio"), self._schedule_rx,
+            params, make_loss_model(params), DEBUG_ARRAY, stream(seed, "radio"), self.schedule_rx,
             fuzzer=self.fuzzers.get("radio"), classify=refusal_reasons,
         )  # fmt: skip
         self.ground_link = make_ground_model(params)
@@ -166,7 +166,7 @@ class CoSimulation:
 
     # ------------------------------------------------------------------ plumbing
 
-    def _send(self, link: str, batch: FrameBatch, owner: np.ndarray) -> None:
+    def tap(self, link: str, batch: FrameBatch, owner: np.ndarray) -> None:
         """Hand a batch and its frames' owners (`FrameTap`) to every tap (tlog); count it."""
         self.frames[link] = self.frames.get(link, 0) + len(batch)
         for tap in self.taps:
@@ -176,10 +176,10 @@ class CoSimulation:
         """Send a batch on the vehicle links `idx` (frame k on MAP idx[k]'s), seen by the
         taps first, as the transport's observers would."""
         if len(batch):
-            self._send("vehicle", batch, idx)
+            self.tap("vehicle", batch, idx)
         transport.send(batch, idx)
 
-    def _schedule_rx(self, delay_us: int, callback: Callable[[], None]) -> None:
+    def schedule_rx(self, delay_us: int, callback: Callable[[], None]) -> None:
         wake(self.env, delay_us, Phase.RADIO_RX).callbacks.append(lambda _ev: callback())
 
     def _every(
@@ -312,10 +312,10 @@ class CoSimulation:
         idx = self.alive
         senders = idx[self.controllers.has_telemetry[idx]]
         batch = self.controllers.beacons(senders, self.env.now)
-        self._send("radio", batch, senders)  # frame k is MAP senders[k]'s beacon
-        self.medium.broadcast(self.t_s, batch, senders, idx, self.world.q, self._on_beacons)
+        self.tap("radio", batch, senders)  # frame k is MAP senders[k]'s beacon
+        self.medium.broadcast(self.t_s, batch, senders, idx, self.world.q, self.deliver_beacons)
 
-    def _on_beacons(self, parsed: ParsedBatch, senders, frame, receiver) -> None:
+    def deliver_beacons(self, parsed: ParsedBatch, senders, frame, receiver) -> None:
         """Delivered beacon copies (pairs frame[n] → MAP receiver[n]) into the live MAPs."""
         alive = self.world.alive[receiver]
         if not alive.all():
@@ -326,7 +326,7 @@ class CoSimulation:
         """Once a second each MAP logs whose beacons it heard (for tlog replay only)."""
         batch, owner = self.controllers.rx_reports(self.alive, self.env.now)
         if len(batch):
-            self._send("radio-report", batch, owner)
+            self.tap("radio-report", batch, owner)
 
     def _ground(self) -> None:
         w, prm = self.world, self.params
@@ -334,7 +334,7 @@ class CoSimulation:
         batch = DEBUG_ARRAY.pack(
             centers_fields(w.centers, self.env.now), sysid=GCS_SYSID, compid=GCS_COMPID
         )
-        self._send("ground", batch, everyone(len(batch)))  # on every network's channel
+        self.tap("ground", batch, everyone(len(batch)))  # on every network's channel
         idx = self.alive
         gcs = np.array([-1])  # the ground station: not a MAP
         _, got = self.ground_link.deliver(None, gcs, idx, w.q, self.t_s, self.ground_rng)
