@@ -48,7 +48,11 @@ def run(scenario: str, speed: float, wall_s: float, with_client: bool) -> tuple[
         0,
         [],
         ServeOptions(
-            speed=speed, vehicle_base_port=45540, api_base_port=44540, gcs=("127.0.0.1", 44999)
+            speed=speed,
+            vehicle_base_port=45540,
+            api_base_port=44540,
+            gcs=("127.0.0.1", 44999),
+            radio_base_port=46540,  # away from the defaults: a served run may be up alongside
         ),
     )
     stop = threading.Event()
