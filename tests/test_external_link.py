@@ -4,7 +4,9 @@ each rule is checked at its exact edge.
 
 PX4 accepts OFFBOARD only while a setpoint stream runs: the link asks for it
 STREAM_LEAD_S after the stream started, and again after the link was lost and regained
-(a request sent before the stream would be refused and wait a whole RETRY_S).
+(a request sent before the stream would be refused and wait a whole RETRY_S). For
+ArduPilot the order is GUIDED, arm, NAV_TAKEOFF to the swarm's height — checked here
+against a scripted ArduCopter HEARTBEAT, the nearest thing to ArduPilot SITL we can run.
 """
 
 from __future__ import annotations
@@ -109,3 +111,51 @@ def test_a_stalled_stream_stops_the_requests(link):
     assert _commands(ap) == []
     _stream(ext, 11.5, 11.8)  # restarted: the lead again, then the retry
     assert _commands(ap) == [mav.MAV_CMD_COMPONENT_ARM_DISARM]
+
+
+def _acked(ap, ext, command: int, now_s: float) -> None:
+    """The autopilot accepts command; the link reads the ACK at now_s."""
+    ap.mav.command_ack_send(command, mav.MAV_RESULT_ACCEPTED)
+    deadline = time.monotonic() + 2.0
+    key = f"ack {command} result 0"
+    while not ext.counters[key]:
+        ext.poll(now_s)
+        assert time.monotonic() < deadline, "the link did not read the COMMAND_ACK"
+        time.sleep(0.005)
+
+
+def test_ardupilot_guided_then_arm_then_takeoff(link):
+    """ArduCopter's order (its mode numbers: GUIDED = 4): GUIDED, arm, NAV_TAKEOFF to h."""
+    ap, ext = link
+    apm = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+    base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+    def heartbeat(now_s: float, mode: int, armed: bool) -> None:
+        flags = base | (mav.MAV_MODE_FLAG_SAFETY_ARMED * armed)
+        ap.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, apm, flags, mode, 4)
+        n = ext.counters["heartbeats"]
+        deadline = time.monotonic() + 2.0
+        while ext.counters["heartbeats"] == n:
+            ext.poll(now_s)
+            assert time.monotonic() < deadline
+            time.sleep(0.005)
+
+    def asked(t0_s: float) -> list:
+        _stream(ext, t0_s, t0_s + 0.3)
+        got, deadline = [], time.monotonic() + 0.15
+        while time.monotonic() < deadline:
+            m = ap.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.02)
+            if m is not None:
+                got.append((int(m.command), m.param1, m.param2, m.param7))
+        return got
+
+    heartbeat(10.0, 0, False)  # STABILIZE, disarmed
+    assert asked(10.0) == [(mav.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 0.0)]
+    _acked(ap, ext, mav.MAV_CMD_DO_SET_MODE, 10.4)
+    heartbeat(10.5, 4, False)  # GUIDED
+    assert asked(10.5) == [(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0, 0.0)]
+    _acked(ap, ext, mav.MAV_CMD_COMPONENT_ARM_DISARM, 10.9)
+    heartbeat(11.0, 4, True)  # armed, on the ground (z = 0)
+    assert asked(11.0) == [(mav.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 20.0)]
+    _acked(ap, ext, mav.MAV_CMD_NAV_TAKEOFF, 11.4)
+    assert asked(14.0) == [], "takeoff asked for again after its ACK"
