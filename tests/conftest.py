@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 from types import SimpleNamespace
 
 import numpy as np
@@ -23,6 +24,12 @@ settings.register_profile(
 # locally hypothesis keeps searching new ones.
 settings.register_profile("ci", parent=settings.get_profile("cosim"), derandomize=True)
 settings.load_profile("ci" if os.environ.get("CI") else "cosim")
+
+# Started in the background by a non-interactive shell (`cmd &`), a process inherits
+# SIGINT ignored, and so would every `cosim` subprocess the tests interrupt with SIGINT
+# (Ctrl-C semantics, exit 130). A handler here is reset to the default in the children.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def sigma(x: float, eps: float) -> float:
