@@ -41,29 +41,29 @@ def link():
     ap.close()
 
 
-def _heartbeat(ap, ext, now_s: float, armed: bool = True, mode: int = LOITER) -> str | None:
-    """The autopilot's HEARTBEAT, read by the link at now_s."""
-    base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED * armed)
-    ap.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, mode, 4)
-    deadline = time.monotonic() + 2.0
-    while ext.counters["heartbeats"] == getattr(ext, "_seen", 0):
-        state = ext.poll(now_s)
-        if state is not None:
-            ext._seen = ext.counters["heartbeats"]
-            return state
+def _heartbeat(
+    ap, ext, now_s: float, armed: bool = True, mode: int = LOITER,
+    autopilot: int = mav.MAV_AUTOPILOT_PX4,
+) -> str | None:  # fmt: skip
+    """The autopilot's HEARTBEAT, read by the link at now_s; what the link's state did."""
+    flags = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED * armed)
+    heard = ext.counters["heartbeats"]
+    ap.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, autopilot, flags, mode, 4)
+    deadline, state = time.monotonic() + 2.0, None
+    while ext.counters["heartbeats"] == heard:
+        state = ext.poll(now_s) or state
         assert time.monotonic() < deadline, "the link did not read the HEARTBEAT"
         time.sleep(0.005)
-    ext._seen = ext.counters["heartbeats"]
-    return None
+    return state
 
 
-def _commands(ap, window_s: float = 0.15) -> list[int]:
-    """COMMAND_LONGs the autopilot received (the link's own HEARTBEATs skipped)."""
+def _commands(ap, window_s: float = 0.15) -> list[tuple[int, float, float, float]]:
+    """COMMAND_LONGs the autopilot received, as (command, param1, param2, param7)."""
     got, deadline = [], time.monotonic() + window_s
     while time.monotonic() < deadline:
-        m = ap.recv_match(blocking=True, timeout=0.02)
-        if m is not None and m.get_type() == "COMMAND_LONG":
-            got.append(int(m.command))
+        m = ap.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.02)
+        if m is not None:
+            got.append((int(m.command), m.param1, m.param2, m.param7))
     return got
 
 
@@ -82,7 +82,7 @@ def test_offboard_asked_for_only_once_the_stream_runs(link):
     _stream(ext, 10.0, 10.0 + ext_mod.STREAM_LEAD_S - 0.06)
     assert _commands(ap) == [], "asked before the stream had run STREAM_LEAD_S"
     _stream(ext, 10.2, 10.3)
-    assert _commands(ap) == [mav.MAV_CMD_DO_SET_MODE]
+    assert _commands(ap) == [(mav.MAV_CMD_DO_SET_MODE, 1.0, 6.0, 0.0)]
     assert ext.counters[f"sent {mav.MAV_CMD_DO_SET_MODE}"] == 1
 
 
@@ -90,7 +90,7 @@ def test_after_a_loss_the_stream_leads_again(link):
     ap, ext = link
     _heartbeat(ap, ext, 10.0)
     _stream(ext, 10.0, 10.3)
-    assert _commands(ap) == [mav.MAV_CMD_DO_SET_MODE]
+    assert _commands(ap) == [(mav.MAV_CMD_DO_SET_MODE, 1.0, 6.0, 0.0)]
     # 3 s without a HEARTBEAT: lost (the serve loop fails the MAP; no setpoints meanwhile)
     assert ext.poll(10.0 + ext_mod.HEARTBEAT_LOSS_S + 0.01) == "lost"
     assert _heartbeat(ap, ext, 13.05) == "back"
@@ -99,18 +99,18 @@ def test_after_a_loss_the_stream_leads_again(link):
     _stream(ext, 13.05, 13.2)
     assert _commands(ap) == [], "asked before the restarted stream had run STREAM_LEAD_S"
     _stream(ext, 13.25, 13.35)
-    assert _commands(ap) == [mav.MAV_CMD_DO_SET_MODE]
+    assert _commands(ap) == [(mav.MAV_CMD_DO_SET_MODE, 1.0, 6.0, 0.0)]
 
 
 def test_a_stalled_stream_stops_the_requests(link):
     ap, ext = link
     _heartbeat(ap, ext, 10.0, armed=False)
     _stream(ext, 10.0, 10.3)
-    assert _commands(ap) == [mav.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert _commands(ap) == [(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0, 0.0)]
     ext.tick(11.5)  # retry due, but no setpoint for 1.2 s
     assert _commands(ap) == []
     _stream(ext, 11.5, 11.8)  # restarted: the lead again, then the retry
-    assert _commands(ap) == [mav.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert _commands(ap) == [(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0, 0.0)]
 
 
 def _acked(ap, ext, command: int, now_s: float) -> None:
@@ -128,34 +128,18 @@ def test_ardupilot_guided_then_arm_then_takeoff(link):
     """ArduCopter's order (its mode numbers: GUIDED = 4): GUIDED, arm, NAV_TAKEOFF to h."""
     ap, ext = link
     apm = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
-    base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-
-    def heartbeat(now_s: float, mode: int, armed: bool) -> None:
-        flags = base | (mav.MAV_MODE_FLAG_SAFETY_ARMED * armed)
-        ap.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, apm, flags, mode, 4)
-        n = ext.counters["heartbeats"]
-        deadline = time.monotonic() + 2.0
-        while ext.counters["heartbeats"] == n:
-            ext.poll(now_s)
-            assert time.monotonic() < deadline
-            time.sleep(0.005)
 
     def asked(t0_s: float) -> list:
         _stream(ext, t0_s, t0_s + 0.3)
-        got, deadline = [], time.monotonic() + 0.15
-        while time.monotonic() < deadline:
-            m = ap.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.02)
-            if m is not None:
-                got.append((int(m.command), m.param1, m.param2, m.param7))
-        return got
+        return _commands(ap)
 
-    heartbeat(10.0, 0, False)  # STABILIZE, disarmed
+    _heartbeat(ap, ext, 10.0, False, 0, apm)  # STABILIZE, disarmed
     assert asked(10.0) == [(mav.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 0.0)]
     _acked(ap, ext, mav.MAV_CMD_DO_SET_MODE, 10.4)
-    heartbeat(10.5, 4, False)  # GUIDED
+    _heartbeat(ap, ext, 10.5, False, 4, apm)  # GUIDED
     assert asked(10.5) == [(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0, 0.0)]
     _acked(ap, ext, mav.MAV_CMD_COMPONENT_ARM_DISARM, 10.9)
-    heartbeat(11.0, 4, True)  # armed, on the ground (z = 0)
+    _heartbeat(ap, ext, 11.0, True, 4, apm)  # armed, on the ground (z = 0)
     assert asked(11.0) == [(mav.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 20.0)]
     _acked(ap, ext, mav.MAV_CMD_NAV_TAKEOFF, 11.4)
     assert asked(14.0) == [], "takeoff asked for again after its ACK"

@@ -274,13 +274,12 @@ def test_heartbeat_loss_fails_the_map_and_its_return_revives_it(flights):
 def _handbacks_retaken(vehicle_events: list, within_s: float) -> list:
     """The vehicle's handbacks to its autopilot (offboard lost: hold) not followed by a
     takeover within within_s, on the vehicle's own clock."""
+    takeovers = [e["t_s"] for e in vehicle_events if e["kind"] == "takeover"]
     late = []
-    for e in vehicle_events:
-        if e["kind"] == "handback":
-            back = [t["t_s"] for t in vehicle_events
-                    if t["kind"] == "takeover" and t["t_s"] > e["t_s"]]  # fmt: skip
-            if not back or back[0] - e["t_s"] > within_s:
-                late.append((e["t_s"], back[:1]))
+    for t_s in (e["t_s"] for e in vehicle_events if e["kind"] == "handback"):
+        back = next((t for t in takeovers if t > t_s), None)
+        if back is None or back - t_s > within_s:
+            late.append((t_s, back))
     return late
 
 

@@ -6,9 +6,9 @@ from it: LOCAL_POSITION_NED (x north, y east) plus `origin_m` (where its local f
 lies in the swarm frame) is the MAP's position for the radio model, coverage and
 metrics. Until the vehicle flies the way the controller needs, the link asks for it and
 retries every `RETRY_S` until the autopilot acknowledges: arm, then OFFBOARD (PX4,
-custom main mode 6, once the setpoint stream has run `STREAM_LEAD_S`, as PX4 requires) or GUIDED
-(ArduPilot, `MAV_AUTOPILOT_ARDUPILOTMEGA`, copter mode 4) and a takeoff to the swarm's
-altitude. Losing its HEARTBEAT for `HEARTBEAT_LOSS_S` marks the link lost; its return
+custom main mode 6, once the setpoint stream has run `STREAM_LEAD_S`, as PX4 requires)
+or GUIDED (ArduPilot, `MAV_AUTOPILOT_ARDUPILOTMEGA`, copter mode 4) and a takeoff to
+the swarm's altitude. Losing its HEARTBEAT for `HEARTBEAT_LOSS_S` marks the link lost; its return
 marks it back (the serve loop turns both into MAP failure and revival).
 
 This is the wall-clock edge: the link's timing (heartbeat loss, retries) is on the
@@ -215,10 +215,9 @@ class ExternalVehicle:
         at most every SETPOINT_MIN_GAP_S; True if sent."""
         if self.sysid is None or now_s - self.last_sp_s < SETPOINT_MIN_GAP_S:
             return False
-        if not self.connected:
-            self.stream_since_s = math.inf
-        elif math.isinf(self.stream_since_s) or now_s - self.last_sp_s >= STREAM_GAP_S:
-            self.stream_since_s = now_s  # the stream (re)starts
+        restarts = math.isinf(self.stream_since_s) or now_s - self.last_sp_s >= STREAM_GAP_S
+        if self.connected and restarts:  # (a lost link set it to inf: the lead again)
+            self.stream_since_s = now_s
         self.last_sp_s = now_s
         x, y = (np.asarray(pos_m, dtype=float) - self.origin_m).tolist()
         vx, vy = np.asarray(vel_mps, dtype=float).tolist()
