@@ -21,9 +21,9 @@ import time
 
 import cosim.app  # noqa: F401  (single-threaded BLAS, as the CLI)
 from cosim.app.warmup import warm_up
+from cosim.scenarios import load
 from cosim.sim.engine import CoSimulation
 from cosim.sim.kernel import Kernel
-from scenarios import load
 
 
 def best_wall(factory, repeat: int) -> float:

@@ -24,8 +24,8 @@ from pymavlink.dialects.v20 import common as mav
 from cosim.core.params import Params
 from cosim.mavlink.codec import FrameBatch
 from cosim.mavlink.messages import DEBUG_ARRAY
-from radio.medium import Medium
-from radio.models import make_loss_model
+from cosim.radio.medium import Medium
+from cosim.radio.models import make_loss_model
 
 SPACING_M, RANGE_M = 20.0, 24.0
 

@@ -15,9 +15,9 @@ import time
 
 import cosim.app  # noqa: F401  (single-threaded BLAS, as the CLI)
 from cosim.app.warmup import warm_up
+from cosim.scenarios import load
 from cosim.sim.kernel import Kernel
 from cosim.swarm.nearest import BRUTE_SITES, NearestTracker
-from scenarios import load
 
 
 def main() -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import cosim.app  # noqa: F401  (single-threaded BLAS, as the CLI)
 from cosim.app.runner import run_scenario
-from scenarios import load
+from cosim.scenarios import load
 
 
 class Timed:

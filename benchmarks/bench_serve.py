@@ -20,7 +20,7 @@ import time
 import cosim.app  # noqa: F401  (single-threaded BLAS, as the CLI)
 from cosim.app.serve import LAG_WARN_S, Served, ServeOptions
 from cosim.app.warmup import warm_up
-from scenarios import load
+from cosim.scenarios import load
 
 
 def client(stop: threading.Event, port: int) -> None:

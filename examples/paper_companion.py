@@ -51,8 +51,8 @@ from cosim.mavlink.messages import (
     GCS_SYSID,
     SETPOINT_TYPE_MASK,
 )
+from cosim.scenarios import load
 from cosim.swarm.law import control_pairs
-from scenarios import load
 
 log = logging.getLogger("paper_companion")
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from cosim.core.params import Params
 from cosim.mavlink.codec import BatchCodec, FrameBatch, ParsedBatch
-from radio.models import Links, LossModel
+from cosim.radio.models import Links, LossModel
 
 #: (parsed frames, sender MAP per frame, frame[n], receiver[n]): pair n is a valid copy of
 #: frame `frame[n]` that reached MAP `receiver[n]`; pairs ordered by frame, then receiver.

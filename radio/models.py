@@ -111,7 +111,7 @@ class RangeLoss:
 
 
 class BumpLoss:
-    """SPEC §11: delivery probability a_ij, the bump function of the σ-distance."""
+    """method.md §11: delivery probability a_ij, the bump function of the σ-distance."""
 
     def __init__(self, params: Params) -> None:
         self.params = params

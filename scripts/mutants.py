@@ -56,7 +56,7 @@ def m(name: str, path: str, old: str, new: str, *tests: str) -> Mutant:
 
 LAW = "cosim/swarm/law.py"
 MUTANTS: tuple[Mutant, ...] = (
-    # --- the control law (SPEC §1, §2, §5)
+    # --- the control law (method.md §1, §2, §5)
     m("law-sigma-eps", LAW, "    z_sigma = (root - 1.0) / law.eps",
       "    z_sigma = (root - 1.0) / (2.0 * law.eps)", "test_flocking", "test_compiled_swarm"),
     m("law-gradient-sign", LAW, "    g = gradient / root", "    g = -gradient / root",
@@ -93,7 +93,7 @@ MUTANTS: tuple[Mutant, ...] = (
     m("controller-timeout", LAW, "            if t_us < since_us:",
       "            if t_us < since_us - 10_000_000:",
       "test_engine", "test_compiled_swarm"),
-    # --- matching, clustering, metrics (SPEC §3, §4, §10)
+    # --- matching, clustering, metrics (method.md §3, §4, §10)
     m("matching-capacity", "cosim/swarm/matching.py", "    served = ranks < n_max",
       "    served = ranks <= n_max", "test_matching"),
     m("served-count-capacity", "cosim/sim/kernel.py",
@@ -189,7 +189,7 @@ MUTANTS: tuple[Mutant, ...] = (
       "            if d2[k] > cut or (d2[k] == cut and room > 0):", "test_record"),
     m("paper-navigation-gain", "cosim/core/params.py",
       '    c1: float = Field(0.2, ge=0.0,', '    c1: float = Field(0.05, ge=0.0,', "test_paper"),
-    # --- baselines (SPEC §12)
+    # --- baselines (method.md §12)
     m("baseline-packing-spacing", "cosim/swarm/baselines.py",
       "    spacing_m = region_m / (rho_L + 0.5)", "    spacing_m = region_m / (rho_L + 0.25)",
       "test_baselines"),

@@ -33,12 +33,12 @@ if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
 
 
 def sigma(x: float, eps: float) -> float:
-    """SPEC §1: (sqrt(1 + ε x²) − 1)/ε of a scalar x (a distance)."""
+    """method.md §1: (sqrt(1 + ε x²) − 1)/ε of a scalar x (a distance)."""
     return (math.sqrt(1.0 + eps * x * x) - 1.0) / eps
 
 
 def bump(z: float, z1: float, z0: float = 1.0) -> float:
-    """SPEC §1: α_{z1,z0}(z), branch by branch."""
+    """method.md §1: α_{z1,z0}(z), branch by branch."""
     if 0.0 <= z < z1:
         return 1.0
     if z1 <= z < z0:
@@ -47,26 +47,26 @@ def bump(z: float, z1: float, z0: float = 1.0) -> float:
 
 
 def phi(z: float, a: float, b: float) -> float:
-    """SPEC §1: the uneven sigmoid."""
+    """method.md §1: the uneven sigmoid."""
     c = abs(a - b) / math.sqrt(4.0 * a * b)
     zc = z + c
     return 0.5 * ((a + b) * zc / math.sqrt(1.0 + zc * zc) + (a - b))
 
 
 def link(dist: float, prm) -> float:
-    """SPEC §2: a_ij for a pair at planar distance `dist`."""
+    """method.md §2: a_ij for a pair at planar distance `dist`."""
     return bump(sigma(dist, prm.eps) / sigma(prm.r, prm.eps), prm.gamma)
 
 
 def psi(z: float, prm) -> float:
-    """SPEC §5: Ψ(z), clipped at 0 under the repulsive reading."""
+    """method.md §5: Ψ(z), clipped at 0 under the repulsive reading."""
     r_s, d_s = sigma(prm.r, prm.eps), sigma(prm.d, prm.eps)
     val = bump(z / r_s, prm.gamma) * phi(z - d_s, prm.a, prm.b)
     return min(val, 0.0) if prm.pair_force == "repulsive" else val
 
 
 def load(n_users_j: float, prm) -> float:
-    """SPEC §5: a(1 − α_{0,1}(‖(N_u^j − N_max)⁺‖_σ / ‖N_max‖_σ))."""
+    """method.md §5: a(1 − α_{0,1}(‖(N_u^j − N_max)⁺‖_σ / ‖N_max‖_σ))."""
     excess = max(n_users_j - prm.n_max, 0.0)
     return prm.a * (1.0 - bump(sigma(excess, prm.eps) / sigma(prm.n_max, prm.eps), 0.0))
 
@@ -82,7 +82,7 @@ def nearest_centre(qi, centers) -> tuple[float, float]:
 
 
 def control(q, p, n_users, centers, prm) -> np.ndarray:
-    """SPEC §5, O(L²) loops: u_i = f_i + g_i + h_i for every MAP."""
+    """method.md §5, O(L²) loops: u_i = f_i + g_i + h_i for every MAP."""
     q, p = np.asarray(q, float), np.asarray(p, float)
     L = len(q)
     u = np.zeros((L, 2))
@@ -111,7 +111,7 @@ def control(q, p, n_users, centers, prm) -> np.ndarray:
 
 
 def coverage_sq_dist(y, q, prm) -> np.ndarray:
-    """M×L squared distances used for coverage (planar or slant, SPEC §3)."""
+    """M×L squared distances used for coverage (planar or slant, method.md §3)."""
     y, q = np.asarray(y, float), np.asarray(q, float)
     d2 = ((y[:, None, :] - q[None, :, :]) ** 2).sum(axis=2)
     if prm.coverage_distance == "slant":

@@ -1,4 +1,4 @@
-"""The SPEC §12 baselines against independent oracles.
+"""The method.md §12 baselines against independent oracles.
 
 Enclosing circle: closed-form cases and a brute force over all 2- and 3-point circles.
 p-median: the heuristic against the exact MILP (candidates = the points), and the MILP

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-import scenarios
+from cosim import scenarios
 from cosim.app.cli import main
 from cosim.core.params import Params
 

@@ -133,8 +133,8 @@ def test_tlog_counts_who_heard_whom_both_ways(mixed):
 def test_maps_without_builtin_controller_stay_silent_in_the_engine():
     """`CoSimulation.builtin`: the MAPs without it never beacon, act or send a companion
     HEARTBEAT; the others fly as before (in-process, 2 simulated seconds)."""
+    from cosim.scenarios import load
     from cosim.sim.engine import CoSimulation
-    from scenarios import load
 
     params = load("paper", [*SWARM, "duration_s=2.0"]).params
     sim = CoSimulation(params, 0)

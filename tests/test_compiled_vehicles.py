@@ -9,9 +9,9 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.params import Params
 from cosim.mavlink.messages import SETPOINT, sysid_of
+from cosim.vehicles.dynamics import AutopilotDynamics, Setpoints
+from cosim.vehicles.endpoint import FleetEndpoint
 from tests.reference.vehicles import NumpyAutopilot, NumpyEndpoint
-from vehicles.dynamics import AutopilotDynamics, Setpoints
-from vehicles.endpoint import FleetEndpoint
 
 
 def _setpoints(n: int, rng: np.random.Generator, mixed: bool) -> Setpoints:

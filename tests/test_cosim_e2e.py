@@ -17,8 +17,8 @@ from cosim.core.params import Params
 from cosim.mavlink.codec import FrameBatch
 from cosim.mavlink.messages import COMPANION_COMPID, SETPOINT
 from cosim.sim.engine import CoSimulation
-from vehicles.dynamics import make_dynamics
-from vehicles.endpoint import FleetEndpoint
+from cosim.vehicles.dynamics import make_dynamics
+from cosim.vehicles.endpoint import FleetEndpoint
 
 Z = 4.0  # normal quantile of the Poisson-binomial check (two-sided p ≈ 6e-5)
 

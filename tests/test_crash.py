@@ -23,7 +23,7 @@ import rerun_cli
 from pymavlink import mavutil
 
 import cosim.observe.output as output
-import scenarios
+from cosim import scenarios
 from cosim.app.runner import run_scenario
 from cosim.core.types import Sample
 from cosim.mavlink.tlog import read_tlog

@@ -11,8 +11,8 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.params import Params
 from cosim.mavlink.codec import FrameBatch
-from vehicles.dynamics import AutopilotDynamics, IdealDynamics, Setpoints, make_dynamics
-from vehicles.endpoint import FleetEndpoint
+from cosim.vehicles.dynamics import AutopilotDynamics, IdealDynamics, Setpoints, make_dynamics
+from cosim.vehicles.endpoint import FleetEndpoint
 
 POS, VEL, ACC, YAWS = 1 | 2 | 4, 8 | 16 | 32, 64 | 128 | 256, 1024 | 2048
 POS_ONLY, VEL_ONLY, ACC_ONLY, ALL = VEL | ACC | YAWS, POS | ACC | YAWS, POS | VEL | YAWS, YAWS

@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.mavlink.codec import FrameBatch
 from cosim.mavlink.messages import sysid_of
-from vehicles.endpoint import FleetEndpoint
+from cosim.vehicles.endpoint import FleetEndpoint
 
 # type_mask bits (a set bit means IGNORE), written out from the MAVLink definition
 PX, PY, PZ = 1, 2, 4
@@ -298,7 +298,7 @@ def _pymavlink_frame(build, sysid: int, compid: int) -> bytes:
 def test_mixed_batch_from_companions_is_split_by_message():
     """A setpoint, a companion heartbeat and a stray LOCAL_POSITION_NED on the downlink:
     the setpoint is applied, the heartbeat counted, the telemetry refused by msgid."""
-    from vehicles.transport import MemoryTransport
+    from cosim.vehicles.transport import MemoryTransport
 
     ep = FleetEndpoint(3, 20.0)
     setpoint = _pymavlink_frame(

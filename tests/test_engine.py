@@ -13,7 +13,7 @@ import pytest
 import simpy
 from pymavlink.dialects.v20 import common as mav
 
-import scenarios
+from cosim import scenarios
 from cosim.app.cli import main as cli_main
 from cosim.core.params import Params
 from cosim.mavlink.codec import FrameBatch
@@ -241,7 +241,7 @@ def test_setpoint_frames_carry_the_controllers_u(control_period):
 
 def test_controller_u_in_ideal_mode_is_the_spec_law(ref):
     """paper-ideal: every MAP knows every MAP's telemetry state of this tick; u equals the
-    SPEC §5 law (conftest's loop oracle) evaluated on that knowledge."""
+    method.md §5 law (conftest's loop oracle) evaluated on that knowledge."""
     prm = load("paper-ideal", "duration_s=0.3", "M=500", "L=30")
     sim = CoSimulation(prm, 4)
     calls = record_control(sim)

@@ -21,8 +21,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
-from vehicles import external as ext_mod
-from vehicles.external import ExternalVehicle
+from cosim.vehicles import external as ext_mod
+from cosim.vehicles.external import ExternalVehicle
 
 LOITER = 0x03040000
 OFFBOARD = 0x00060000

@@ -1,4 +1,4 @@
-"""The sparse Fiedler path (SPEC §2, §10) against dense LAPACK and closed forms.
+"""The sparse Fiedler path (method.md §2, §10) against dense LAPACK and closed forms.
 
 Above `DENSE_EIG_MAX` MAPs λ2 comes from a grounded-Laplacian factorisation and Lanczos
 on L⁺; here it must equal the dense eigenvalue to 1e-9 relative on MAP-like graphs (link

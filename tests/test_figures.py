@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-import scenarios
+from cosim import scenarios
 from cosim.app.cli import main
 from cosim.observe.figures import SNAPSHOTS, metrics_plot, render, snapshot_times, snapshots_plot
 from cosim.observe.output import read_metrics

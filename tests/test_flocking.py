@@ -1,4 +1,4 @@
-"""The flocking law (SPEC §1, §2, §5, §6): hand-worked values and a brute-force oracle."""
+"""The flocking law (method.md §1, §2, §5, §6): hand-worked values and a brute-force oracle."""
 
 from __future__ import annotations
 

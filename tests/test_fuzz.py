@@ -22,15 +22,15 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mav
 from pymavlink.generator.mavcrc import x25crc
 
-import scenarios
+from cosim import scenarios
 from cosim.mavlink import wire
 from cosim.mavlink.codec import BatchCodec, FrameBatch, frame_msgids, split_by_msgid
 from cosim.mavlink.signing import Signer, Verifier, unsigned
 from cosim.mavlink.wire import CRC_LEN, HEADER_LEN, MAGIC_V2
 from cosim.observe.output import write_summary
 from cosim.sim.engine import RECEIVERS, CoSimulation
-from vehicles.endpoint import MAX_REFUSAL_EVENTS
-from vehicles.transport import (
+from cosim.vehicles.endpoint import MAX_REFUSAL_EVENTS
+from cosim.vehicles.transport import (
     BAD_CRC,
     BAD_FLAGS,
     BAD_LENGTH,

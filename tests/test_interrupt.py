@@ -15,7 +15,7 @@ import pytest
 import rerun_cli
 from pymavlink.dialects.v20 import common as mav
 
-import scenarios
+from cosim import scenarios
 from cosim.app.runner import run_scenario
 from cosim.mavlink.tlog import read_tlog
 from cosim.observe.output import read_metrics

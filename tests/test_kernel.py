@@ -1,4 +1,4 @@
-"""The synchronous kernel (SPEC §4–§10): loop against an independent re-implementation,
+"""The synchronous kernel (method.md §4–§10): loop against an independent re-implementation,
 determinism, failures and the paper's qualitative result on a short run."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-import scenarios
+from cosim import scenarios
 from cosim.core.params import FailureEvent, Params
 from cosim.sim.kernel import Kernel, RunResult
 from cosim.sim.world import initial_world, world_mobility

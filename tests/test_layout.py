@@ -14,19 +14,22 @@ import networkx as nx
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("cosim", "vehicles", "radio", "scenarios")
+#: folder at the repository's top → the package it installs as (pyproject's package-dir)
+PACKAGES = {"cosim": "cosim", "vehicles": "cosim.vehicles", "radio": "cosim.radio",
+            "scenarios": "cosim.scenarios"}  # fmt: skip
 #: floor → the floors it may import (besides itself); the README lists the same table
 _BASE = {"cosim.core", "cosim.mavlink", "cosim.swarm"}
 FLOORS: dict[str, set[str]] = {
     "cosim.core": set(),
     "cosim.mavlink": {"cosim.core"},
     "cosim.swarm": {"cosim.core"},
-    "scenarios": {"cosim.core"},
-    "vehicles": _BASE,
-    "radio": _BASE,
-    "cosim.sim": _BASE | {"vehicles", "radio"},
-    "cosim.observe": _BASE | {"scenarios"},
-    "cosim.app": _BASE | {"vehicles", "radio", "scenarios", "cosim.sim", "cosim.observe"},
+    "cosim.scenarios": {"cosim.core"},
+    "cosim.vehicles": _BASE,
+    "cosim.radio": _BASE,
+    "cosim.sim": _BASE | {"cosim.vehicles", "cosim.radio"},
+    "cosim.observe": _BASE | {"cosim.scenarios"},
+    "cosim.app": _BASE
+    | {"cosim.vehicles", "cosim.radio", "cosim.scenarios", "cosim.sim", "cosim.observe"},
 }
 #: thin re-exports for users (`cosim.params.Params`, …): outside the floors, imported by none
 FACADE = {"cosim", "cosim.__main__", "cosim.params", "cosim.flocking", "cosim.matching",
@@ -37,6 +40,7 @@ def module_name(path: Path) -> str:
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
     if parts[-1] == "__init__":
         parts.pop()
+    parts[0] = PACKAGES[parts[0]]
     return ".".join(parts)
 
 
@@ -47,6 +51,37 @@ def modules() -> dict[str, Path]:
         for path in sorted((ROOT / pkg).rglob("*.py")):
             out[module_name(path)] = path
     return out
+
+
+def test_pyproject_lists_every_package():
+    """The installed distribution holds every package of the tree, under its cosim name."""
+    import tomllib
+
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    found = {module_name(p.parent) for p in modules().values() if p.name == "__init__.py"}
+    assert set(cfg["packages"]) == found
+    assert cfg["package-dir"] == {v: k for k, v in PACKAGES.items() if k != v}
+
+
+def test_no_generic_top_level_name_is_imported():
+    """The code imports radio/vehicles/scenarios by their cosim names only."""
+    old = [
+        f"{name} imports {dst}"
+        for name, path in modules().items()
+        for dst in _raw_imports(path)
+        if dst.split(".")[0] in ("radio", "vehicles", "scenarios")
+    ]
+    assert old == []
+
+
+def _raw_imports(path: Path) -> set[str]:
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            found.add(node.module)
+    return found
 
 
 def imports_of(path: Path, name: str) -> set[str]:

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 import cosim.app.runner as runner
-import scenarios
+from cosim import scenarios
 from cosim.app.cli import main
 from cosim.core.errors import ScenarioError
 from cosim.core.params import Params

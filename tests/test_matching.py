@@ -1,4 +1,4 @@
-"""MSD–MAP matching (SPEC §3) against hand examples and a numpy distance-matrix oracle."""
+"""MSD–MAP matching (method.md §3) against hand examples and a numpy distance-matrix oracle."""
 
 from __future__ import annotations
 

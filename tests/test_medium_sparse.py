@@ -12,9 +12,9 @@ from scipy.stats import binomtest
 from cosim.core.params import JammingEvent, Params
 from cosim.mavlink.codec import FrameBatch
 from cosim.mavlink.messages import DEBUG_ARRAY
+from cosim.radio.medium import Medium
+from cosim.radio.models import GilbertElliottLoss, Jamming, RangeLoss, make_loss_model
 from cosim.swarm.law import pair_strength
-from radio.medium import Medium
-from radio.models import GilbertElliottLoss, Jamming, RangeLoss, make_loss_model
 
 CONFIDENCE = 0.99
 

@@ -1,4 +1,4 @@
-"""Metrics (SPEC §2, §10): Fiedler value vs networkx, information penetration by hand."""
+"""Metrics (method.md §2, §10): Fiedler value vs networkx, information penetration by hand."""
 
 from __future__ import annotations
 
@@ -189,7 +189,7 @@ def test_fiedler_of_map_graph_vs_networkx(seed, n):
 
 
 def _spec_weights(q: np.ndarray, prm: Params, ref) -> np.ndarray:
-    """SPEC §2 link strengths of MAPs at q from the scalar oracle, not the production law."""
+    """method.md §2 link strengths of MAPs at q from the scalar oracle, not the production law."""
     n = len(q)
     W = np.zeros((n, n))
     for i in range(n):

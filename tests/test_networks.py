@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-import scenarios
+from cosim import scenarios
 from cosim.app.cli import main
 from cosim.app.runner import run_scenario
 from cosim.core.params import Params

@@ -1,4 +1,4 @@
-"""The paper's results, quantitatively: the kernel on Table I reaches what SPEC §12 and
+"""The paper's results, quantitatively: the kernel on Table I reaches what method.md §12 and
 docs/results.md report (near-full coverage, a connected MAP graph) — on several seeds,
 over the whole 25 s, and it recovers after the failure scenario's 20 % loss."""
 
@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import scenarios
+from cosim import scenarios
 from cosim.observe.output import recovery
 from cosim.sim.kernel import Kernel
 

@@ -10,7 +10,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-import scenarios
+from cosim import scenarios
 from cosim.app.cli import main
 from cosim.swarm.baselines import enclosing_circle
 
@@ -53,7 +53,7 @@ def test_circle_packing_sits_in_the_msds_enclosing_circle(tmp_path, capsys):
 
 
 def test_p_median_covers_more_than_the_packing_with_few_maps(tmp_path):
-    """SPEC §12's comparison in one point: with 20 MAPs p-median covers far more MSDs
+    """method.md §12's comparison in one point: with 20 MAPs p-median covers far more MSDs
     than circle packing (the paper: full coverage with ~20 vs > 100)."""
     cov = {}
     for method in ("p-median", "circle-packing"):

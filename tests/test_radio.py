@@ -1,4 +1,4 @@
-"""The D2D medium and its loss models (SPEC §11), statistically, through `Medium`.
+"""The D2D medium and its loss models (method.md §11), statistically, through `Medium`.
 
 Link strength a_ij comes from the independent oracle in conftest (`ref.link`), the frames
 from pymavlink, and the intervals from scipy (Clopper–Pearson)."""
@@ -15,8 +15,8 @@ from scipy.stats import binomtest
 from cosim.core.params import JammingEvent, Params
 from cosim.mavlink.codec import FrameBatch
 from cosim.mavlink.messages import DEBUG_ARRAY
-from radio.medium import LinkCounters, Medium
-from radio.models import (
+from cosim.radio.medium import LinkCounters, Medium
+from cosim.radio.models import (
     BumpLoss,
     GilbertElliottLoss,
     IdealLoss,

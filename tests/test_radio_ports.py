@@ -37,7 +37,7 @@ N_PROBES = 2000
 PROBE_HZ = 100.0
 LATENCY_S = 0.2
 BITRATE_BPS = 1.0e6  # the default: airtime = 8 × frame length / bitrate
-R_M, EPS, GAMMA = 24.0, 0.1, 0.2  # the paper's r, ε, γ (SPEC §8)
+R_M, EPS, GAMMA = 24.0, 0.1, 0.2  # the paper's r, ε, γ (method.md §8)
 SPOTS = {0: (0.0, 0.0), 1: (11.93, 0.0), 2: (0.0, 17.71), 3: (-45.0, 0.0)}  # N, E [m]
 
 
@@ -46,7 +46,7 @@ def sigma(x: float) -> float:
 
 
 def bump_pdr(d_m: float) -> float:
-    """SPEC §2/§11: PDR_ij = a_ij = α_{γ,1}(‖q_i − q_j‖_σ / ‖r‖_σ)."""
+    """method.md §2/§11: PDR_ij = a_ij = α_{γ,1}(‖q_i − q_j‖_σ / ‖r‖_σ)."""
     z = sigma(d_m) / sigma(R_M)
     if z < GAMMA:
         return 1.0

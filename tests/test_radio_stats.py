@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from cosim.core.params import Params
+from cosim.radio.ground import LossyGround, make_ground_model
+from cosim.radio.models import GilbertElliottLoss, make_loss_model
 from cosim.sim.engine import CoSimulation
-from radio.ground import LossyGround, make_ground_model
-from radio.models import GilbertElliottLoss, make_loss_model
 from tests.test_radio import Harness, beacon_frames, clopper_pearson
 
 FAMILY = 0.999  # confidence for all the intervals of one test together

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import rerun_cli
 
-import scenarios
+from cosim import scenarios
 from cosim.app.runner import run_scenario
 from cosim.core.params import Params
 from cosim.observe.output import read_metrics

@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-import scenarios
+from cosim import scenarios
 from cosim.app.runner import run_scenario
 from cosim.core.types import Sample
 from cosim.observe.output import read_metrics, recovery

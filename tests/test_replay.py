@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-import scenarios
+from cosim import scenarios
 from cosim.app.cli import main
 from cosim.app.runner import run_scenario
 from cosim.mavlink.messages import BEACON_NAME, DEBUG_ARRAY, RX_NAME
@@ -87,8 +87,8 @@ def test_rx_reports_in_the_tlog_count_every_delivered_beacon(tmp_path):
     and the replay's per-link delivery lies in [0, 1]."""
     from cosim.mavlink.tlog import TlogWriter
     from cosim.observe.replay import frames, replay_params, scan, telemetry_timeline
+    from cosim.scenarios import load
     from cosim.sim.engine import CoSimulation
-    from scenarios import load
 
     writer = TlogWriter(tmp_path / "run.tlog")
     delivered_before_round = {}

@@ -10,7 +10,7 @@ from itertools import pairwise
 
 import numpy as np
 
-import scenarios
+from cosim import scenarios
 from cosim.app.runner import run_scenario
 from cosim.observe.output import read_metrics
 from cosim.sim.kernel import Kernel

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-import scenarios
+from cosim import scenarios
 from cosim.core.params import Params
+from cosim.scenarios import ScenarioError, load
 from cosim.sim.kernel import Kernel
-from scenarios import ScenarioError, load
 
 REQUIRED = {
     "paper",

@@ -11,7 +11,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
-import scenarios
+from cosim import scenarios
 from cosim.app.cli import main as cli_main
 from cosim.mavlink.codec import FrameBatch
 from cosim.mavlink.tlog import TlogWriter, read_tlog, tlog_records

@@ -21,7 +21,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v10 import common as mav1
 from pymavlink.dialects.v20 import common as mav
 
-import scenarios
+from cosim import scenarios
 from cosim.app.runner import run_scenario
 from cosim.mavlink.messages import LOCAL_POSITION
 from cosim.mavlink.tlog import (

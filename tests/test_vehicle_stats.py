@@ -12,7 +12,7 @@ import numpy as np
 from scipy.stats import chi2, norm
 
 from cosim.core.params import Params
-from vehicles.dynamics import AutopilotDynamics, Setpoints, make_dynamics
+from cosim.vehicles.dynamics import AutopilotDynamics, Setpoints, make_dynamics
 
 GUST_STD, DT = 0.8, 0.01
 N_VEHICLES, N_STEPS = 500, 20  # 10 000 gust samples per axis

@@ -12,7 +12,7 @@ lives here.
 
 Every refused frame is counted twice: by the human-readable reason it is logged with
 (`counters["refused: …"]`, the events) and by the machine reason `stats["rejected"]`
-reports for every receiver (`rejected`: `vehicles.transport.refusal_reasons` for bad
+reports for every receiver (`rejected`: `cosim.vehicles.transport.refusal_reasons` for bad
 frames, then the verdicts' own names).
 """
 
@@ -40,8 +40,8 @@ from cosim.mavlink.messages import (
     VEHICLE_HEARTBEAT,
     sysid_of,
 )
-from vehicles.dynamics import Setpoints
-from vehicles.transport import WRONG_TARGET, count_reasons, refusal_reasons
+from cosim.vehicles.dynamics import Setpoints
+from cosim.vehicles.transport import WRONG_TARGET, count_reasons, refusal_reasons
 
 log = logging.getLogger(__name__)
 

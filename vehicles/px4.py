@@ -1,7 +1,7 @@
 """PX4-like autopilot behaviour of the served vehicles (`cosim serve`), as clients see it.
 
-What MAVSDK, MAVProxy, QGroundControl and pymavlink scripts rely on (../shared/notes/
-px4-mavlink.md, PX4's commander and mavlink modules): identity (system id i + 1,
+What MAVSDK, MAVProxy, QGroundControl and pymavlink scripts rely on (PX4's commander
+and mavlink modules; docs/px4.md): identity (system id i + 1,
 component 1), HEARTBEAT with PX4's custom_mode encoding, streams at per-link rates,
 COMMAND_LONG/COMMAND_INT with exactly one COMMAND_ACK each, arming, PX4's modes
 (OFFBOARD, AUTO.LOITER/TAKEOFF/LAND/RTL, POSCTL), offboard setpoints with loss
@@ -12,7 +12,7 @@ decoded messages and returns replies, `streams` packs what is due; the UDP edge
 Who flies a vehicle (`owner`): its MAP controller (COMPANION, the swarm's default),
 a client whose setpoint stream lasts (CLIENT: a takeover; the controller's setpoints
 are then refused), or the autopilot itself (SELF: hold, takeoff, land, RTL, on the
-ground). The horizontal dynamics stay `vehicles.dynamics`; this layer adds altitude
+ground). The horizontal dynamics stay `cosim.vehicles.dynamics`; this layer adds altitude
 (climb, descent, landing) and heading, and writes the setpoints of vehicles it flies.
 """
 
@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.params import Params
 from cosim.mavlink.codec import BatchCodec, FrameBatch
-from vehicles.dynamics import Setpoints
+from cosim.vehicles.dynamics import Setpoints
 
 log = logging.getLogger(__name__)
 

@@ -215,7 +215,7 @@ class UdpEdge:
             tap(frames)
 
     def send(self, batch: FrameBatch, link: np.ndarray) -> None:
-        """`vehicles.transport.Transport`: frame k to every peer of vehicle link[k]."""
+        """`cosim.vehicles.transport.Transport`: frame k to every peer of vehicle link[k]."""
         for frame, i in zip(batch.frames(), np.asarray(link).tolist(), strict=True):
             peers = [p for kind in ("api", "gcs", "peer") for p in self.peers(i, kind)]
             self.send_frames(i, peers, [frame])

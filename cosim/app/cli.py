@@ -21,7 +21,7 @@ from pathlib import Path
 
 from cosim.app.runner import MODES, check_resources, run_scenario
 from cosim.core.errors import ScenarioError
-from scenarios import builtin_names, describe_keys, load
+from cosim.scenarios import builtin_names, describe_keys, load
 
 log = logging.getLogger("cosim")
 

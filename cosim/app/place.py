@@ -1,6 +1,6 @@
 """`cosim place METHOD SCENARIO`: where each method puts the MAPs, and what that gives.
 
-Methods (SPEC §12, the paper's comparison, MSDs static):
+Methods (method.md §12, the paper's comparison, MSDs static):
 
 * `proposed` — the paper's loop run to its end without MSD mobility (the kernel);
 * `p-median` — k-medians on the MSD positions (`cosim.swarm.baselines.p_median`);

@@ -55,9 +55,9 @@ from cosim.mavlink.anyframe import (
 )
 from cosim.mavlink.codec import BatchCodec, FrameBatch, ParsedBatch
 from cosim.mavlink.messages import DEBUG_ARRAY, DEBUG_FLOATS, sysid_of
+from cosim.radio.medium import Medium
 from cosim.sim.engine import CoSimulation, Phase, wake
-from radio.medium import Medium
-from vehicles.udp import MAX_DATAGRAM, MAX_PEERS, MAX_PER_POLL, close_udp, open_udp
+from cosim.vehicles.udp import MAX_DATAGRAM, MAX_PEERS, MAX_PER_POLL, close_udp, open_udp
 
 log = logging.getLogger(__name__)
 

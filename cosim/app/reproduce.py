@@ -263,7 +263,7 @@ def _run_sweep_file(out: Path, name: str, text: str, opts: dict[str, Any]) -> li
 
 def _baseline_task(method: str, L: int, seed: int) -> dict[str, Any]:
     from cosim.app.place import evaluate, place
-    from scenarios import load
+    from cosim.scenarios import load
 
     params = load("paper", [f"L={L}"]).params
     q, y = place(method, params, seed)
@@ -311,7 +311,7 @@ def run_variant(cfg: Config, v: Variant, out: Path, opts: dict[str, Any]):
 def configurations(cfg: Config) -> dict[str, dict[str, Any]]:
     """The three methods' placements at L = CONFIG_L on seed 0's static MSDs, evaluated."""
     from cosim.app.place import METHODS, evaluate, place
-    from scenarios import load
+    from cosim.scenarios import load
 
     sets = [f"L={CONFIG_L}"] + ([f"duration_s={cfg.duration_s}"] if cfg.duration_s else [])
     params = load("paper", sets).params
@@ -650,7 +650,8 @@ def write_markdown(out: Path, report: dict[str, Any], figures: list[Path], cfg: 
                      for k, row in enumerate(main)])  # fmt: skip
     lines += ["", "## Our additions: targeted against random failure", "",
               f"Targeted: the {round(100 * cfg.targeted)} % best-connected MAPs fail at "
-              f"t = {cfg.t_fail_s:g} s (SPEC §9). Ratios as in the claims table.", ""]  # fmt: skip
+              f"t = {cfg.t_fail_s:g} s (method §9). Ratios as in the claims table.",
+              ""]  # fmt: skip
     lines += _table(["variant", "failure", "coverage ratio", "information penetration ratio",
                      "connected at the end", "λ₂ at the end"],
                     [[v.name, r["failure"], r["coverage_ratio"], r["info_penetration_ratio"],

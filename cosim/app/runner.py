@@ -32,8 +32,8 @@ from cosim.mavlink.tlog import TlogWriter
 from cosim.observe.figures import SNAPSHOTS, SnapshotObserver, render
 from cosim.observe.output import MetricsCsv, recovery, write_summary
 from cosim.observe.views import MSD_DISPLAY_MAX
+from cosim.scenarios import Scenario
 from cosim.sim.kernel import Kernel
-from scenarios import Scenario
 
 log = logging.getLogger(__name__)
 

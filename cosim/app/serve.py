@@ -6,10 +6,10 @@ to its vehicles, the UDP edge, and a loop that advances the simpy clock to
 speed × wall time, reading sockets between slices. The wall clock is read only here,
 at the edge; the simulation itself stays on its own clock.
 
-Outside parts (issue 13): every MAP has a radio port onto the simulated D2D radio
+Outside parts: every MAP has a radio port onto the simulated D2D radio
 (`cosim.app.radio_ports`); `--companion` removes the built-in controller of some MAPs,
 whose vehicle and radio ports then wait for the user's programs; `--vehicle i=URL`
-replaces simulated vehicle i by an outside autopilot (`vehicles.external`), which its
+replaces simulated vehicle i by an outside autopilot (`cosim.vehicles.external`), which its
 MAP controller commands and whose reported position the swarm uses. Such runs exist only
 here, paced to the wall clock: outside processes cannot run in lockstep with the
 simulation, so `cosim run` refuses them.
@@ -35,9 +35,9 @@ from cosim.core.types import ProgressHook, RunResult, SampleHook
 from cosim.mavlink.codec import FrameBatch
 from cosim.mavlink.messages import MAX_SYSID, network_of, networks_for, sysid_of
 from cosim.sim.engine import CoSimulation, Phase, everyone
-from vehicles.external import ExternalError, ExternalVehicle
-from vehicles.px4 import KINDS, Px4Dynamics, Px4Fleet, mode_name
-from vehicles.udp import EdgeError, UdpEdge
+from cosim.vehicles.external import ExternalError, ExternalVehicle
+from cosim.vehicles.px4 import KINDS, Px4Dynamics, Px4Fleet, mode_name
+from cosim.vehicles.udp import EdgeError, UdpEdge
 
 log = logging.getLogger(__name__)
 

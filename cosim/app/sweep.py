@@ -34,7 +34,7 @@ from cosim.app.runner import MODES
 from cosim.app.sweepfile import Run, SweepPlan, load_sweep
 from cosim.core.errors import ScenarioError
 from cosim.core.types import Sample
-from scenarios import load
+from cosim.scenarios import load
 
 log = logging.getLogger(__name__)
 

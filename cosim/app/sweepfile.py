@@ -26,7 +26,7 @@ from typing import Any
 
 from cosim.app.runner import MODES
 from cosim.core.errors import ScenarioError
-from scenarios import META_KEYS, load
+from cosim.scenarios import META_KEYS, load
 
 TOP_KEYS = ("scenario", "description", "mode", "modes", "seeds", "grid", "set")
 

@@ -1,4 +1,4 @@
-"""Typed, validated run parameters: the paper's Table I as defaults (SPEC §8), in one place."""
+"""Typed, validated run parameters: the paper's Table I as defaults (method.md §8), in one place."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ RULES = {
 
 
 class LawConstants(NamedTuple):
-    """The control law's constants (SPEC §1–5), read by name in the compiled law."""
+    """The control law's constants (method.md §1–5), read by name in the compiled law."""
 
     eps: float  # σ-norm ε [1/m]
     r_sigma: float  # ‖r‖_σ
@@ -62,7 +62,7 @@ class LawConstants(NamedTuple):
 
 
 class FailureEvent(BaseModel):
-    """MAPs that fail permanently at `t_s` (SPEC §9)."""
+    """MAPs that fail permanently at `t_s` (method.md §9)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
@@ -118,15 +118,15 @@ class Params(BaseModel):
     gamma: float = Field(0.2, ge=0.0, le=1.0, description="bump function plateau γ [1]")
     duration_s: float = Field(25.0, gt=0.0, description="simulated duration [s]")
 
-    # --- decisions where the paper is ambiguous (SPEC) -----------------------
+    # --- decisions where the paper is ambiguous (docs/method.md) -----------------------
     pair_force: Literal["repulsive", "lattice"] = Field(
         "repulsive", description="Ψ reading: repulsive-only (text) or lattice (formula)"
     )
     matching: Literal["nearest", "capacitated"] = Field(
-        "nearest", description="MSD-MAP matching rule (SPEC §3)"
+        "nearest", description="MSD-MAP matching rule (method.md §3)"
     )
     coverage_distance: Literal["planar", "slant"] = Field(
-        "planar", description="distance used for coverage (SPEC §3)"
+        "planar", description="distance used for coverage (method.md §3)"
     )
 
     # --- scenario: MSD population, mobility, initial MAP state ---------------
@@ -139,7 +139,7 @@ class Params(BaseModel):
         description="diagonal covariances (var_x, var_y) of the mixture components [m²]",
     )
     mobility: Literal["random-walk", "static", "group-drift"] = Field(
-        "random-walk", description="MSD mobility model (SPEC §7)"
+        "random-walk", description="MSD mobility model (method.md §7)"
     )
     group_goals_m: tuple[Point, ...] = Field(
         ((80.0, 60.0), (20.0, -90.0), (-90.0, 10.0)),

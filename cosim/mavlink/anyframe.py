@@ -89,7 +89,7 @@ def frame_codes(batch: FrameBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 class AnyFrameCodec:
     """The radio ports' receiver check: `parse` any frame of the dialect (no fields)."""
 
-    msg_id = -1  # no one message: `vehicles.transport.refusal_reasons` is not for it
+    msg_id = -1  # no one message: `cosim.vehicles.transport.refusal_reasons` is not for it
 
     def parse(self, batch: FrameBatch) -> AnyParsedBatch:
         """Validity, ids and bytes of every frame (never raises)."""

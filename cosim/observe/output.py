@@ -98,7 +98,7 @@ def read_metrics(path: Path) -> dict[str, np.ndarray]:
 
 
 def recovery(samples: list[Sample], t_fail_s: float, window_s: float) -> dict[str, float]:
-    """SPEC §10.4: each metric's mean over the last window over its mean over the
+    """method.md §10.4: each metric's mean over the last window over its mean over the
     window before the failure (NaN where a window is empty or its mean is 0)."""
     t = np.array([s.t_s for s in samples])
     before = (t >= t_fail_s - window_s) & (t < t_fail_s)

@@ -647,7 +647,7 @@ def _mark_damage(
 
 def replay_params(overrides: list[str]) -> Params:
     """Table I parameters with `--set` overrides (scenario errors are one line)."""
-    from scenarios import load  # the scenario loader sits beside the package
+    from cosim.scenarios import load  # the scenario loader sits beside the package
 
     return load("paper", overrides).params
 

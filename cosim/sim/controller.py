@@ -59,7 +59,7 @@ from cosim.mavlink.messages import (
     sysid_of,
 )
 from cosim.swarm.law import control_heard
-from vehicles.transport import WRONG_TARGET, count_reasons, refusal_reasons
+from cosim.vehicles.transport import WRONG_TARGET, count_reasons, refusal_reasons
 
 NEVER_US = np.iinfo(np.int64).min // 2
 _BEACON_NAME10 = name10(BEACON_NAME)

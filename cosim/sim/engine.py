@@ -12,7 +12,7 @@ time, priority, insertion id), never by dict or set order:
 i.e. vehicle step → telemetry → radio → controller, as the kernel orders its step.
 
 With `fuzz_fraction` > 0 every receiver gets that fraction of its frames damaged on the
-way in (`vehicles.transport.Fuzzer`, one generator per receiver outside the run's other
+way in (`cosim.vehicles.transport.Fuzzer`, one generator per receiver outside the run's other
 streams): the vehicles (downlink), the controllers' vehicle links (uplink), the ground
 link's and the radio's copies. What the receivers refuse is in `stats["rejected"]`, what
 was damaged in `stats["fuzz_injected"]`.
@@ -41,18 +41,18 @@ from cosim.mavlink.messages import (
     GCS_SYSID,
     MAX_CENTERS,
 )
+from cosim.radio.ground import make_ground_model
+from cosim.radio.medium import Medium
+from cosim.radio.models import make_loss_model
 from cosim.sim.controller import ControllerBank, centers_fields
 from cosim.sim.kernel import local_assignment, served_count
 from cosim.sim.world import choose_failures, failure_steps, initial_world, world_mobility
 from cosim.swarm.clustering import LloydTracker
 from cosim.swarm.matching import CoverageTracker
 from cosim.swarm.metrics import sample
-from radio.ground import make_ground_model
-from radio.medium import Medium
-from radio.models import make_loss_model
-from vehicles.dynamics import make_dynamics
-from vehicles.endpoint import FleetEndpoint
-from vehicles.transport import Fuzzer, MemoryTransport, refusal_reasons
+from cosim.vehicles.dynamics import make_dynamics
+from cosim.vehicles.endpoint import FleetEndpoint
+from cosim.vehicles.transport import Fuzzer, MemoryTransport, refusal_reasons
 
 log = logging.getLogger(__name__)
 

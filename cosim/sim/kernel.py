@@ -1,4 +1,4 @@
-"""The paper's bare synchronous loop (SPEC §4–10): no events, no MAVLink, no radio.
+"""The paper's bare synchronous loop (method.md §4–10): no events, no MAVLink, no radio.
 
 Every MAP sees every neighbour exactly. This is the reference the co-simulation must
 reproduce in ideal mode, and the speed floor. Order within step k (t = k·T_s):

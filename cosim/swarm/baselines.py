@@ -1,4 +1,4 @@
-"""The paper's comparison placements (SPEC §12): p-median and circle packing.
+"""The paper's comparison placements (method.md §12): p-median and circle packing.
 
 Pure functions over numpy arrays of planar positions in metres (shape (n, 2)):
 
@@ -109,7 +109,7 @@ def p_median(
 ) -> np.ndarray:
     """L MAP positions (L, 2) [m] minimising Σ_i min_j ‖y_i − q_j‖ over MSDs `y` (n, 2).
 
-    Heuristic k-medians (SPEC §12): each restart seeds by k-means++
+    Heuristic k-medians (method.md §12): each restart seeds by k-means++
     (`clustering.kmeans_pp`) and runs up to `iters` rounds of nearest-centre
     assignment plus a Weiszfeld step of each cluster's geometric median; the restart
     with the lowest `p_median_cost` wins. The centres are continuous (anywhere in
@@ -272,7 +272,7 @@ def circle_packing(y: np.ndarray, L: int, r_m: float = 0.0) -> tuple[np.ndarray,
     """L MAP positions (L, 2) [m] on a hexagonal lattice in the MSDs' enclosing circle.
 
     The paper's "L circles tightly packed inside a circular region covering the MSDs"
-    (SPEC §12): the region is the minimal circle enclosing `y` (`enclosing_circle`,
+    (method.md §12): the region is the minimal circle enclosing `y` (`enclosing_circle`,
     centre c, radius R), enlarged by the margin `r_m` [m] (default 0). The lattice has
     a point at c and spacing s; its L points nearest c are the MAPs, each the centre
     of a circle of radius s/2 (circles touch, never overlap).

@@ -1,4 +1,4 @@
-"""Cluster centres of the MSD population (SPEC §4): k-means++ then warm-started Lloyd."""
+"""Cluster centres of the MSD population (method.md §4): k-means++ then warm-started Lloyd."""
 
 from __future__ import annotations
 

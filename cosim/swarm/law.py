@@ -1,7 +1,8 @@
-"""The paper's flocking control law (SPEC §1, §2, §5, §6) — the one implementation.
+"""The paper's flocking control law (method.md §1, §2, §5, §6) — the one implementation.
 
 Every production path evaluates the law through the compiled functions of this file:
-the kernel (`control_pairs`, exact neighbour pairs), the MAPs' onboard controllers
+the kernel (`control_mated`: exact neighbour pairs, each pair's shape computed once for
+both directions; `control_pairs` without the mirror), the MAPs' onboard controllers
 (`control_heard`, each MAP's received knowledge), the radio (`pair_strength`: PDR =
 a_ij of each link in reach) and the metrics (`dense_adjacency`). The array functions
 at the end (`bump`, `pair_force`, `control_input`, `link_strength`, …) are the same
@@ -28,7 +29,7 @@ from cosim.swarm.grid import neighbor_pairs, pair_mates
 #: (its σ-ratio is ≥ 1 with a margin of ~1e-9 against errors of ~1e-16)
 BEYOND = 1.0 + 4e-9
 
-# ----------------------------------------------------------------------------- SPEC §1
+# ----------------------------------------------------------------------------- method.md §1
 
 
 @jit
@@ -58,7 +59,7 @@ def phi_of(z: float, a: float, b: float) -> float:
     return 0.5 * ((a + b) * zc / math.sqrt(1.0 + zc * zc) + (a - b))
 
 
-# ----------------------------------------------------------------------------- SPEC §2
+# ----------------------------------------------------------------------------- method.md §2
 
 
 @jit
@@ -69,7 +70,7 @@ def strength_of(x_m: float, law) -> float:
     return bump_of(sigma_of_sq(x_m * x_m, law.eps) / law.r_sigma, law.gamma, 1.0)
 
 
-# ----------------------------------------------------------------------------- SPEC §5
+# ----------------------------------------------------------------------------- method.md §5
 
 
 @jit
@@ -196,7 +197,7 @@ def control_heard(
     ids, heard, count, floor_us, heard_us, since_us, kq, kp, knu, own_q, own_p, centers,
     law_rec,
 ):  # fmt: skip
-    """u (complex, per MAP in ids) of MAPs that know only what reached them (SPEC §5).
+    """u (complex, per MAP in ids) of MAPs that know only what reached them (method.md §5).
 
     Row i lists the MAPs that MAP i heard, `heard[i, :count[i]]` ascending, and in the
     same slots what it heard of each (kq/kp complex x + iy, knu, heard_us); slots heard
@@ -345,13 +346,13 @@ def load_term(n_users_j: np.ndarray, params: Params) -> np.ndarray:
 
 
 def pair_strength(dist_m: np.ndarray, params: Params) -> np.ndarray:
-    """Link strength a_ij of given distances, elementwise (SPEC §2)."""
+    """Link strength a_ij of given distances, elementwise (method.md §2)."""
     flat, shape = _flat(dist_m)
     return _strengths(flat, params.law_record).reshape(shape)
 
 
 def link_strength(q: np.ndarray, params: Params) -> np.ndarray:
-    """Dense L×L link-strength matrix A of MAPs at q, zero diagonal (SPEC §2)."""
+    """Dense L×L link-strength matrix A of MAPs at q, zero diagonal (method.md §2)."""
     q = np.ascontiguousarray(np.asarray(q, dtype=np.float64).reshape(-1, 2))
     return dense_adjacency(q, params.law_record)
 
@@ -375,5 +376,5 @@ def control_input(
 def zoh_step(
     q: np.ndarray, p: np.ndarray, u: np.ndarray, ts: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold step of the double integrator q̇ = p, ṗ = u (SPEC §6)."""
+    """Exact zero-order-hold step of the double integrator q̇ = p, ṗ = u (method.md §6)."""
     return q + ts * p + 0.5 * ts * ts * u, p + ts * u

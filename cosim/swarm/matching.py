@@ -1,4 +1,4 @@
-"""MSD–MAP matching (SPEC §3): nearest in-range MAP, capacity N_max, optional fallback.
+"""MSD–MAP matching (method.md §3): nearest in-range MAP, capacity N_max, optional fallback.
 
 All rules work on *candidate pairs* (MSD, MAP, squared distance) sorted by MSD, so the
 pure `match` (candidates from a KD-tree) and the kernel's `CoverageTracker` (exact

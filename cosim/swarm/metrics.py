@@ -1,4 +1,4 @@
-"""The paper's metrics (SPEC §10): coverage, information penetration, Fiedler value."""
+"""The paper's metrics (method.md §10): coverage, information penetration, Fiedler value."""
 
 from __future__ import annotations
 
@@ -47,7 +47,7 @@ def n_components(A: Adjacency) -> int:
 
 
 def fiedler_value(A: Adjacency) -> float:
-    """λ2 of the weighted Laplacian diag(A·1) − A; exactly 0 when disconnected (SPEC §2)."""
+    """λ2 of the weighted Laplacian diag(A·1) − A; exactly 0 when disconnected (method.md §2)."""
     n = A.shape[0]
     if n < 2 or n_components(A) > 1:
         return 0.0

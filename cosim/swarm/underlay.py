@@ -1,4 +1,4 @@
-"""The MSD population (ground devices): Gaussian-mixture placement and mobility (SPEC §7–8)."""
+"""The MSD population (ground devices): Gaussian-mixture placement and mobility (method.md §7–8)."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 This is the vectorised numpy form the package used before its hot loops were compiled
 (`cosim.swarm.law`, `cosim.swarm.clustering`). It does the same floating-point
 operations in the same order, so the tests hold the compiled functions equal to it
-bit for bit; `tests/conftest.py` holds both to the SPEC's scalar formulas.
+bit for bit; `tests/conftest.py` holds both to the method's scalar formulas.
 """
 
 from __future__ import annotations

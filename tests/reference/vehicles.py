@@ -15,8 +15,8 @@ from cosim.mavlink.messages import (
     SETPOINT,
     VEL_BITS,
 )
-from vehicles.dynamics import AutopilotDynamics, Setpoints, _rows
-from vehicles.endpoint import VERDICTS, FleetEndpoint
+from cosim.vehicles.dynamics import AutopilotDynamics, Setpoints, _rows
+from cosim.vehicles.endpoint import VERDICTS, FleetEndpoint
 
 _POS_BITS = np.array(POS_BITS, dtype=np.uint16)
 _VEL_BITS = np.array(VEL_BITS, dtype=np.uint16)

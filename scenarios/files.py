@@ -1,0 +1,176 @@
+"""Scenario files (TOML) and their loading and validation, in one place.
+
+A scenario is a flat table of `cosim.params.Params` keys plus three meta keys:
+`description`, `extends` (a built-in name or a path it inherits from) and `seed`
+(the default seed). Every problem becomes one `ScenarioError` line naming the key,
+the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+from pydantic import BaseModel, ValidationError
+
+from cosim.core.errors import ScenarioError
+from cosim.core.params import RULES, Params
+
+BUILTIN_DIR = Path(__file__).resolve().parent
+META_KEYS = ("description", "extends", "seed")
+__all__ = ["Scenario", "ScenarioError", "builtin_names", "describe_keys", "load"]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: its name, description, parameters and default seed."""
+
+    name: str
+    description: str
+    params: Params
+    seed: int | None = None
+    source: str = ""
+
+
+def builtin_names() -> list[str]:
+    """Names of the scenarios shipped with the package, sorted."""
+    return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+
+
+def _resolve(spec: str, base: Path | None = None) -> Path:
+    """A path for a scenario given as a file path or a built-in name."""
+    candidate = Path(spec)
+    if base is not None and not candidate.is_absolute():
+        candidate = base / candidate
+    if candidate.suffix == ".toml" and candidate.is_file():
+        return candidate
+    builtin = BUILTIN_DIR / f"{spec}.toml"
+    if builtin.is_file():
+        return builtin
+    if candidate.is_file():
+        return candidate
+    names = ", ".join(builtin_names())
+    raise ScenarioError(f"scenario {spec!r}: no such file or built-in scenario (built-in: {names})")
+
+
+def _read_table(path: Path) -> dict[str, Any]:
+    """Parse one TOML file; syntax errors become one line naming the file."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario {path.name}: not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"scenario {path.name}: cannot be read: {exc}") from None
+
+
+def _merged_table(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """The file's table on top of everything it `extends` (child keys win)."""
+    if path.resolve() in seen:
+        raise ScenarioError(f"scenario {path.name}: key 'extends' forms a cycle")
+    table = _read_table(path)
+    parent = table.pop("extends", None)
+    if parent is None:
+        return table
+    if not isinstance(parent, str):
+        raise ScenarioError(f"scenario {path.name}: key 'extends': value {parent!r} must be a name")
+    base = _merged_table(_resolve(parent, path.parent), (*seen, path.resolve()))
+    base.pop("description", None)
+    return {**base, **table}
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """`key=value` from the command line; the value is read as TOML, else as a string."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ScenarioError(f"--set {text!r}: expected key=value")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key, value
+
+
+def _describe_error(exc: ValidationError, table: dict[str, Any], where: str) -> str:
+    """First validation error as one line: key, value and what is allowed."""
+    err = exc.errors()[0]
+    loc = ".".join(str(x) for x in err["loc"])
+    msg = err["msg"].removeprefix("Value error, ")
+    if err["type"] == "extra_forbidden":
+        return f"{where}: unknown key {loc!r} (`cosim keys` lists them)"
+    if msg.startswith("key '"):  # a cross-field check that already names its key
+        inner, _, rest = msg[len("key '") :].partition("'")
+        return f"{where}: key {'.'.join(filter(None, (loc, inner)))!r}{rest}"
+    if not loc:
+        return f"{where}: {msg}"
+    value = err.get("input", table.get(loc))
+    return f"{where}: key {loc!r}: value {value!r} is not allowed: {msg}"
+
+
+def _validate(table: dict[str, Any], where: str) -> Params:
+    try:
+        return Params(**table)
+    except ValidationError as exc:
+        raise ScenarioError(_describe_error(exc, table, where)) from None
+
+
+def load(spec: str, overrides: Sequence[str] = ()) -> Scenario:
+    """Load, merge, override and validate a scenario given by path or built-in name."""
+    path = _resolve(spec)
+    table = _merged_table(path)
+    for text in overrides:
+        key, value = parse_override(text)
+        if key in META_KEYS:
+            raise ScenarioError(f"--set {key}: is a scenario meta key, not a parameter")
+        table[key] = value
+    description = str(table.pop("description", ""))
+    seed = table.pop("seed", None)
+    if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
+        raise ScenarioError(f"scenario {path.name}: key 'seed': value {seed!r} must be an int ≥ 0")
+    params = _validate(table, f"scenario {path.name}")
+    return Scenario(path.stem, description, params, seed, str(path))
+
+
+def describe_keys() -> list[str]:
+    """One line per parameter key: name, default, help text and what is allowed (`cosim keys`)."""
+    lines = []
+    for name, field in Params.model_fields.items():
+        text = f"{name:20s} default {field.default!r:14}  {field.description or ''}"
+        lines.append(f"{text}; allowed: {key_limits(name)}")
+    return lines
+
+
+BOUNDS = (("gt", ">"), ("ge", "≥"), ("lt", "<"), ("le", "≤"))  # pydantic's Field(gt=…) metadata
+
+
+def key_limits(name: str, model: type[BaseModel] = Params) -> str:
+    """What a key accepts, e.g. "finite, > 0" or "integer, ≥ 1" (with cross-key rules);
+    for a list of events, what each event's keys accept."""
+    field = model.model_fields[name]
+    annotation = field.annotation
+    args = get_args(annotation)
+    parts = []
+    if get_origin(annotation) is Literal:
+        parts.append("one of " + ", ".join(repr(v) for v in args))
+    elif annotation is bool:
+        parts.append("true or false")
+    elif annotation is int:
+        parts.append("integer")
+    elif args and isinstance(args[0], type) and issubclass(args[0], BaseModel):
+        event = args[0]
+        inner = "; ".join(f"{k}: {key_limits(k, event)}" for k in event.model_fields)
+        parts.append(f"each {{{inner}}}")
+    elif "float" in str(annotation) and not any(
+        getattr(m, "allow_inf_nan", False) for m in field.metadata
+    ):
+        parts.append("finite")
+    for attr, sign in BOUNDS:
+        parts += [f"{sign} {getattr(m, attr):g}" for m in field.metadata if hasattr(m, attr)]
+    if model is Params and name in RULES:
+        parts.append(RULES[name])
+    if type(None) in args:
+        parts.append("or unset")
+    return ", ".join(parts) or "any"
