@@ -18,8 +18,8 @@ import threading
 import time
 
 import cosim.app  # noqa: F401  (single-threaded BLAS, as the CLI)
-from cosim.app.serve import LAG_WARN_S, Served, ServeOptions
 from cosim.app.warmup import warm_up
+from cosim.live.served import LAG_WARN_S, Served, ServeOptions
 from cosim.scenarios import load
 
 

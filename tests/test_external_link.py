@@ -1,4 +1,4 @@
-"""The outside-vehicle link's requests (vehicles/external.py), on its own clock: a pymavlink
+"""The outside-vehicle link's requests (cosim/live/external.py), on its own clock: a pymavlink
 autopilot on a loopback UDP socket answers; the times passed to the link are made up, so
 each rule is checked at its exact edge.
 
@@ -21,8 +21,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
-from cosim.vehicles import external as ext_mod
-from cosim.vehicles.external import ExternalVehicle
+from cosim.live import external as ext_mod
+from cosim.live.external import ExternalVehicle
 
 LOITER = 0x03040000
 OFFBOARD = 0x00060000

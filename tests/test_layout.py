@@ -27,9 +27,11 @@ FLOORS: dict[str, set[str]] = {
     "cosim.vehicles": _BASE,
     "cosim.radio": _BASE,
     "cosim.sim": _BASE | {"cosim.vehicles", "cosim.radio"},
+    "cosim.live": _BASE | {"cosim.vehicles", "cosim.radio", "cosim.sim"},
     "cosim.observe": _BASE | {"cosim.scenarios"},
     "cosim.app": _BASE
-    | {"cosim.vehicles", "cosim.radio", "cosim.scenarios", "cosim.sim", "cosim.observe"},
+    | {"cosim.vehicles", "cosim.radio", "cosim.scenarios", "cosim.sim", "cosim.live",
+       "cosim.observe"},
 }
 #: thin re-exports for users (`cosim.params.Params`, …): outside the floors, imported by none
 FACADE = {"cosim", "cosim.__main__", "cosim.params", "cosim.flocking", "cosim.matching",

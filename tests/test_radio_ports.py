@@ -330,8 +330,8 @@ def test_frame_bytes_gives_back_the_beacons_as_packed():
     from the medium's parsed rows (frames of several truncated lengths in one batch)."""
     import numpy as np
 
-    from cosim.app.radio_ports import frame_bytes
     from cosim.core.params import Params
+    from cosim.live.radio_ports import frame_bytes
     from cosim.mavlink.messages import DEBUG_ARRAY
     from cosim.sim.controller import ControllerBank
 

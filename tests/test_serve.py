@@ -460,7 +460,7 @@ def test_truncated_datagram_does_not_swallow_next_command(idle, client):
     assert not missed, (
         f"{len(missed)} of 3 commands unanswered, each sent after another client's datagram "
         f"holding the first {missed} of {len(frame)} bytes of a frame: the vehicle parses "
-        "datagrams as one byte stream (vehicles/udp.py UdpEdge._decode keeps pymavlink's "
+        "datagrams as one byte stream (cosim/live/udp.py UdpEdge._decode keeps pymavlink's "
         "buffer across datagrams and peers)"
     )
 
@@ -482,7 +482,7 @@ def test_unknown_message_id_dropped(idle):
             data = None
     assert data is None, (
         f"the vehicle answered a socket that sent only frames of unknown message id 0xF0F0F0 "
-        f"with made-up checksums ({len(data)} bytes back): vehicles/udp.py UdpEdge._decode "
+        f"with made-up checksums ({len(data)} bytes back): cosim/live/udp.py UdpEdge._decode "
         "accepts pymavlink's MAVLink_unknown and learns the sender as a peer"
     )
 
@@ -966,7 +966,7 @@ def job_flood(job: Job) -> None:
                 assert not answered_flooder, (
                     "the vehicle sent frames to the socket that sent only garbage: it learned "
                     "it as a peer from random bytes that pymavlink parsed as a message of an "
-                    "unknown id, whose checksum it cannot check (vehicles/udp.py "
+                    "unknown id, whose checksum it cannot check (cosim/live/udp.py "
                     "UdpEdge._decode accepts MAVLink_unknown; see test_unknown_message_id_dropped)"
                 )
                 time.sleep(1.0)
@@ -1004,7 +1004,7 @@ def job_flood(job: Job) -> None:
         assert drops >= 0.95 * bad_received, (
             f"{drops} drops counted for about {bad_received} bad datagrams read ({dict(kinds)}, "
             f"{lost} lost in the kernel): {udp}; a truncated frame left in pymavlink's buffer "
-            "is never counted, and unknown message ids count as accepted (vehicles/udp.py "
+            "is never counted, and unknown message ids count as accepted (cosim/live/udp.py "
             "UdpEdge._decode)"
         )
         wrong = px4.get("wrong target", 0)

@@ -7,7 +7,7 @@ COMMAND_LONG/COMMAND_INT with exactly one COMMAND_ACK each, arming, PX4's modes
 (OFFBOARD, AUTO.LOITER/TAKEOFF/LAND/RTL, POSCTL), offboard setpoints with loss
 failsafe, parameters and an empty mission. No sockets here: `Px4Fleet.handle` takes
 decoded messages and returns replies, `streams` packs what is due; the UDP edge
-(`vehicles/udp.py`) moves the bytes.
+(`cosim/live/udp.py`) moves the bytes.
 
 Who flies a vehicle (`owner`): its MAP controller (COMPANION, the swarm's default),
 a client whose setpoint stream lasts (CLIENT: a takeover; the controller's setpoints

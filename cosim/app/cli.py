@@ -380,7 +380,7 @@ def _serve_resources(args: argparse.Namespace, scenario):
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    from cosim.app.serve import (
+    from cosim.live.served import (
         Served,
         ServeOptions,
         parse_companions,

@@ -1,5 +1,5 @@
 """`cosim serve`: the co-simulation paced to the wall clock, each vehicle a PX4-like
-autopilot on its own UDP port (vehicles/udp.py, vehicles/px4.py).
+autopilot on its own UDP port (cosim/live/udp.py, vehicles/px4.py).
 
 The simulated swarm inside is the one `cosim run` builds; this mode adds the PX4 layer
 to its vehicles, the UDP edge, and a loop that advances the simpy clock to
@@ -7,9 +7,9 @@ speed × wall time, reading sockets between slices. The wall clock is read only 
 at the edge; the simulation itself stays on its own clock.
 
 Outside parts: every MAP has a radio port onto the simulated D2D radio
-(`cosim.app.radio_ports`); `--companion` removes the built-in controller of some MAPs,
+(`cosim.live.radio_ports`); `--companion` removes the built-in controller of some MAPs,
 whose vehicle and radio ports then wait for the user's programs; `--vehicle i=URL`
-replaces simulated vehicle i by an outside autopilot (`cosim.vehicles.external`), which its
+replaces simulated vehicle i by an outside autopilot (`cosim.live.external`), which its
 MAP controller commands and whose reported position the swarm uses. Such runs exist only
 here, paced to the wall clock: outside processes cannot run in lockstep with the
 simulation, so `cosim run` refuses them.
@@ -27,17 +27,17 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.app.radio_ports import RadioBridge, RadioPorts
 from cosim.core.clock import US
 from cosim.core.errors import ScenarioError
 from cosim.core.params import Params
 from cosim.core.types import ProgressHook, RunResult, SampleHook
+from cosim.live.external import ExternalError, ExternalVehicle
+from cosim.live.radio_ports import RadioBridge, RadioPorts
+from cosim.live.udp import EdgeError, UdpEdge
 from cosim.mavlink.codec import FrameBatch
 from cosim.mavlink.messages import MAX_SYSID, network_of, networks_for, sysid_of
 from cosim.sim.engine import CoSimulation, Phase, everyone
-from cosim.vehicles.external import ExternalError, ExternalVehicle
 from cosim.vehicles.px4 import KINDS, Px4Dynamics, Px4Fleet, mode_name
-from cosim.vehicles.udp import EdgeError, UdpEdge
 
 log = logging.getLogger(__name__)
 

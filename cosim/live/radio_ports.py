@@ -44,6 +44,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.clock import US
 from cosim.core.rng import stream
+from cosim.live.udp import MAX_DATAGRAM, MAX_PEERS, MAX_PER_POLL, close_udp, open_udp
 from cosim.mavlink import wire
 from cosim.mavlink.anyframe import (
     REASONS,
@@ -57,7 +58,6 @@ from cosim.mavlink.codec import BatchCodec, FrameBatch, ParsedBatch
 from cosim.mavlink.messages import DEBUG_ARRAY, DEBUG_FLOATS, sysid_of
 from cosim.radio.medium import Medium
 from cosim.sim.engine import CoSimulation, Phase, wake
-from cosim.vehicles.udp import MAX_DATAGRAM, MAX_PEERS, MAX_PER_POLL, close_udp, open_udp
 
 log = logging.getLogger(__name__)
 
