@@ -179,9 +179,21 @@ class Medium:
         self.latency_s = params.latency_s
         self.bitrate_bps = params.bitrate_bps
         self.ber = params.bit_error_rate
+        self.params = params
         self.counters = LinkCounters(params.L)
         #: copies the receiving side refused, by reason (`stats["rejected"]["radio"]`)
         self.rejected: Counter[str] = Counter()
+
+    def sharing(
+        self, codec: BatchCodec, rng: np.random.Generator, classify: Classifier = _invalid
+    ) -> Medium:
+        """A second channel on the same air for other frames (a radio port's): the same
+        loss model and its link states, latency, airtime, bit errors, fuzzer, scheduler,
+        link counters and refusal counts; its own codec, generator and frame checks."""
+        other = Medium(self.params, self.model, codec, rng, self.schedule, fuzzer=self.fuzzer,
+                       classify=classify)  # fmt: skip
+        other.counters, other.rejected = self.counters, self.rejected
+        return other
 
     def delay_us(self, frame_len: np.ndarray) -> np.ndarray:
         """Latency plus airtime of each frame, in whole microseconds."""

@@ -2,15 +2,18 @@
 
 A scenario is a flat table of `cosim.params.Params` keys plus three meta keys:
 `description`, `extends` (a built-in name or a path it inherits from) and `seed`
-(the default seed). Every problem becomes one `ScenarioError` line naming the key,
-the value and what is allowed.
+(the default seed). Overrides come as `key=value` texts (the CLI's `--set`, read as
+TOML) or as Python values (`cosim.scenario("paper", L=40)`); both are validated the
+same way. Every problem becomes one `ScenarioError` line naming where the bad value
+came from (the file, the `--set`, the call), the key, the value and what is allowed.
 """
 
 from __future__ import annotations
 
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from dataclasses import field as dc_field
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
@@ -33,6 +36,14 @@ class Scenario:
     params: Params
     seed: int | None = None
     source: str = ""
+    #: the overrides applied on top of the file, in order: (key, Python value)
+    overrides: tuple[tuple[str, Any], ...] = dc_field(default=(), compare=False)
+
+    def override_texts(self) -> tuple[str, ...]:
+        """The overrides as `key=value` texts (TOML values), as `--set` takes them."""
+        from cosim.core.toml_text import toml_literal
+
+        return tuple(f"{k}={toml_literal(v)}" for k, v in self.overrides)
 
 
 def builtin_names() -> list[str]:
@@ -94,10 +105,14 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, value
 
 
-def _describe_error(exc: ValidationError, table: dict[str, Any], where: str) -> str:
-    """First validation error as one line: key, value and what is allowed."""
+def _describe_error(
+    exc: ValidationError, table: dict[str, Any], where: str, sources: Mapping[str, str]
+) -> str:
+    """First validation error as one line: where the value came from, key, value and what
+    is allowed (`sources`: key → the override that set it, when not the file)."""
     err = exc.errors()[0]
     loc = ".".join(str(x) for x in err["loc"])
+    where = sources.get(str(err["loc"][0]) if err["loc"] else "", where)
     msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "extra_forbidden":
         return f"{where}: unknown key {loc!r} (`cosim keys` lists them)"
@@ -110,28 +125,50 @@ def _describe_error(exc: ValidationError, table: dict[str, Any], where: str) -> 
     return f"{where}: key {loc!r}: value {value!r} is not allowed: {msg}"
 
 
-def _validate(table: dict[str, Any], where: str) -> Params:
+def _validate(table: dict[str, Any], where: str, sources: Mapping[str, str]) -> Params:
     try:
         return Params(**table)
     except ValidationError as exc:
-        raise ScenarioError(_describe_error(exc, table, where)) from None
+        raise ScenarioError(_describe_error(exc, table, where, sources)) from None
 
 
-def load(spec: str, overrides: Sequence[str] = ()) -> Scenario:
-    """Load, merge, override and validate a scenario given by path or built-in name."""
-    path = _resolve(spec)
+def load(
+    spec: str | Path,
+    overrides: Sequence[str] = (),
+    values: Mapping[str, Any] | None = None,
+    caller: str = "",
+) -> Scenario:
+    """Load, merge, override and validate a scenario given by path or built-in name.
+
+    `overrides`: `key=value` texts (`--set`, TOML values); `values`: Python values, applied
+    after them; `caller` names where `values` came from in errors (default: a call of
+    `cosim.scenario`)."""
+    path = _resolve(str(spec))
     table = _merged_table(path)
+    sources: dict[str, str] = {}
+    applied: list[tuple[str, Any]] = []
     for text in overrides:
         key, value = parse_override(text)
-        if key in META_KEYS:
-            raise ScenarioError(f"--set {key}: is a scenario meta key, not a parameter")
-        table[key] = value
+        _check_override(key, f"--set {key}")
+        table[key], sources[key] = value, f"--set {text.strip()}"
+        applied.append((key, value))
+    for key, value in (values or {}).items():
+        where = caller or f"cosim.scenario({path.stem!r}, {key}={value!r})"
+        _check_override(key, where)
+        table[key], sources[key] = value, where
+        applied.append((key, value))
     description = str(table.pop("description", ""))
     seed = table.pop("seed", None)
     if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
         raise ScenarioError(f"scenario {path.name}: key 'seed': value {seed!r} must be an int ≥ 0")
-    params = _validate(table, f"scenario {path.name}")
-    return Scenario(path.stem, description, params, seed, str(path))
+    params = _validate(table, f"scenario {path.name}", sources)
+    return Scenario(path.stem, description, params, seed, str(path), tuple(applied))
+
+
+def _check_override(key: str, where: str) -> None:
+    """An override names a parameter, not a meta key."""
+    if key in META_KEYS:
+        raise ScenarioError(f"{where}: '{key}' is a scenario meta key, not a parameter")
 
 
 def describe_keys() -> list[str]:

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from cosim.app.cli import main
@@ -137,8 +138,9 @@ def test_maps_without_builtin_controller_stay_silent_in_the_engine():
     from cosim.sim.engine import CoSimulation
 
     params = load("paper", [*SWARM, "duration_s=2.0"]).params
-    sim = CoSimulation(params, 0)
-    sim.builtin[list(OUTSIDE)] = False
+    builtin = np.ones(params.L, dtype=bool)
+    builtin[list(OUTSIDE)] = False
+    sim = CoSimulation(params, 0, builtin=builtin)
     sim.run()
     sender, _, _ = sim.medium.counters.pairs()
     assert len(sender) and not set(sender.tolist()) & set(OUTSIDE), sender

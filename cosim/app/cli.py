@@ -13,29 +13,19 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import signal
 import sys
-import time
 from pathlib import Path
 
-from cosim.app.runner import MODES, check_resources, run_scenario
+from cosim.app.modes import MODES
+from cosim.app.progress import Progress
+from cosim.app.signals import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, raise_terminated
 from cosim.core.errors import ScenarioError
-from cosim.scenarios import builtin_names, describe_keys, load
 
 log = logging.getLogger("cosim")
 
-EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised like Ctrl-C so every `finally` closes its outputs."""
-
-    reason = "SIGTERM"
-
-
-def _raise_terminated(_signum: int, _frame: object) -> None:
-    raise Terminated()
+EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
+__all__ = ["EXIT_INTERRUPTED", "EXIT_TERMINATED", "Progress", "build_parser", "main"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -227,322 +217,6 @@ def _reproduce_parser(sub) -> None:
                        help="run the sweeps on a dask LocalCluster started in process")  # fmt: skip
 
 
-class Progress:
-    """A one-line progress bar on a terminal's stderr; elsewhere (a pipe, a log file)
-    one line every `every_s` of wall time, so a long run is never silent."""
-
-    def __init__(self, label: str, enabled: bool, every_s: float = 30.0) -> None:
-        self.label = label
-        self.enabled = enabled
-        self.tty = sys.stderr.isatty()
-        self.every_s = every_s
-        self.t0 = self._last = time.perf_counter()
-
-    def __call__(self, fraction: float) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        elapsed = now - self.t0
-        if self.tty:
-            bar = "#" * int(30 * fraction)
-            sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * fraction:5.1f}% {elapsed:6.1f}s")
-        elif now - self._last >= self.every_s:
-            self._last = now
-            left = elapsed * (1 - fraction) / fraction if fraction > 0 else math.nan
-            sys.stderr.write(f"cosim: {self.label}: {100 * fraction:.1f} % after "
-                             f"{elapsed:.0f} s, about {left:.0f} s left\n")  # fmt: skip
-        sys.stderr.flush()
-
-    def done(self) -> None:
-        if self.enabled and self.tty:
-            sys.stderr.write("\r" + " " * 70 + "\r")
-
-
-def _cmd_scenarios() -> int:
-    for name in builtin_names():
-        sys.stdout.write(f"{name:22s} {load(name).description}\n")
-    return EXIT_OK
-
-
-def _cmd_keys() -> int:
-    sys.stdout.write("\n".join(describe_keys()) + "\n")
-    return EXIT_OK
-
-
-def _cmd_run(args: argparse.Namespace) -> int:
-    outside = [f"{flag} {v}" for flag, vs in (("--companion", args.companion),
-               ("--vehicle", args.vehicle)) for v in vs]  # fmt: skip
-    if outside:
-        raise ScenarioError(
-            f"cosim run: {outside[0]}: outside companions and vehicles run only in real time, "
-            "with cosim serve (no lockstep with outside processes)"
-        )
-    scenario = load(args.scenario, args.overrides)
-    seed = _seed(args, scenario)
-    if args.rrd is not None and args.rrd.is_dir():
-        raise ScenarioError(f"--rrd {args.rrd}: is a directory; give a file name")
-    out = args.out if args.out is not None else Path("out") / scenario.name
-    resources = check_resources(  # before any output is opened
-        scenario.params, args.mode, recording=args.rrd is not None or args.spawn,
-        figures=args.figures, force=args.force,
-    )  # fmt: skip
-    observers = _recording(args, scenario, seed, args.mode)
-    progress = Progress(f"{scenario.name} seed {seed}", not args.quiet)
-    try:
-        summary = run_scenario(
-            scenario,
-            seed,
-            out,
-            args.mode,
-            observers=observers,
-            progress=progress,
-            tlog=args.tlog,
-            figures=args.figures,
-            resources=resources,
-            rrd=args.rrd,
-        )
-    finally:
-        progress.done()
-        for o in observers:  # already closed by run_scenario unless it never started
-            o.close()
-    if not args.quiet:
-        _print_summary(summary, out)
-        if args.rrd is not None:
-            sys.stdout.write(f"  rerun recording: {args.rrd}\n")
-    return EXIT_OK
-
-
-def _seed(args: argparse.Namespace, scenario) -> int:
-    """--seed, else the scenario's own seed, else 0 (negative: one line, exit 2)."""
-    seed = args.seed if args.seed is not None else (scenario.seed or 0)
-    if seed < 0:
-        raise ScenarioError(f"--seed {seed}: must be ≥ 0")
-    return seed
-
-
-def _recording(args: argparse.Namespace, scenario, seed: int, mode: str) -> list:
-    """The rerun observer `--rrd`/`--spawn` ask for (none otherwise)."""
-    if args.rrd is None and not args.spawn:
-        return []
-    if args.rrd is not None and args.rrd.is_dir():
-        raise ScenarioError(f"--rrd {args.rrd}: is a directory; give a file name")
-    from cosim.observe.record import (  # rerun only when asked for
-        MSD_DISPLAY_MAX,
-        RecordingError,
-        RerunObserver,
-    )
-
-    title = f"{scenario.name} · seed {seed} · {mode}"
-    rings = getattr(args, "rings", False)
-    msds = getattr(args, "rrd_msds", None)
-    msds = MSD_DISPLAY_MAX if msds is None else msds
-    if msds < 0:
-        raise ScenarioError(f"--rrd-msds {msds}: must be 0 (no MSDs) or more")
-    per_second = max(1, round(1.0 / scenario.params.sample_period_s))  # a kill loses ≤ 1 s
-    try:
-        return [
-            RerunObserver(
-                args.rrd, scenario.params, spawn=args.spawn, cosim=mode != "kernel",
-                rings=rings, title=title, flush_every=per_second, msd_display_max=msds,
-            )
-        ]  # fmt: skip
-    except RecordingError as exc:
-        raise ScenarioError(str(exc)) from None
-
-
-SERVE_MAX_DURATION_S = 1.0e6  # "until Ctrl-C": the longest run the parameters allow
-
-
-def _serve_scenario(args: argparse.Namespace):
-    overrides = list(args.overrides)
-    scenario = load(args.scenario, overrides)
-    duration = args.duration_s if args.duration_s is not None else min(
-        SERVE_MAX_DURATION_S, 1e8 * scenario.params.ts)  # fmt: skip
-    if not duration > 0:
-        raise ScenarioError(f"--duration-s {args.duration_s}: must be > 0")
-    return load(args.scenario, [*overrides, f"duration_s={duration!r}"])
-
-
-SERVE_MEMORY_HORIZON_S = 86400.0  # an open-ended serve's samples are counted for a day
-
-
-def _serve_resources(args: argparse.Namespace, scenario):
-    """The memory check of a served run (paced: no time estimate); an open-ended one
-    counts the samples of its first day (they grow by ~300 B each)."""
-    params = scenario.params
-    if args.duration_s is None:
-        horizon = min(params.duration_s, SERVE_MEMORY_HORIZON_S)
-        params = params.model_copy(update={"duration_s": horizon})
-    return check_resources(
-        params, "serve", recording=args.rrd is not None or args.spawn,
-        figures=args.figures, force=args.force, paced=True,
-    )  # fmt: skip
-
-
-def _cmd_serve(args: argparse.Namespace) -> int:
-    from cosim.live.served import (
-        Served,
-        ServeOptions,
-        parse_companions,
-        parse_gcs,
-        parse_vehicles,
-    )
-
-    scenario = _serve_scenario(args)
-    seed = _seed(args, scenario)
-    key = None
-    if args.signing_key is not None:
-        from cosim.mavlink.signing import SigningError, load_key
-
-        try:
-            key = load_key(args.signing_key)
-        except SigningError as exc:
-            raise ScenarioError(str(exc)) from None
-    last = scenario.params.L - 1
-    for flag, port in (("--vehicle-base-port", args.vehicle_base_port),
-                       ("--api-base-port", args.api_base_port),
-                       ("--radio-base-port", args.radio_base_port)):  # fmt: skip
-        if not (port > 0 and port + last <= 65535):
-            raise ScenarioError(f"{flag} {port}: ports {port}…{port + last} are not all valid")
-    options = ServeOptions(
-        speed=args.speed, vehicle_base_port=args.vehicle_base_port,
-        api_base_port=args.api_base_port, gcs=parse_gcs(args.gcs), bind=args.bind,
-        signing_key=key, radio_base_port=args.radio_base_port,
-        external_companions=parse_companions(args.companion, scenario.params.L),
-        vehicles=parse_vehicles(args.vehicle, scenario.params.L),
-    )  # fmt: skip
-    out = args.out if args.out is not None else Path("out") / f"{scenario.name}-serve"
-
-    def factory(params, seed_, taps):
-        served = Served(params, seed_, taps, options)
-        sys.stdout.write(served.endpoint_table() + "\n")
-        sys.stdout.flush()
-        if args.endpoints_json is not None:
-            served.write_endpoints_json(args.endpoints_json)
-        return served
-
-    resources = _serve_resources(args, scenario)
-    observers = _recording(args, scenario, seed, "serve")
-    try:
-        summary = run_scenario(scenario, seed, out, "serve", observers=observers,
-                               tlog=args.tlog, figures=args.figures, factory=factory,
-                               resources=resources, rrd=args.rrd)  # fmt: skip
-    finally:
-        for o in observers:
-            o.close()
-    f = summary["final"]
-    sys.stdout.write(
-        f"{summary['scenario']} served for {f.get('t_s', 0):g} s: coverage "
-        f"{f.get('coverage', float('nan')):.3f}, {f.get('components', '?')} component(s); "
-        f"outputs in {out}/\n"
-    )
-    return EXIT_OK
-
-
-def _cmd_place(args: argparse.Namespace) -> int:
-    from cosim.app.place import METHODS, write_placement
-
-    if args.method not in METHODS:
-        raise ScenarioError(f"place: method {args.method!r}: one of {', '.join(METHODS)}")
-    scenario = load(args.scenario, args.overrides)
-    seed = _seed(args, scenario)
-    out = args.out or Path("out") / f"place-{args.method}-{scenario.params.L}"
-    d = write_placement(out, args.method, scenario.params, seed)
-    sys.stdout.write(
-        f"{args.method}, L = {d['L']}: coverage {d['coverage']:.3f}, information penetration "
-        f"{d['info_penetration']:.3f}, Fiedler {d['fiedler']:.4f}, {d['components']} "
-        f"component(s); {out}/placement.json, placement.png\n"
-    )
-    return EXIT_OK
-
-
-def _cmd_sweep(args: argparse.Namespace) -> int:
-    from cosim.app.sweep import sweep_file_main
-
-    return sweep_file_main(args.file, args.out, args.workers, args.scheduler,
-                           args.local_cluster, args.quiet)  # fmt: skip
-
-
-def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from cosim.app.reproduce import Config, ReproduceError, reproduce
-
-    if args.seeds is not None and args.seeds < 2:
-        raise ScenarioError(f"--seeds {args.seeds}: must be ≥ 2 (for a confidence interval)")
-    if args.workers < 1:
-        raise ScenarioError(f"--workers {args.workers}: must be ≥ 1")
-    cfg = Config.quick(args.seeds) if args.quick else Config(seeds=args.seeds or 10)
-    try:
-        rep = reproduce(args.out, cfg, args.workers, args.scheduler, args.local_cluster)
-    except ReproduceError as exc:
-        sys.stderr.write(f"cosim reproduce: error: {exc}\n")
-        return 1
-    for row in rep["claims"]:
-        sys.stdout.write(f"{row['verdict']:>10}  {row['claim']}: {row['measured']}\n")
-    sys.stdout.write(f"{len(rep['figures'])} figures and {rep['markdown']} in "
-                     f"{rep['wall_s']:.1f} s\n")  # fmt: skip
-    return EXIT_OK
-
-
-def _cmd_replay(args: argparse.Namespace) -> int:
-    from cosim.observe.record import RecordingError
-    from cosim.observe.replay import ReplayError, replay
-
-    if args.rrd is None and not args.spawn:
-        raise ScenarioError("replay: give --rrd OUT.rrd, --spawn or both")
-    if not args.sample_period > 0:
-        raise ScenarioError(f"--sample-period {args.sample_period}: must be > 0")
-    try:
-        stats = replay(args.tlog, args.rrd, args.spawn, args.sample_period, args.overrides)
-    except (ReplayError, RecordingError) as exc:
-        raise ScenarioError(str(exc)) from None
-    networks = stats["networks"]
-    sys.stdout.write(
-        f"{args.tlog[0]}: {stats['maps']} MAPs, {stats['samples']} samples over "
-        f"{stats['duration_s']:.1f} s from {networks} MAVLink network{'s' if networks > 1 else ''}"
-        + (f"; recording in {args.rrd}" if args.rrd else "")
-        + "\n"
-    )
-    return EXIT_OK
-
-
-def _cmd_repair(args: argparse.Namespace) -> int:
-    from cosim.app.repair import RepairError, repair
-
-    try:
-        lines = repair(args.path)
-    except RepairError as exc:
-        raise ScenarioError(str(exc)) from None
-    sys.stdout.write("".join(f"{line}\n" for line in lines))
-    return EXIT_OK
-
-
-def _cmd_plot(args: argparse.Namespace) -> int:
-    from cosim.observe.figures import FigureError, render
-
-    if not args.dir.is_dir():
-        raise ScenarioError(f"plot: {args.dir}: no such directory")
-    try:
-        paths = render(args.dir)
-    except FigureError as exc:
-        raise ScenarioError(str(exc)) from None
-    sys.stdout.write("wrote " + ", ".join(str(p) for p in paths) + "\n")
-    return EXIT_OK
-
-
-def _print_summary(summary: dict, out: Path) -> None:
-    f = summary["final"]
-    sys.stdout.write(
-        f"{summary['scenario']} (seed {summary['seed']}, {summary['mode']}): "
-        f"t = {f['t_s']:g} s, coverage {f['coverage']:.3f}, "
-        f"information penetration {f['info_penetration']:.3f}, "
-        f"Fiedler {f['fiedler']:.4f}, alive MAPs {f['alive_maps']}, "
-        f"{f['components']} component(s)\n"
-        f"  {summary['steps']} steps in {summary['wall_time_s']:.2f} s "
-        f"({summary['steps_per_s']:.0f} steps/s, {summary['realtime_factor']:.1f}x real time; "
-        f"{summary['load_s']:.1f} s loading compiled code before); outputs in {out}/\n"
-    )
-
-
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `cosim` and `python -m cosim`."""
     args = build_parser().parse_args(argv)
@@ -552,10 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     previous = _install_sigterm()
     try:
-        if args.command == "scenarios":
-            return _cmd_scenarios()
-        if args.command == "keys":
-            return _cmd_keys()
+        from cosim.app.commands import COMMANDS  # the heavy imports start here
+
         return COMMANDS[args.command](args)
     except ScenarioError as exc:
         sys.stderr.write(f"cosim: error: {exc}\n")
@@ -580,13 +252,6 @@ def main(argv: list[str] | None = None) -> int:
 def _install_sigterm():
     """Make SIGTERM raise `Terminated` (main thread only); returns the previous handler."""
     try:
-        return signal.signal(signal.SIGTERM, _raise_terminated)
+        return signal.signal(signal.SIGTERM, raise_terminated)
     except ValueError:  # not the main thread (e.g. called from a test worker)
         return None
-
-
-COMMANDS = {
-    "run": _cmd_run, "serve": _cmd_serve, "place": _cmd_place, "replay": _cmd_replay,
-    "plot": _cmd_plot, "sweep": _cmd_sweep, "repair": _cmd_repair,
-    "reproduce": _cmd_reproduce,
-}  # fmt: skip

@@ -30,7 +30,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from cosim.app.runner import MODES
+from cosim.app.modes import MODES
 from cosim.app.sweepfile import Run, SweepPlan, load_sweep
 from cosim.core.errors import ScenarioError
 from cosim.core.types import Sample

@@ -18,39 +18,17 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cosim.app.runner import MODES
+from cosim.app.modes import MODES
 from cosim.core.errors import ScenarioError
+from cosim.core.toml_text import toml_literal
 from cosim.scenarios import META_KEYS, load
 
 TOP_KEYS = ("scenario", "description", "mode", "modes", "seeds", "grid", "set")
-
-
-def toml_literal(value: Any) -> str:
-    """A TOML value's text (for `key=value` overrides): the inverse of reading it back."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)  # a TOML basic string: same escapes as JSON
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(toml_literal(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{json.dumps(str(k))} = {toml_literal(v)}"
-                               for k, v in value.items()) + "}"  # fmt: skip
-    raise ScenarioError(f"value {value!r}: no TOML form (type {type(value).__name__})")
 
 
 def run_hash(params: dict[str, Any], seed: int, mode: str) -> str:
@@ -165,6 +143,13 @@ def load_sweep(path: Path | str) -> SweepPlan:
         raise ScenarioError(f"{where}: not valid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{where}: cannot be read: {exc}") from None
+    return plan_from_table(table, path.stem, path, where)
+
+
+def plan_from_table(table: dict[str, Any], name: str, source: Path, where: str) -> SweepPlan:
+    """A sweep plan from a sweep file's table (or the same built in Python: `cosim.run_sweep`);
+    a file-relative scenario path is resolved against `source`'s folder."""
+    path = source
     for key in table:
         if key not in TOP_KEYS:
             raise ScenarioError(f"{where}: unknown key {key!r} (allowed: {', '.join(TOP_KEYS)})")
@@ -203,4 +188,4 @@ def load_sweep(path: Path | str) -> SweepPlan:
                     raise ScenarioError(f"{where}: key 'grid': two grid values give the same run")
                 seen.add(h)
                 runs.append(Run(h, scenario, overrides, mode, seed, values, params))
-    return SweepPlan(path.stem, path, scenario, modes, seeds, grid, fixed, tuple(runs))
+    return SweepPlan(name, path, scenario, modes, seeds, grid, fixed, tuple(runs))

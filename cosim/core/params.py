@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from functools import cached_property
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -291,6 +291,13 @@ class Params(BaseModel):
                 raise ValueError(_bad(key, value, "at most 1e9 s (the clock counts int64 µs)"))
         if MAX_FRAME_BITS / self.bitrate_bps > MAX_TIME_S:
             raise ValueError(_bad("bitrate_bps", self.bitrate_bps, "a frame's airtime > 1e9 s"))
+
+    def model_copy(self, *, update: dict[str, Any] | None = None, deep: bool = False) -> Params:
+        """A copy with `update` applied, validated like any other Params (pydantic's own
+        copy skips validation and would keep the cached `law` and `law_record`)."""
+        if not update:
+            return self
+        return type(self)(**{**{k: getattr(self, k) for k in type(self).model_fields}, **update})
 
     @cached_property
     def sigma_consts(self) -> tuple[float, float, float]:

@@ -11,10 +11,10 @@ built-in MAP from a port go into its controller, so built-in and outside compani
 fly one swarm.
 
 Timing: a datagram is put on the air at the simulated instant of its arrival (the
-kernel's receive timestamp, mapped through the serve loop's speed × wall clock), and
-the serve loop runs the simulation to each delivery's own instant while ports are in
-use (`Served.run`), so a frame leaves the receiving port latency + airtime after it
-entered the sending one, not at the next slice. Rounds: the medium takes at most one
+kernel's receive timestamp, mapped through the paced clock), and the serve loop runs
+the simulation to each delivery's own instant while ports are in use (`run_paced` stops
+at `CoSimulation.next_radio_us`), so a frame leaves the receiving port latency + airtime
+after it entered the sending one, not at the next slice. Rounds: the medium takes at most one
 frame per sender and round, so the frames that arrived at one instant go out as round
 0 (each sender's first frame), round 1 (each sender's second), … at that instant.
 
@@ -29,7 +29,6 @@ matching.
 
 from __future__ import annotations
 
-import heapq
 import logging
 import selectors
 import socket
@@ -42,7 +41,6 @@ from collections.abc import Callable
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from cosim.core.clock import US
 from cosim.core.rng import stream
 from cosim.live.udp import MAX_DATAGRAM, MAX_PEERS, MAX_PER_POLL, close_udp, open_udp
 from cosim.mavlink import wire
@@ -56,8 +54,9 @@ from cosim.mavlink.anyframe import (
 )
 from cosim.mavlink.codec import BatchCodec, FrameBatch, ParsedBatch
 from cosim.mavlink.messages import DEBUG_ARRAY, DEBUG_FLOATS, sysid_of
-from cosim.radio.medium import Medium
-from cosim.sim.engine import CoSimulation, Phase, wake
+from cosim.sim.edges import Edge, Periodic
+from cosim.sim.engine import CoSimulation
+from cosim.sim.phases import Phase, wake
 
 log = logging.getLogger(__name__)
 
@@ -203,61 +202,33 @@ def frame_bytes(parsed: ParsedBatch, codec: BatchCodec) -> list[bytes]:
     return codec.finish_rows(rows).frames()
 
 
-class TeeMedium:
-    """The co-simulation's medium, whose every delivery is also handed to `also`
-    (the built-in beacons out of the receivers' radio ports); all else delegated."""
+class RadioBridge(Edge):
+    """Wires the radio ports into a co-simulation (an `Edge`): ingress rounds on a second
+    channel of the same air, every delivery out of the receivers' ports, user reports."""
 
-    def __init__(self, inner: Medium, also: Callable) -> None:
-        self.inner, self.also = inner, also
-
-    def broadcast(self, t_s, batch, senders, receivers, pos, on_deliver) -> None:
-        def both(parsed, senders_, frame, receiver) -> None:
-            on_deliver(parsed, senders_, frame, receiver)
-            self.also(parsed, senders_, frame, receiver)
-
-        self.inner.broadcast(t_s, batch, senders, receivers, pos, both)
-
-    def __getattr__(self, name: str):
-        return getattr(self.inner, name)
-
-
-class RadioBridge:
-    """Wires the radio ports into a co-simulation: ingress rounds, deliveries, reports."""
-
-    def __init__(
-        self, sim: CoSimulation, ports: RadioPorts, clock_us: Callable[[float], int]
-    ) -> None:
-        self.sim, self.ports, self.clock_us = sim, ports, clock_us
-        inner = sim.medium
-        #: the same channel for outside frames: the same loss model (and its link states),
-        #: latency, airtime, bit errors and fuzzer, its own generator, the same counters
-        self.medium = Medium(
-            sim.params, inner.model, AnyFrameCodec(), stream(sim.seed, "radio", 1),
-            self._schedule, fuzzer=inner.fuzzer, classify=frame_reasons,
-        )  # fmt: skip
-        self.medium.counters, self.medium.rejected = inner.counters, inner.rejected
-        inner.schedule = self._schedule  # the built-in beacons' deliveries are noted too
-        sim.medium = TeeMedium(inner, self._beacons_out)
-        self._due_us: list[int] = []  # instants of the radio events to come (a heap)
-        sim.ground_sinks.append(self._centers_out)
-        sim.every(sim.params.beacon_period_s, Phase.RADIO_TX, self._report_users)
-        self.sysids = sysid_of(np.arange(sim.params.L)).astype(np.uint8)
-        self.users_seq = np.zeros(sim.params.L, dtype=np.int64)
+    def __init__(self, ports: RadioPorts, clock_us: Callable[[float], int]) -> None:
+        self.ports, self.clock_us = ports, clock_us
         self.counters: Counter[str] = Counter()
 
-    # ------------------------------------------------------------------ timing
+    def built(self, sim: CoSimulation) -> None:
+        """The channel for outside frames: the same loss model (and its link states),
+        latency, airtime, bit errors, fuzzer and counters as the beacons', its own
+        generator; the MAPs' system ids for their user reports."""
+        self.sim = sim
+        self.medium = sim.medium.sharing(
+            AnyFrameCodec(), stream(sim.seed, "radio", 1), classify=frame_reasons
+        )
+        self.sysids = sysid_of(np.arange(sim.params.L)).astype(np.uint8)
+        self.users_seq = np.zeros(sim.params.L, dtype=np.int64)
 
-    def _schedule(self, delay_us: int, callback: Callable[[], None]) -> None:
-        """The medium's scheduler: the co-simulation's, noting the instant."""
-        heapq.heappush(self._due_us, int(self.sim.env.now) + int(delay_us))
-        self.sim.schedule_rx(delay_us, callback)
+    def periodic(self) -> list[Periodic]:
+        return [(self.sim.params.beacon_period_s, Phase.RADIO_TX, self._report_users)]
 
-    def next_due_us(self) -> int | None:
-        """The next radio event's instant not yet run (ingress or a delivery), if any."""
-        now = int(self.sim.env.now)
-        while self._due_us and self._due_us[0] < now:
-            heapq.heappop(self._due_us)
-        return self._due_us[0] if self._due_us else None
+    def beacons_delivered(self, parsed, senders, frame, receiver) -> None:
+        self._beacons_out(parsed, senders, frame, receiver)
+
+    def centers_delivered(self, batch: FrameBatch, reached: np.ndarray) -> None:
+        self._centers_out(batch, reached)
 
     # ------------------------------------------------------------------ in
 
@@ -269,7 +240,7 @@ class RadioBridge:
             t_us = max(int(env.now), self.clock_us(t_mono))
             by_time.setdefault(t_us, []).append((i, frames))
         for t_us, arrived in sorted(by_time.items()):
-            heapq.heappush(self._due_us, t_us)
+            self.sim.note_radio_due(t_us)
             ev = wake(env, t_us - int(env.now), Phase.RADIO_TX)
             ev.callbacks.append(lambda _ev, arrived=arrived: self._on_air(arrived))
 
@@ -377,8 +348,3 @@ class RadioBridge:
 def _rows(parsed: ParsedBatch, idx: np.ndarray) -> ParsedBatch:
     """A view of some frames of `parsed` (rows only: what `frame_bytes` reads)."""
     return ParsedBatch._make({}, parsed.valid[idx], parsed.rows[idx], parsed.payload_len)
-
-
-def sim_clock(wall0: float, speed: float) -> Callable[[float], int]:
-    """Monotonic wall time → the simulated µs the serve loop maps it to."""
-    return lambda t_mono: round((t_mono - wall0) * speed * US)

@@ -1,10 +1,10 @@
 """`cosim serve`: the co-simulation paced to the wall clock, each vehicle a PX4-like
-autopilot on its own UDP port (cosim/live/udp.py, vehicles/px4.py).
+autopilot on its own UDP port (cosim/live/udp.py, vehicles/px4).
 
-The simulated swarm inside is the one `cosim run` builds; this mode adds the PX4 layer
-to its vehicles, the UDP edge, and a loop that advances the simpy clock to
-speed × wall time, reading sockets between slices. The wall clock is read only here,
-at the edge; the simulation itself stays on its own clock.
+The simulated swarm inside is the one `cosim run` builds, on a `PacedEnvironment`;
+`Served` is an `Edge` of it that adds the PX4 layer to its vehicles and the UDP edge,
+and reads the sockets between the paced slices. The wall clock is read only at the
+edges and in the paced environment; the simulation itself stays on its own clock.
 
 Outside parts: every MAP has a radio port onto the simulated D2D radio
 (`cosim.live.radio_ports`); `--companion` removes the built-in controller of some MAPs,
@@ -31,18 +31,21 @@ from cosim.core.clock import US
 from cosim.core.errors import ScenarioError
 from cosim.core.params import Params
 from cosim.core.types import ProgressHook, RunResult, SampleHook
+from cosim.live.clock import LAG_WARN_S, PacedEnvironment
 from cosim.live.external import ExternalError, ExternalVehicle
 from cosim.live.radio_ports import RadioBridge, RadioPorts
 from cosim.live.udp import EdgeError, UdpEdge
 from cosim.mavlink.codec import FrameBatch
 from cosim.mavlink.messages import MAX_SYSID, network_of, networks_for, sysid_of
-from cosim.sim.engine import CoSimulation, Phase, everyone
+from cosim.sim.edges import Edge, Periodic
+from cosim.sim.engine import CoSimulation
+from cosim.sim.phases import Phase, everyone
 from cosim.vehicles.px4 import KINDS, Px4Dynamics, Px4Fleet, mode_name
 
 log = logging.getLogger(__name__)
 
-LAG_WARN_S = 0.25  # simulated seconds behind the wall clock before the one warning
-MAX_POLL_S = 0.02  # longest wait for datagrams between two simulation slices
+__all__ = ["LAG_WARN_S", "ServeOptions", "Served", "VehicleSpec", "parse_companions",
+           "parse_gcs", "parse_vehicles"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -145,8 +148,12 @@ def parse_gcs(text: str) -> tuple[str, int] | None:
     return host, int(port)
 
 
-class Served:
-    """A co-simulation whose vehicles are served on UDP, run paced to the wall clock."""
+class Served(Edge):
+    """A co-simulation whose vehicles are served on UDP, run paced to the wall clock: the
+    engine is built with this edge (PX4 layer, vehicle ports, outside vehicles) and the
+    radio ports' bridge, on a `PacedEnvironment`."""
+
+    extra_columns = ("maps_taken_over",)
 
     def __init__(self, params: Params, seed: int, taps: list, options: ServeOptions) -> None:
         if params.L > MAX_SYSID:
@@ -158,7 +165,37 @@ class Served:
         if not options.speed > 0 or not math.isfinite(options.speed):
             raise ScenarioError(f"--speed {options.speed}: must be a positive number")
         self.params, self.options = params, options
-        self.sim = sim = CoSimulation(params, seed, taps)
+        self.env = PacedEnvironment(options.speed)
+        self.external: dict[int, ExternalVehicle] = {}
+        self.edge: UdpEdge | None = None
+        try:
+            self.radio = RadioPorts(params.L, options.bind, options.radio_base_port)
+        except EdgeError as exc:
+            raise ScenarioError(str(exc)) from None
+        self.bridge = RadioBridge(self.radio, self.env.sim_us)
+        self.companion_external = np.zeros(params.L, dtype=bool)
+        self.companion_external[sorted(options.external_companions)] = True
+        try:
+            self.sim = CoSimulation(
+                params,
+                seed,
+                taps,
+                env=self.env,
+                builtin=~self.companion_external,
+                edges=(self.bridge, self),
+            )
+        except BaseException:  # fmt: skip
+            self.close()
+            raise
+        if taps:
+            self.edge.taps.append(self._tlog_tap())
+
+    # ------------------------------------------------------------------ the edge's hooks
+
+    def built(self, sim: CoSimulation) -> None:
+        """The PX4 layer on the engine's vehicles, their UDP ports, the outside vehicles."""
+        params, options = self.params, self.options
+        self.sim = sim
         self.px4 = Px4Fleet(
             params,
             params.L,
@@ -168,8 +205,31 @@ class Served:
             events=sim.events,
         )
         self.px4.home_xy[:] = sim.world.q  # PX4 sets home where it arms: here, the start
-        sim.dynamics = Px4Dynamics(sim.dynamics, self.px4)
         sim.endpoint.blocked[:] = self.px4.blocked()
+        self.edge = self._open_edge(sim.endpoint.sysids, options)
+        self._open_external(options.vehicles)
+
+    def dynamics(self, inner):
+        """The PX4 layer's dynamics around the engine's; outside vehicles report their own."""
+        px4 = Px4Dynamics(inner, self.px4)
+        if not self.external:
+            return px4
+        return ExternalDynamics(px4, self.vehicle_external, self.external)
+
+    def periodic(self) -> list[Periodic]:
+        return [(self.params.ts, Phase.TELEMETRY, self._streams)]
+
+    def columns(self) -> dict[str, float]:
+        return {"maps_taken_over": int(self.px4.taken_over().sum())}
+
+    def taken_over(self) -> np.ndarray:
+        return self.px4.taken_over()
+
+    # ------------------------------------------------------------------ building
+
+    @staticmethod
+    def _open_edge(sysids: np.ndarray, options: ServeOptions) -> UdpEdge:
+        """The vehicles' UDP ports (signed with the options' key, if any)."""
         signer = verifier = None
         if options.signing_key is not None:
             from cosim.mavlink.signing import Signer, Verifier
@@ -177,45 +237,14 @@ class Served:
             signer = Signer(options.signing_key)
             verifier = Verifier(options.signing_key, signer=signer)
         try:
-            self.edge = UdpEdge(
-                sim.endpoint.sysids,
-                options.bind,
-                options.vehicle_base_port,
-                options.api_base_port,
-                options.gcs,
-                signer,
-                verifier,
-            )
+            return UdpEdge(sysids, options.bind, options.vehicle_base_port,
+                           options.api_base_port, options.gcs, signer, verifier)  # fmt: skip
         except EdgeError as exc:
             raise ScenarioError(str(exc)) from None
-        try:
-            self.radio = RadioPorts(params.L, options.bind, options.radio_base_port)
-        except EdgeError as exc:
-            self.edge.close()
-            raise ScenarioError(str(exc)) from None
-        self.wall0 = time.monotonic()  # reset when the loop starts
-        self.bridge = RadioBridge(sim, self.radio, self._sim_us)
-        self.companion_external = np.zeros(params.L, dtype=bool)
-        self.companion_external[sorted(options.external_companions)] = True
-        sim.builtin[self.companion_external] = False
-        self._open_external(options.vehicles)
-        if taps:
-            self.edge.taps.append(self._tlog_tap())
-        sim.every(params.ts, Phase.TELEMETRY, self._streams)
-        sim.taken_over = self.px4.taken_over
-        sim.column_hooks.append(lambda: {"maps_taken_over": int(self.px4.taken_over().sum())})
-        self.extra_columns = (*CoSimulation.extra_columns, "maps_taken_over")
-        self.lag_warned = False
-        self.max_lag_s = 0.0  # most simulated seconds behind speed × wall time, over the run
-
-    def _sim_us(self, t_mono: float) -> int:
-        """The simulated µs the loop maps a monotonic wall time to."""
-        return round((t_mono - self.wall0) * self.options.speed * US)
 
     def _open_external(self, specs: tuple[VehicleSpec, ...]) -> None:
         """The outside vehicles' links; their MAPs wait, not alive, for a first HEARTBEAT."""
         sim = self.sim
-        self.external: dict[int, ExternalVehicle] = {}
         self.link_down: set[int] = set()
         self.vehicle_external = np.zeros(self.params.L, dtype=bool)
         self.forwarded_s = np.full(self.params.L, -math.inf)  # last setpoint time sent on
@@ -227,7 +256,6 @@ class Served:
                     int(sysid_of(spec.map)), commanded=not self.companion_external[spec.map],
                 )  # fmt: skip
         except ExternalError as exc:
-            self.close()
             raise ScenarioError(str(exc)) from None
         if not self.external:
             return
@@ -236,13 +264,13 @@ class Served:
         sim.world.alive[ids] = False  # until its link is up
         self.link_down = set(ids.tolist())  # MAPs down because their link is (not yet) up
         sim.endpoint.blocked[ids] = False
-        sim.dynamics = ExternalDynamics(sim.dynamics, self.vehicle_external, self.external)
 
     def close(self) -> None:
-        """Every socket and link (safe to call twice)."""
-        self.edge.close()
+        """Every socket and link (safe to call twice, and on a half-built serve)."""
+        if self.edge is not None:
+            self.edge.close()
         self.radio.close()
-        for ext in getattr(self, "external", {}).values():
+        for ext in self.external.values():
             ext.close()
 
     def _tlog_tap(self):
@@ -397,34 +425,26 @@ class Served:
 
     def run(self, on_sample: SampleHook | None, progress: ProgressHook | None) -> RunResult:
         """Run paced to the wall clock until the scenario's end (or an interruption)."""
-        sim, env = self.sim, self.sim.env
+        sim = self.sim
         samples: list = []
         sampler = sim.start(on_sample, progress, samples)
-        speed = self.options.speed
         slice_us = max(1, round(self.params.ts * US))  # the simulation advances in steps of ts
-        wall0 = self.wall0 = time.monotonic()
-        next_us = slice_us
         try:
-            while not sampler.triggered:
-                stop_us = self._next_stop(next_us)
-                due_s = wall0 + stop_us / US / speed
-                self._inbound(min(max(due_s - time.monotonic(), 0.0), MAX_POLL_S))
-                if time.monotonic() < due_s:
-                    continue  # keep listening until the slice is due
-                env.run(until=stop_us)
-                if stop_us == next_us:
-                    next_us += slice_us
-                self._check_lag(wall0, speed)
+            self.env.run_paced(sampler, slice_us, self._inbound, self._next_stop)
         finally:
             self.close()
-        wall = time.monotonic() - wall0
-        return RunResult(samples, sim.world, wall, self.params.n_steps, self.stats_so_far(),
-                         sim.events)  # fmt: skip
+        return RunResult(samples, sim.world, self.env.elapsed_s(), self.params.n_steps,
+                         self.stats_so_far(), sim.events)  # fmt: skip
+
+    @property
+    def max_lag_s(self) -> float:
+        """Most simulated seconds behind speed × wall time, over the run so far."""
+        return self.env.max_lag_s
 
     def _next_stop(self, next_us: int) -> int:
         """Where the loop next stops the clock: the slice's end, or, while radio ports are
         in use, the next event before it (a delivery leaves its port at its own instant)."""
-        due = self.bridge.next_due_us() if self.radio.in_use else None
+        due = self.sim.next_radio_us() if self.radio.in_use else None
         return next_us if due is None or due >= next_us else due + 1
 
     def stats_so_far(self) -> dict:
@@ -437,18 +457,6 @@ class Served:
             "radio_ports": self.bridge.stats(),
             "external_vehicles": {str(i): e.stats() for i, e in self.external.items()},
         }
-
-    def _check_lag(self, wall0: float, speed: float) -> None:
-        behind_s = (time.monotonic() - wall0) * speed - self.sim.env.now / US
-        self.max_lag_s = max(self.max_lag_s, behind_s)
-        if behind_s > LAG_WARN_S * max(speed, 1.0) and not self.lag_warned:
-            self.lag_warned = True
-            log.warning(
-                "falling behind the wall clock: %.2f s of simulated time late at %gx; "
-                "continuing as fast as the CPU allows (try a lower --speed)",
-                behind_s,
-                speed,
-            )
 
     def udp_counters(self) -> dict[str, int]:
         total: dict[str, int] = {}

@@ -2,14 +2,10 @@
 
 The engine only wires processes; physics lives in `vehicles/`, links (D2D and the
 ground link) in `radio/`, the math in `cosim/swarm/`. Simulated time is an integer count
-of microseconds, so periods never drift and runs are bit-for-bit repeatable. Events at
-the same instant run in a fixed phase order, set as the simpy event priority (heap key:
-time, priority, insertion id), never by dict or set order:
-
-    MSD_MOVE → VEHICLE_STEP → FAIL → TELEMETRY → RADIO_TX → RADIO_RX
-             → GROUND_TX → GROUND_RX → CONTROL → SAMPLE
-
-i.e. vehicle step → telemetry → radio → controller, as the kernel orders its step.
+of microseconds, so periods never drift and runs are bit-for-bit repeatable; same-instant
+events run in a fixed phase order (`cosim.sim.phases`). What the live floor adds (a PX4
+layer, radio ports, outside vehicles, a paced environment) comes in through the
+constructor as `Edge`s and `env` (`cosim.sim.edges`), never patched in afterwards.
 
 With `fuzz_fraction` > 0 every receiver gets that fraction of its frames damaged on the
 way in (`cosim.vehicles.transport.Fuzzer`, one generator per receiver outside the run's other
@@ -20,10 +16,10 @@ was damaged in `stats["fuzz_injected"]`.
 
 from __future__ import annotations
 
+import heapq
 import logging
 import time
-from collections.abc import Callable, Generator
-from enum import IntEnum
+from collections.abc import Callable, Generator, Sequence
 
 import numpy as np
 import simpy
@@ -36,7 +32,6 @@ from cosim.core.types import ProgressHook, RunResult, SampleHook, Snapshot
 from cosim.mavlink.codec import FrameBatch, ParsedBatch
 from cosim.mavlink.messages import (
     DEBUG_ARRAY,
-    EVERY_NETWORK,
     GCS_COMPID,
     GCS_SYSID,
     MAX_CENTERS,
@@ -45,68 +40,23 @@ from cosim.radio.ground import make_ground_model
 from cosim.radio.medium import Medium
 from cosim.radio.models import make_loss_model
 from cosim.sim.controller import ControllerBank, centers_fields
+from cosim.sim.damage import RECEIVERS, make_fuzzers
+from cosim.sim.edges import Edge
 from cosim.sim.kernel import local_assignment, served_count
+from cosim.sim.phases import FrameTap, Phase, everyone, wake
 from cosim.sim.world import choose_failures, failure_steps, initial_world, world_mobility
 from cosim.swarm.clustering import LloydTracker
 from cosim.swarm.matching import CoverageTracker
 from cosim.swarm.metrics import sample
 from cosim.vehicles.dynamics import make_dynamics
 from cosim.vehicles.endpoint import FleetEndpoint
-from cosim.vehicles.transport import Fuzzer, MemoryTransport, refusal_reasons
+from cosim.vehicles.transport import MemoryTransport, refusal_reasons
 
 log = logging.getLogger(__name__)
 
 RX_REPORT_S = 1.0  # period of the RXCOUNT reports in the tlog
-#: the receivers frames are damaged on the way into (`fuzz_fraction`), as stats name them
-RECEIVERS = ("vehicle", "controller", "ground", "radio")
 
-
-def fuzz_stream(seed: int, receiver: str) -> np.random.Generator:
-    """The generator of the fuzzer in front of `receiver` (one of RECEIVERS): its own
-    stream, so every other stream draws what it drew without fuzzing."""
-    return stream(seed, "fuzz", RECEIVERS.index(receiver))
-
-
-def make_fuzzers(params: Params, seed: int) -> dict[str, Fuzzer]:
-    """One fuzzer per receiver, or none when `fuzz_fraction` is 0 (nothing is drawn)."""
-    if params.fuzz_fraction <= 0:
-        return {}
-    return {r: Fuzzer(params.fuzz_fraction, fuzz_stream(seed, r)) for r in RECEIVERS}
-
-
-#: A tap sees every frame batch sent on any link: (t_us, link name, batch, owner), where
-#: owner[k] is the MAP frame k belongs to (its vehicle link, the beacon's or report's
-#: MAP) or EVERY_NETWORK (the ground station's), so a tlog can file it by network.
-FrameTap = Callable[[int, str, FrameBatch, np.ndarray], None]
-
-
-def everyone(n: int) -> np.ndarray:
-    """The owner of n frames of every network (the ground station's)."""
-    return np.full(n, EVERY_NETWORK, dtype=np.int64)
-
-
-class Phase(IntEnum):
-    """Order of same-instant events (lower runs first)."""
-
-    MSD_MOVE = 0
-    VEHICLE_STEP = 1
-    FAIL = 2  # after the step to t: a MAP fails where it is at t, as in the kernel
-    TELEMETRY = 4
-    RADIO_TX = 5
-    RADIO_RX = 6
-    GROUND_TX = 7
-    GROUND_RX = 8
-    CONTROL = 9
-    SAMPLE = 10
-
-
-def wake(env: simpy.Environment, delay_us: int, phase: Phase) -> simpy.Event:
-    """An event that fires after delay_us in the given phase (a prioritised Timeout)."""
-    ev = simpy.Event(env)
-    ev._ok = True
-    ev._value = None
-    env.schedule(ev, int(phase), delay_us)
-    return ev
+__all__ = ["RECEIVERS", "CoSimulation", "Edge", "FrameTap", "Phase", "everyone", "wake"]
 
 
 class CoSimulation:
@@ -114,13 +64,25 @@ class CoSimulation:
 
     extra_columns = ("pdr", "beacons_delivered_per_s", "setpoints_refused", "frames_corrupted")
 
-    def __init__(self, params: Params, seed: int, taps: list[FrameTap] | None = None) -> None:
+    def __init__(
+        self,
+        params: Params,
+        seed: int,
+        taps: list[FrameTap] | None = None,
+        *,
+        env: simpy.Environment | None = None,
+        builtin: np.ndarray | None = None,
+        edges: Sequence[Edge] = (),
+    ) -> None:
+        """`env`: the simpy environment to run on (the live floor's paced one; default a
+        plain one, as fast as the CPU allows); `builtin`: the MAPs whose companion is the
+        built-in controller (default all); `edges`: the parts outside the swarm."""
         if params.k > MAX_CENTERS:
             raise ScenarioError(
                 f"key 'k': value {params.k} is not allowed: at most {MAX_CENTERS} in cosim"
             )
         self.params, self.seed = params, seed
-        self.env = simpy.Environment()
+        self.env = simpy.Environment() if env is None else env
         self.world = initial_world(params, seed)
         self.mobility = world_mobility(params, self.world, seed)
         self.tracker = CoverageTracker(params)
@@ -145,7 +107,7 @@ class CoSimulation:
         #: MAPs whose companion is the built-in controller (`cosim serve --companion`
         #: clears some): the others get no telemetry into the bank, so they never beacon
         #: or act, and send no companion heartbeat; their knowledge rows stay unused
-        self.builtin = np.ones(params.L, dtype=bool)
+        self.builtin = np.ones(params.L, dtype=bool) if builtin is None else builtin.copy()
         self.uplink = MemoryTransport(self._to_controllers, (), self.fuzzers.get("controller"))
         self.downlink = MemoryTransport(
             lambda batch, link: self.endpoint.receive(batch, link, self.t_s),
@@ -154,15 +116,19 @@ class CoSimulation:
         )
         self.events: list[dict] = []
         self.frames: dict[str, int] = {}
-        #: which MAPs a client flies (`cosim serve` sets it; observers colour them)
-        self.taken_over: Callable[[], np.ndarray] | None = None
-        #: more per-sample columns (name → value), e.g. `cosim serve`'s MAPs taken over
-        self.column_hooks: list[Callable[[], dict[str, float]]] = []
-        #: more receivers of each CENTERS broadcast: (frame, MAPs it reached), e.g. the
-        #: radio ports of `cosim serve`
-        self.ground_sinks: list[Callable[[FrameBatch, np.ndarray], None]] = []
         self._window = {"sent": 0, "delivered": 0, "refused": 0, "corrupted": 0}
         self._matched_at = -1
+        self.edges = tuple(edges)
+        #: instants of the radio deliveries to come (a heap), kept only with edges: a
+        #: paced loop stops the clock at each (`next_radio_us`)
+        self._radio_due_us: list[int] | None = [] if self.edges else None
+        added = (c for e in self.edges for c in e.extra_columns)
+        self.extra_columns = (*CoSimulation.extra_columns, *added)
+        for edge in self.edges:
+            edge.built(self)
+        for edge in self.edges:
+            self.dynamics = edge.dynamics(self.dynamics)
+        self.taken_over = self._taken_over if self.edges else None
 
     # ------------------------------------------------------------------ plumbing
 
@@ -180,7 +146,31 @@ class CoSimulation:
         transport.send(batch, idx)
 
     def schedule_rx(self, delay_us: int, callback: Callable[[], None]) -> None:
+        """Run a radio delivery's callback after delay_us (the medium's scheduler)."""
+        if self._radio_due_us is not None:
+            heapq.heappush(self._radio_due_us, int(self.env.now) + int(delay_us))
         wake(self.env, delay_us, Phase.RADIO_RX).callbacks.append(lambda _ev: callback())
+
+    def note_radio_due(self, t_us: int) -> None:
+        """A radio event at t_us that the medium did not schedule (a port's ingress)."""
+        if self._radio_due_us is not None:
+            heapq.heappush(self._radio_due_us, int(t_us))
+
+    def next_radio_us(self) -> int | None:
+        """The next radio event's instant not yet run, if any (with edges only)."""
+        due, now = self._radio_due_us, int(self.env.now)
+        while due and due[0] < now:
+            heapq.heappop(due)
+        return due[0] if due else None
+
+    def _taken_over(self) -> np.ndarray:
+        """MAPs some edge's client flies now."""
+        out = np.zeros(self.params.L, dtype=bool)
+        for edge in self.edges:
+            mask = edge.taken_over()
+            if mask is not None:
+                out |= mask
+        return out
 
     def _every(
         self,
@@ -313,7 +303,13 @@ class CoSimulation:
         senders = idx[self.controllers.has_telemetry[idx]]
         batch = self.controllers.beacons(senders, self.env.now)
         self.tap("radio", batch, senders)  # frame k is MAP senders[k]'s beacon
-        self.medium.broadcast(self.t_s, batch, senders, idx, self.world.q, self.deliver_beacons)
+        self.medium.broadcast(self.t_s, batch, senders, idx, self.world.q, self._beacons_delivered)
+
+    def _beacons_delivered(self, parsed: ParsedBatch, senders, frame, receiver) -> None:
+        """Built-in beacon copies the medium delivered: into the MAPs, then to the edges."""
+        self.deliver_beacons(parsed, senders, frame, receiver)
+        for edge in self.edges:
+            edge.beacons_delivered(parsed, senders, frame, receiver)
 
     def deliver_beacons(self, parsed: ParsedBatch, senders, frame, receiver) -> None:
         """Delivered beacon copies (pairs frame[n] → MAP receiver[n]) into the live MAPs."""
@@ -343,8 +339,8 @@ class CoSimulation:
         def deliver(_ev: simpy.Event) -> None:
             reached = idx[self.world.alive[idx]]
             self._deliver_centers(batch, reached)
-            for sink in self.ground_sinks:
-                sink(batch, reached)
+            for edge in self.edges:
+                edge.centers_delivered(batch, reached)
 
         wake(self.env, 0, Phase.GROUND_RX).callbacks.append(deliver)
 
@@ -432,15 +428,11 @@ class CoSimulation:
             "setpoints_refused": d["refused"],
             "frames_corrupted": d["corrupted"],
         }
-        for hook in self.column_hooks:
-            out.update(hook())
+        for edge in self.edges:
+            out.update(edge.columns())
         return out
 
     # ------------------------------------------------------------------ run
-
-    def every(self, period_s: float, phase: Phase, action: Callable[[], None]) -> None:
-        """Run `action` every period_s from t = 0 in `phase` (for edges such as `cosim serve`)."""
-        self.env.process(self._every(period_s, phase, action))
 
     def start(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
         """Start every process; the sampler's process (it ends at duration_s)."""
@@ -448,6 +440,9 @@ class CoSimulation:
 
     def _start(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
         prm, env = self.params, self.env
+        for edge in self.edges:  # first: the edges' processes were the first started
+            for period_s, phase, action in edge.periodic():
+                env.process(self._every(period_s, phase, action))
         for step, event in failure_steps(prm):
             env.process(self._once(step * prm.ts, Phase.FAIL, self._fail(event)))
         for e in prm.jamming:
