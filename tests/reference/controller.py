@@ -14,7 +14,9 @@ from cosim.mavlink.messages import (
     SETPOINT,
     SETPOINT_TYPE_MASK,
 )
-from cosim.sim.controller import NEVER_US, ControllerBank, KnowledgeTables, beacon_fields
+from cosim.sim.beacons import beacon_fields
+from cosim.sim.controller import ControllerBank
+from cosim.sim.knowledge import NEVER_US, KnowledgeTables
 from tests.reference.law import pair_accel_c, sum_by_row
 
 
