@@ -24,25 +24,24 @@ from pymavlink.generator.mavcrc import x25crc
 
 from cosim import scenarios
 from cosim.mavlink import wire
-from cosim.mavlink.codec import BatchCodec, FrameBatch, frame_msgids, split_by_msgid
-from cosim.mavlink.signing import Signer, Verifier, unsigned
-from cosim.mavlink.wire import CRC_LEN, HEADER_LEN, MAGIC_V2
-from cosim.observe.output import write_summary
-from cosim.sim.engine import RECEIVERS, CoSimulation
-from cosim.vehicles.endpoint import MAX_REFUSAL_EVENTS
-from cosim.vehicles.transport import (
+from cosim.mavlink.checks import (
     BAD_CRC,
     BAD_FLAGS,
     BAD_LENGTH,
     BAD_MAGIC,
     FRAMING_REASONS,
-    FUZZ_KINDS,
     TRUNCATED,
     UNKNOWN_MSGID,
     WRONG_TARGET,
-    Fuzzer,
     refusal_reasons,
 )
+from cosim.mavlink.codec import BatchCodec, FrameBatch, frame_msgids, split_by_msgid
+from cosim.mavlink.damage import FUZZ_KINDS, Fuzzer
+from cosim.mavlink.signing import Signer, Verifier, unsigned
+from cosim.mavlink.wire import CRC_LEN, HEADER_LEN, MAGIC_V2
+from cosim.observe.output import write_summary
+from cosim.sim.engine import RECEIVERS, CoSimulation
+from cosim.vehicles.endpoint import MAX_REFUSAL_EVENTS
 
 #: the messages the simulator's receivers parse (`cosim.mavlink.messages`)
 PROJECT = [

@@ -12,7 +12,7 @@ lives here.
 
 Every refused frame is counted twice: by the human-readable reason it is logged with
 (`counters["refused: …"]`, the events) and by the machine reason `stats["rejected"]`
-reports for every receiver (`rejected`: `cosim.vehicles.transport.refusal_reasons` for bad
+reports for every receiver (`rejected`: `cosim.mavlink.checks.refusal_reasons` for bad
 frames, then the verdicts' own names).
 """
 
@@ -27,11 +27,11 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.jit import jit, record
 from cosim.mavlink import wire
+from cosim.mavlink.checks import WRONG_TARGET, count_reasons, refusal_reasons
 from cosim.mavlink.codec import FrameBatch, check_uint32, split_by_msgid
 from cosim.mavlink.messages import (
     AUTOPILOT_COMPID,
     COMPANION_COMPID,
-    FORCE_BIT,
     HEARTBEAT,
     LOCAL_POSITION,
     LOCAL_POSITION_AT,
@@ -40,8 +40,8 @@ from cosim.mavlink.messages import (
     VEHICLE_HEARTBEAT,
     sysid_of,
 )
+from cosim.mavlink.px4modes import FORCE_BIT
 from cosim.vehicles.dynamics import Setpoints
-from cosim.vehicles.transport import WRONG_TARGET, count_reasons, refusal_reasons
 
 log = logging.getLogger(__name__)
 

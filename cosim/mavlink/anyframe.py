@@ -6,8 +6,9 @@ message of the common dialect, signed or not, so the radio carrying it needs a
 receiver-side check that knows every message's CRC_EXTRA: `AnyFrameCodec.parse` gives
 each frame's validity (MAVLink 2 magic, a length that agrees with the len byte and the
 signature flag, no unknown incompat flag, a message id of the dialect, the checksum)
-and keeps the frames' bytes, so a delivered copy is relayed byte for byte. The
-checksums run in the codec's compiled CRC pass, one call per message id present.
+and keeps the frames' bytes, so a delivered copy is relayed byte for byte. The checks
+run in the order, and refuse in the names, of `cosim.mavlink.checks`; the checksums run
+in the codec's compiled CRC pass, one call per message id present.
 """
 
 from __future__ import annotations
@@ -16,15 +17,30 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from cosim.mavlink import wire
+from cosim.mavlink.checks import BAD_CRC, CODE, REASONS, header_codes, header_msgids
 from cosim.mavlink.codec import _BYTE_TABLE, FrameBatch, ParsedBatch
-from cosim.mavlink.wire import CRC_LEN, HEADER_LEN, IFLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN
+from cosim.mavlink.frames import padded_rows
+from cosim.mavlink.wire import (
+    CRC_LEN,
+    HEADER_LEN,
+    IFLAG_SIGNED,
+    MAGIC_V2,
+    MAX_FRAME_LEN,
+    SIGNATURE_LEN,
+)
 
-#: the longest MAVLink 2 frame: header, 255 payload bytes, checksum, signature
-MAX_FRAME = HEADER_LEN + 255 + CRC_LEN + SIGNATURE_LEN
+__all__ = [
+    "REASONS",
+    "AnyFrameCodec",
+    "AnyParsedBatch",
+    "frame_codes",
+    "frame_reasons",
+    "split_datagram",
+]
+
 #: CRC_EXTRA of every message id of the dialect
 CRC_EXTRA = {int(k): int(c.crc_extra) for k, c in mav.mavlink_map.items()}
-#: why a frame is refused, in the order the checks run (`frame_reasons`)
-REASONS = ("", "truncated", "bad_magic", "bad_length", "bad_flags", "unknown_msgid", "bad_crc")
+_KNOWN_IDS = np.array(sorted(CRC_EXTRA), dtype=np.int64)
 
 
 class AnyParsedBatch(ParsedBatch):
@@ -40,39 +56,13 @@ class AnyParsedBatch(ParsedBatch):
         return self.batch.frame(k)
 
 
-def padded_rows(batch: FrameBatch, size: int = MAX_FRAME) -> np.ndarray:
-    """Each frame's first `size` bytes in a zeroed (n, size) row."""
-    lengths = np.minimum(batch.lengths(), size)
-    rows = np.zeros((len(batch), size), dtype=np.uint8)
-    starts = batch.offsets[:-1]
-    cols = np.arange(size)
-    keep = cols[None, :] < lengths[:, None]
-    rows[keep] = batch.buf[(starts[:, None] + cols[None, :])[keep]]
-    return rows
-
-
 def frame_codes(batch: FrameBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(code, msgid, rows): per frame the index into REASONS of the first failed check (0:
     valid), its message id (−1 without a MAVLink 2 header) and its zero-padded bytes."""
-    n = len(batch)
-    rows = padded_rows(batch)
-    lengths = batch.lengths()
+    rows, lengths = padded_rows(batch, MAX_FRAME_LEN)
     head = rows[:, :HEADER_LEN].astype(np.int64)
-    signed = (head[:, 2] & IFLAG_SIGNED) != 0
-    stated = HEADER_LEN + head[:, 1] + CRC_LEN + np.where(signed, SIGNATURE_LEN, 0)
-    msgid = head[:, 7] | head[:, 8] << 8 | head[:, 9] << 16
-    known = np.array([int(m) in CRC_EXTRA for m in msgid.tolist()], dtype=bool)
-    code = np.zeros(n, dtype=np.int8)
-    checks = (
-        (lengths < HEADER_LEN + CRC_LEN, 1),
-        (head[:, 0] != MAGIC_V2, 2),
-        (lengths < stated, 1),
-        (lengths > stated, 3),
-        ((head[:, 2] & ~IFLAG_SIGNED) != 0, 4),
-        (~known, 5),
-    )
-    for cond, c in reversed(checks):  # the first failed check wins
-        code[cond] = c
+    msgid = header_msgids(head)
+    code = header_codes(lengths, head, np.isin(msgid, _KNOWN_IDS), signing=True)
     todo = code == 0
     ends = HEADER_LEN + head[:, 1]
     for m in np.unique(msgid[todo]).tolist():
@@ -81,7 +71,7 @@ def frame_codes(batch: FrameBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         crc = wire._crcs(sub, ends[idx], CRC_EXTRA[m], _BYTE_TABLE)
         got = sub[np.arange(len(idx)), ends[idx]].astype(np.int64)
         got |= sub[np.arange(len(idx)), ends[idx] + 1].astype(np.int64) << 8
-        code[idx[crc != got]] = 6
+        code[idx[crc != got]] = CODE[BAD_CRC]
     ids = np.where(lengths >= HEADER_LEN, msgid, -1)
     return code, ids, rows
 
@@ -89,12 +79,13 @@ def frame_codes(batch: FrameBatch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 class AnyFrameCodec:
     """The radio ports' receiver check: `parse` any frame of the dialect (no fields)."""
 
-    msg_id = -1  # no one message: `cosim.vehicles.transport.refusal_reasons` is not for it
+    msg_id = -1  # no one message: `cosim.mavlink.checks.refusal_reasons` is not for it
 
     def parse(self, batch: FrameBatch) -> AnyParsedBatch:
         """Validity, ids and bytes of every frame (never raises)."""
         code, msgid, rows = frame_codes(batch)
-        parsed = AnyParsedBatch._make({}, code == 0, rows, MAX_FRAME - HEADER_LEN - CRC_LEN)
+        plen = MAX_FRAME_LEN - HEADER_LEN - CRC_LEN
+        parsed = AnyParsedBatch._make({}, code == 0, rows, plen)
         parsed.batch, parsed.msgid = batch, msgid
         return parsed
 

@@ -14,6 +14,9 @@ zero-padded rows). The table-driven numpy method the codec used before (the CRC 
 affine map over GF(2): one table look-up per byte column, XOR-reduced) lives on as the
 passes' oracle in ``tests/reference/codec.py``.
 
+Batches of frames and their rows are `cosim.mavlink.frames`' (`FrameBatch`, `frame_msgids`,
+`split_by_msgid` and `uniform_width` are importable from here as well).
+
 Thread safety: a codec holds read-only layouts and a read-only frame template (replaced,
 never written, when a larger batch needs a larger one); the compiled passes release the GIL
 and touch only their arguments.
@@ -21,20 +24,25 @@ and touch only their arguments.
 
 from __future__ import annotations
 
-import itertools
 import math
 import re
 import struct
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
-from functools import lru_cache
 from typing import TypeVar
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from cosim.mavlink import wire
-from cosim.mavlink.wire import CRC_LEN, HEADER_LEN, MAGIC_V2
+from cosim.mavlink.frames import (
+    FrameBatch,
+    frame_msgids,
+    padded_rows,
+    split_by_msgid,
+    uniform_offsets,
+    uniform_width,
+)
+from cosim.mavlink.wire import CRC_LEN, HEADER_LEN, MAGIC_V2, MAX_UNSIGNED_FRAME_LEN
 
 T = TypeVar("T", bound=tuple)
 
@@ -54,7 +62,6 @@ _STRUCT_TO_NUMPY = {
     "b": "i1", "B": "u1", "h": "<i2", "H": "<u2", "i": "<i4", "I": "<u4",
     "q": "<i8", "Q": "<u8", "f": "<f4", "d": "<f8",
 }  # fmt: skip
-_MAX_UNSIGNED_FRAME = HEADER_LEN + 255 + CRC_LEN  # the len byte's largest payload
 _PLAIN_SCALARS = (int, float)
 _INTEGERS = (int, np.integer)
 
@@ -74,177 +81,6 @@ def _byte_table() -> np.ndarray:
 
 
 _BYTE_TABLE = _byte_table()
-
-
-# ----------------------------------------------------------------------------- frame batches
-
-
-@lru_cache(maxsize=64)
-def _prefix_masks(width: int) -> np.ndarray:
-    """(width+1, width) bool: row k keeps the first k columns (row gather = per-frame mask)."""
-    masks = np.arange(width) < np.arange(width + 1)[:, None]
-    masks.setflags(write=False)
-    return masks
-
-
-def _segment_index(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Flat indices of the concatenated segments buf[starts[i] : starts[i] + lengths[i]]."""
-    total = int(lengths.sum())
-    out_starts = np.cumsum(lengths) - lengths
-    return np.arange(total, dtype=np.int64) + np.repeat(starts - out_starts, lengths)
-
-
-def _padded_rows(batch: FrameBatch, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, lengths): each frame's first `size` bytes in a zeroed (n, size) row, and
-    the frames' lengths (negative ones, from decreasing offsets, count as 0)."""
-    buf, offsets = batch.buf, batch.offsets
-    lengths = np.maximum(offsets[1:] - offsets[:-1], 0)
-    copied = np.minimum(lengths, size)
-    rows = np.zeros((len(lengths), size), dtype=np.uint8)
-    keep = _prefix_masks(size)[copied]
-    if int(offsets[-1] - offsets[0]) == int(copied.sum()):  # no frame longer than a row
-        rows[keep] = buf[offsets[0] : offsets[-1]]
-    else:
-        rows[keep] = buf[_segment_index(offsets[:-1], copied)]
-    return rows, lengths
-
-
-def _offsets_from_lengths(lengths: np.ndarray) -> np.ndarray:
-    """Offsets (n+1, int64) of segments laid end to end."""
-    offsets = np.zeros(len(lengths) + 1, dtype=np.int64)
-    np.cumsum(lengths, out=offsets[1:])
-    return offsets
-
-
-@lru_cache(maxsize=512)
-def _uniform_offsets(n: int, width: int) -> np.ndarray:
-    """Read-only offsets of n frames of `width` bytes each (shared between batches)."""
-    offsets = np.arange(n + 1, dtype=np.int64) * width
-    offsets.setflags(write=False)
-    return offsets
-
-
-@lru_cache(maxsize=512)
-def _uniform_offsets_bytes(n: int, width: int) -> bytes:
-    """`_uniform_offsets` as bytes, for a memcmp-speed uniformity test."""
-    return _uniform_offsets(n, width).tobytes()
-
-
-def _uniform_width(batch: FrameBatch) -> int:
-    """Common frame length if every frame has it (checked at memcmp speed), else -1; cached."""
-    width = batch.__dict__.get("_width")
-    if width is None:
-        width = _compute_uniform_width(batch.offsets)
-        object.__setattr__(batch, "_width", width)
-    return width
-
-
-def uniform_width(batch: FrameBatch) -> int:
-    """Common frame length of a batch, or -1 if its frames differ (cached on the batch)."""
-    return _uniform_width(batch)
-
-
-def _compute_uniform_width(offsets: np.ndarray) -> int:
-    """Common length of the segments delimited by `offsets`, or -1 if they differ (or none)."""
-    n = len(offsets) - 1
-    if n == 0:
-        return -1
-    start, end = int(offsets[0]), int(offsets[-1])
-    width, rem = divmod(end - start, n)
-    if rem:
-        return -1
-    rel = offsets if start == 0 else offsets - start
-    return width if rel.tobytes() == _uniform_offsets_bytes(n, width) else -1
-
-
-@dataclass(frozen=True, eq=False)
-class FrameBatch:
-    """Concatenated frames: buf (uint8 1-D), offsets (int64, n+1); frame i is buf[o[i]:o[i+1]].
-
-    Treat both arrays as read-only: batches may share them (offsets of equal-length frames are
-    a cached read-only array). Offsets must be non-decreasing.
-    """
-
-    buf: np.ndarray
-    offsets: np.ndarray
-
-    def __post_init__(self) -> None:
-        """Coerce to uint8/int64 1-D arrays and check the offsets stay inside buf."""
-        buf = np.ascontiguousarray(self.buf, dtype=np.uint8).reshape(-1)
-        offsets = np.asarray(self.offsets, dtype=np.int64).reshape(-1)
-        if len(offsets) == 0 or offsets[0] < 0 or offsets[-1] > len(buf):
-            raise ValueError("offsets must be non-empty and lie within buf")
-        object.__setattr__(self, "buf", buf)
-        object.__setattr__(self, "offsets", offsets)
-
-    @classmethod
-    def _make(cls, buf: np.ndarray, offsets: np.ndarray, width: int | None = None) -> FrameBatch:
-        """Construct from well-formed arrays (no coercion or checks); `width`: known uniform."""
-        batch = object.__new__(cls)
-        object.__setattr__(batch, "buf", buf)
-        object.__setattr__(batch, "offsets", offsets)
-        if width is not None:
-            object.__setattr__(batch, "_width", width)
-        return batch
-
-    def __len__(self) -> int:
-        """Number of frames."""
-        return len(self.offsets) - 1
-
-    def lengths(self) -> np.ndarray:
-        """Byte length of each frame (int64)."""
-        return np.diff(self.offsets)
-
-    def frame(self, i: int) -> bytes:
-        """Frame i as bytes."""
-        return self.buf[self.offsets[i] : self.offsets[i + 1]].tobytes()
-
-    def frames(self) -> list[bytes]:
-        """All frames as a list of bytes (e.g. to hand to a socket or to pymavlink)."""
-        data = self.buf.tobytes()
-        bounds = self.offsets.tolist()
-        return [data[a:b] for a, b in itertools.pairwise(bounds)]
-
-    @staticmethod
-    def from_frames(frames: Sequence[bytes]) -> FrameBatch:
-        """Batch of the given frames (copied into one writable buffer)."""
-        lengths = np.fromiter(map(len, frames), dtype=np.int64, count=len(frames))
-        buf = np.frombuffer(bytearray(b"".join(frames)), dtype=np.uint8)
-        return FrameBatch._make(buf, _offsets_from_lengths(lengths))
-
-    def select(self, idx: np.ndarray | Sequence[int]) -> FrameBatch:
-        """Subset of frames by integer indices or boolean mask, in the order given."""
-        idx = np.asarray(idx)
-        if idx.dtype.kind not in "biu":
-            idx = idx.astype(np.intp)  # e.g. an empty list
-        width = _uniform_width(self)
-        if width >= 0:
-            n = len(self.offsets) - 1
-            start = int(self.offsets[0])
-            rows = self.buf[start : start + n * width].reshape(n, width)[idx]
-            return FrameBatch._make(rows.reshape(-1), _uniform_offsets(len(rows), width), width)
-        n = len(self.offsets) - 1
-        if idx.dtype == bool:
-            if idx.shape != (n,):
-                raise IndexError(f"boolean mask of shape {idx.shape} for a batch of {n}")
-            idx = np.flatnonzero(idx)
-        idx = np.where(idx < 0, idx + n, idx).astype(np.int64)
-        if len(idx) and (idx.min() < 0 or idx.max() >= n):
-            raise IndexError(f"frame index out of range for a batch of {n}")
-        return FrameBatch._make(*wire.gather_segments(self.buf, self.offsets, idx))
-
-    @staticmethod
-    def concat(batches: Sequence[FrameBatch]) -> FrameBatch:
-        """All frames of `batches`, in order, as one batch."""
-        if not batches:
-            return FrameBatch._make(np.zeros(0, np.uint8), np.zeros(1, np.int64))
-        bufs = [b.buf[b.offsets[0] : b.offsets[-1]] for b in batches]
-        shifts = np.cumsum([0] + [len(b) for b in bufs])
-        offs = [b.offsets[:-1] - b.offsets[0] + s for b, s in zip(batches, shifts, strict=False)]
-        hints = {b.__dict__.get("_width", -1) for b in batches if len(b)}
-        width = hints.pop() if len(hints) == 1 else None  # all known and equal: stays uniform
-        buf, offsets = np.concatenate(bufs), np.concatenate([*offs, shifts[-1:]])
-        return FrameBatch._make(buf, offsets, width if width is not None and width >= 0 else None)
 
 
 class FieldViews(Mapping):
@@ -319,40 +155,6 @@ class ParsedBatch:
     def compid(self) -> np.ndarray:
         """Sender component id of each frame (uint8)."""
         return self.rows[:, 6]
-
-
-def frame_msgids(batch: FrameBatch) -> np.ndarray:
-    """MAVLink 2 message id of each frame (int64); -1 when too short or not 0xFD-framed."""
-    starts = batch.offsets[:-1]
-    if len(batch.buf) == 0:
-        return np.full(len(starts), -1, dtype=np.int64)
-    buf = batch.buf
-
-    def byte(k: int) -> np.ndarray:
-        return buf.take(starts + k, mode="clip").astype(np.int64)
-
-    ok = ((batch.offsets[1:] - starts) >= HEADER_LEN) & (byte(0) == MAGIC_V2)
-    return np.where(ok, byte(7) | (byte(8) << 8) | (byte(9) << 16), -1)
-
-
-def split_by_msgid(batch: FrameBatch) -> list[tuple[int, np.ndarray | None]]:
-    """(msgid, rows) groups of a batch in msgid order; rows is None for a one-type batch.
-
-    The common case — frames of one length and one type, as a sender batches them —
-    is recognised on a strided view of the msgid bytes, without a per-frame decode
-    (the parser still checks every frame's magic, length, msgid and CRC).
-    """
-    n = len(batch)
-    if n == 0:
-        return []
-    width = uniform_width(batch)  # cached: the parser reuses it
-    if width >= HEADER_LEN + CRC_LEN:
-        start = int(batch.offsets[0])
-        head = batch.buf[start : start + n * width].reshape(n, width)[:, 7:10].tobytes()
-        if head == head[:3] * n:  # every frame's 3 msgid bytes equal the first's
-            return [(int.from_bytes(head[:3], "little"), None)]
-    ids = frame_msgids(batch)
-    return [(int(m), np.flatnonzero(ids == m)) for m in np.unique(ids)]
 
 
 def check_uint32(name: str, value: int) -> None:
@@ -527,12 +329,24 @@ class BatchCodec:
         packers that write fields themselves (`wire.write_*`), then `finish_rows`."""
         return self._template(n).reshape(n, self.frame_size)
 
+    def untruncated_rows(self, rows: np.ndarray) -> np.ndarray:
+        """Rows of received frames of this message (any width: cut or zero-extended) as the
+        writable untruncated (n, 12+P) frames `finish_rows` takes: header and payload kept,
+        zero past each payload (the old checksum, a newer dialect's extension bytes)."""
+        n, width = rows.shape
+        out = np.zeros((n, self.frame_size), dtype=np.uint8)
+        cut = min(width, self.frame_size)
+        out[:, :cut] = rows[:, :cut]
+        ends = HEADER_LEN + np.minimum(out[:, 1].astype(np.int64), self.payload_size)
+        out[np.arange(self.frame_size) >= ends[:, None]] = 0
+        return out
+
     def finish_rows(self, frames: np.ndarray) -> FrameBatch:
         """Truncate, checksum and concatenate untruncated frames (the end of `pack`)."""
         n = len(frames)
         buf, offsets, width = wire.finish_frames(frames, self.crc_extra, _BYTE_TABLE)
         if width >= 0:
-            return FrameBatch._make(buf, _uniform_offsets(n, width), width)
+            return FrameBatch._make(buf, uniform_offsets(n, width), width)
         return FrameBatch._make(buf, offsets)
 
     # ------------------------------------------------------------------ parse
@@ -546,7 +360,7 @@ class BatchCodec:
         message's (a newer dialect's extensions) is checked in full and cut to it, as
         pymavlink does.
         """
-        width = _uniform_width(batch)
+        width = uniform_width(batch)
         if 0 <= width - HEADER_LEN - CRC_LEN <= self.payload_size:
             n, start = len(batch), int(batch.offsets[0])
             buf = batch.buf[start : start + n * width]
@@ -575,7 +389,7 @@ class BatchCodec:
 
     def _parse_mixed(self, batch: FrameBatch) -> ParsedBatch:
         """Parse frames of differing lengths: copy each into a zero-padded (n, 12+P) row."""
-        frames, lengths = _padded_rows(batch, self.frame_size)
+        frames, lengths = padded_rows(batch, self.frame_size)
         valid = wire.check_mixed(frames, lengths, self.msg_id, self.crc_extra, _BYTE_TABLE)
         if len(lengths) and int(lengths.max()) > self.frame_size:
             self._accept_extended(batch, frames, lengths, valid)
@@ -591,7 +405,7 @@ class BatchCodec:
         newer dialect's extension fields, which pymavlink and the C library accept and
         ignore); their rows then keep the first P payload bytes. Updates valid and frames."""
         idx = np.flatnonzero(lengths > self.frame_size)
-        wide, wide_lengths = _padded_rows(batch.select(idx), _MAX_UNSIGNED_FRAME)
+        wide, wide_lengths = padded_rows(batch, MAX_UNSIGNED_FRAME_LEN, idx)
         ok = wire.check_mixed(wide, wide_lengths, self.msg_id, self.crc_extra, _BYTE_TABLE)
         if ok.any():
             valid[idx[ok]] = True

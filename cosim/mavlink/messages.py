@@ -15,6 +15,11 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.jit import record
 from cosim.mavlink.codec import BatchCodec
+from cosim.mavlink.px4modes import ACC_BITS as ACC_BITS
+from cosim.mavlink.px4modes import FORCE_BIT as FORCE_BIT
+from cosim.mavlink.px4modes import POS_BITS as POS_BITS
+from cosim.mavlink.px4modes import SETPOINT_TYPE_MASK as SETPOINT_TYPE_MASK
+from cosim.mavlink.px4modes import VEL_BITS as VEL_BITS
 
 # ----------------------------------------------------------------------------- identities
 
@@ -78,11 +83,9 @@ def name10(name: bytes) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- setpoints
-
-SETPOINT_TYPE_MASK = 0xC00  # bits 1024 | 2048: yaw and yaw rate ignored; the rest used
-FORCE_BIT = 512  # type_mask: acceleration values are forces (refused, as PX4 does)
-#: type_mask bits of the x and y axes (set = ignore) per group: position, velocity, accel
-POS_BITS, VEL_BITS, ACC_BITS = (1, 2), (8, 16), (64, 128)
+# The type_mask words and bits (SETPOINT_TYPE_MASK, the controllers' 0xC00; FORCE_BIT;
+# POS_BITS, VEL_BITS, ACC_BITS) are `cosim.mavlink.px4modes`', imported above for the
+# modules that read them from here.
 
 # ----------------------------------------------------------------------------- heartbeats
 

@@ -5,6 +5,8 @@ pass truncates every payload after its last non-zero byte, fills in the length b
 the CRC-16/MCRF4XX (CRC_EXTRA appended) and lays the frames end to end (`finish_frames`);
 two others check received frames, of one length (`check_uniform`) or of differing lengths
 copied into zero-padded rows (`check_mixed`). Each replaces a dozen numpy calls per batch.
+These say only whether a frame is valid: why one is not (which framing check failed
+first) is `cosim.mavlink.checks`', for the few refused frames.
 The checksum runs byte by byte through a 256-entry table, many rows at a time (`_crcs`).
 The tests hold these passes to pymavlink and to the GF(2) table-driven numpy method the
 codec used before (`tests/reference/codec.py`).
@@ -27,6 +29,9 @@ HEADER_LEN_V1 = 6  # MAVLink 1: magic, len, seq, sysid, compid, msgid
 CRC_LEN = 2
 IFLAG_SIGNED = 0x01  # incompat flag: a signature follows the checksum
 SIGNATURE_LEN = 13  # link id, 6-byte timestamp, 6-byte signature (when IFLAG_SIGNED)
+MAX_PAYLOAD_LEN = 255  # the len byte's largest value
+MAX_UNSIGNED_FRAME_LEN = HEADER_LEN + MAX_PAYLOAD_LEN + CRC_LEN  # 267
+MAX_FRAME_LEN = MAX_UNSIGNED_FRAME_LEN + SIGNATURE_LEN  # 280: the longest MAVLink 2 frame
 
 
 @jit
