@@ -16,8 +16,10 @@ import time
 from pathlib import Path
 
 import cosim.app  # noqa: F401  (single-threaded BLAS, as the CLI)
-from cosim.observe.record import TopologyRecorder
-from cosim.observe.replay import SERIES, frames, replay_params, scan_networks, telemetry_timeline
+from cosim.mavlink.tlog_networks import scan_networks
+from cosim.observe.recorder import TopologyRecorder
+from cosim.observe.replay import SERIES, frames, replay_params
+from cosim.observe.timeline import telemetry_timeline
 
 
 def peak_mb() -> float:

@@ -44,7 +44,7 @@ def one_run(name: str, rrd: Path | None) -> tuple[float, float]:
     scenario = load(name)
     observers = []
     if rrd is not None:
-        from cosim.observe.record import RerunObserver
+        from cosim.observe.observer import RerunObserver
 
         observers.append(Timed(RerunObserver(rrd, scenario.params, title=name)))
     t0 = time.perf_counter()

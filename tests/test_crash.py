@@ -28,8 +28,9 @@ from cosim.app.runner import run_scenario
 from cosim.core.types import Sample
 from cosim.mavlink.tlog import read_tlog
 from cosim.observe.output import MetricsCsv, read_metrics, write_summary
-from cosim.observe.record import RerunObserver, read_rrd
+from cosim.observe.record import RerunObserver
 from tests.cli_process import ENV, ROOT, cosim
+from tests.rrd_read import read_rrd
 
 RERUN = str(Path(rerun_cli.__file__).parent / "rerun")
 LOSS_BOUND_S = 1.0  # what a kill -9 may cost metrics.csv (and the .rrd): ≤ 1 simulated second

@@ -19,7 +19,8 @@ from cosim import scenarios
 from cosim.app.runner import run_scenario
 from cosim.mavlink.tlog import read_tlog
 from cosim.observe.output import read_metrics
-from cosim.observe.record import RerunObserver, read_rrd
+from cosim.observe.record import RerunObserver
+from tests.rrd_read import read_rrd
 
 RERUN = str(Path(rerun_cli.__file__).parent / "rerun")
 ROOT = Path(__file__).resolve().parents[1]

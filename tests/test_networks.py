@@ -30,10 +30,11 @@ from cosim.mavlink.messages import (
     sysid_of,
 )
 from cosim.mavlink.tlog import TlogWriter, network_of_path, network_path, network_paths
-from cosim.observe.record import read_rrd
-from cosim.observe.replay import network_files, replay
+from cosim.mavlink.tlog_networks import network_files
+from cosim.observe.replay import replay
 from cosim.sim.engine import CoSimulation
 from cosim.sim.kernel import Kernel
+from tests.rrd_read import read_rrd
 
 L_BIG = 600  # three networks: 254 + 254 + 92 MAPs
 FILES = ("run.tlog", "run.net1.tlog", "run.net2.tlog")

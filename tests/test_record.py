@@ -13,20 +13,15 @@ import rerun_cli
 from cosim import scenarios
 from cosim.app.runner import run_scenario
 from cosim.core.params import Params
+from cosim.observe.delivery import DeliveryWindow
+from cosim.observe.events import event_text
+from cosim.observe.frame import MAP_ALIVE, MAP_FAILED, MAP_OVER_CAPACITY, MSD_SERVED
+from cosim.observe.observer import RerunObserver
 from cosim.observe.output import read_metrics
-from cosim.observe.record import (
-    MAP_ALIVE,
-    MAP_FAILED,
-    MAP_OVER_CAPACITY,
-    MSD_SERVED,
-    DeliveryWindow,
-    RerunObserver,
-    event_text,
-    ramp,
-    read_rrd,
-)
+from cosim.observe.recorder import ramp
 from cosim.observe.views import served_mask
 from cosim.swarm.matching import CoverageTracker, match
+from tests.rrd_read import read_rrd
 
 T_FAIL = 1.5
 OVERRIDES = ["duration_s=3", f'failures=[{{t_s={T_FAIL}, fraction=0.2, kind="random"}}]']
@@ -302,11 +297,11 @@ def test_events_wait_for_their_time_and_refusals_are_summed(tmp_path):
         )
 
     log = [
-        obs._events(snap(0.0, jam, 1)),
-        obs._events(snap(0.1, jam + refused, 1)),
-        obs._events(snap(0.2, jam + refused, 2)),
-        obs._events(snap(0.3, jam + refused, 1)),
-        obs._events(snap(0.4, jam + refused, 1)),
+        obs.events.lines(snap(0.0, jam, 1)),
+        obs.events.lines(snap(0.1, jam + refused, 1)),
+        obs.events.lines(snap(0.2, jam + refused, 2)),
+        obs.events.lines(snap(0.3, jam + refused, 1)),
+        obs.events.lines(snap(0.4, jam + refused, 1)),
     ]
     texts = [[e[2] for e in step] for step in log]
     assert texts[0] == ["start: t"]  # the jamming at 0.2 s is not announced at 0

@@ -14,17 +14,14 @@ from cosim import scenarios
 from cosim.app.cli import main
 from cosim.app.runner import run_scenario
 from cosim.mavlink.messages import BEACON_NAME, DEBUG_ARRAY, RX_NAME
+from cosim.mavlink.tlog_networks import message_fields, scan_file
+from cosim.observe.delivery import LinkDelivery
+from cosim.observe.frame import MAP_FAILED, MAP_OVER_CAPACITY
 from cosim.observe.output import read_metrics
-from cosim.observe.record import MAP_FAILED, MAP_OVER_CAPACITY, read_rrd
-from cosim.observe.replay import (
-    KEY_SHIFT,
-    LinkDelivery,
-    ReplayError,
-    _parse,
-    replay,
-    scan,
-    telemetry_timeline,
-)
+from cosim.observe.replay import ReplayError, replay
+from cosim.observe.timekeys import KEY_SHIFT
+from cosim.observe.timeline import telemetry_timeline
+from tests.rrd_read import read_rrd
 
 T_FAIL = 1.5
 OVERRIDES = ["duration_s=3", f'failures=[{{t_s={T_FAIL}, fraction=0.2, kind="random"}}]']
@@ -86,7 +83,7 @@ def test_rx_reports_in_the_tlog_count_every_delivered_beacon(tmp_path):
     """Beacons heard per RXCOUNT report sum to the medium's delivered count, link by link,
     and the replay's per-link delivery lies in [0, 1]."""
     from cosim.mavlink.tlog import TlogWriter
-    from cosim.observe.replay import frames, replay_params, scan, telemetry_timeline
+    from cosim.observe.replay import frames, replay_params
     from cosim.scenarios import load
     from cosim.sim.engine import CoSimulation
 
@@ -106,7 +103,7 @@ def test_rx_reports_in_the_tlog_count_every_delivered_beacon(tmp_path):
     sim._beacons = spy
     sim.run()
     writer.close()
-    tl = telemetry_timeline(scan(tmp_path / "run.tlog"), 0.1)
+    tl = telemetry_timeline(scan_file(tmp_path / "run.tlog"), 0.1)
     d = tl.delivery
     assert d is not None and d.reports == 2 * 80  # every MAP reports at 1 s and 2 s
     # heard(k, j) is what report k's receiver heard from MAP j since its previous report
@@ -183,8 +180,8 @@ def test_truncated_tlog_replays_what_is_whole(replayed, tmp_path):
     data = replayed.tlog.read_bytes()
     cut = tmp_path / "cut.tlog"
     cut.write_bytes(data[: len(data) // 2 + 7])  # mid-record, as a killed writer leaves it
-    rec = scan(cut)
-    assert 0 < len(rec.t_us) < len(scan(replayed.tlog).t_us)
+    rec = scan_file(cut)
+    assert 0 < len(rec.t_us) < len(scan_file(replayed.tlog).t_us)
     stats = replay(cut, tmp_path / "cut.rrd")
     assert 0 < stats["samples"] < 31
 
@@ -294,11 +291,11 @@ def test_sparse_delivery_equals_the_dense_oracle(replayed):
     every (report, sender) count heard and sent, the latest report of every MAP at every
     sample, and the delivery of every pair of MAPs at every sample — pairs never heard,
     pairs without reports yet, failed ends included — equal the dense computation."""
-    rec = scan(replayed.tlog)
+    rec = scan_file(replayed.tlog)
     tl = telemetry_timeline(rec, 0.1)
     d = tl.delivery
     assert isinstance(d, LinkDelivery)
-    dbg = _parse(rec, rec.msgid(), DEBUG_ARRAY, DEBUG_ARRAY.msg_id, ("name", "array_id", "data"))
+    dbg = message_fields(rec, rec.msgid(), DEBUG_ARRAY, ("name", "array_id", "data"))
     grid_us = np.rint(tl.times_s * 1e6).astype(np.int64)
     at, heard, sent = dense_delivery(dbg, tl.maps, grid_us)
     np.testing.assert_array_equal(d.at, at)

@@ -8,14 +8,9 @@ import tracemalloc
 import numpy as np
 
 from cosim.mavlink.messages import BEACON_NAME, RX_NAME
-from cosim.observe.replay import (
-    KEY_SHIFT,
-    LOST_MIN_S,
-    LOST_PERIODS,
-    LinkDelivery,
-    _group_keys,
-    _lost_after_us,
-)
+from cosim.observe.delivery import LinkDelivery
+from cosim.observe.timekeys import KEY_SHIFT, group_keys
+from cosim.observe.timeline import LOST_MIN_S, LOST_PERIODS, lost_after_us
 
 N = 10_000
 PAIRS = 29  # (sender, count) pairs of one RXCOUNT frame
@@ -79,8 +74,8 @@ def test_silence_limits_equal_the_per_map_median():
     t = rng.integers(0, 10_000_000, len(group))
     t[:3] = 7
     t[3:40] = t[40:77]  # repeated stamps within and across MAPs
-    _, keys = _group_keys(group, t)
-    got = _lost_after_us(keys, n)[:, 0]
+    _, keys = group_keys(group, t)
+    got = lost_after_us(keys, n)[:, 0]
     want = np.full(n, LOST_MIN_S * 1e6)
     for g in range(n):
         u = np.unique(t[group == g])

@@ -33,8 +33,10 @@ from cosim.mavlink.tlog import (
     scan_tlog,
     stamps_plausible,
 )
-from cosim.observe.record import read_rrd
-from cosim.observe.replay import replay, scan, telemetry_timeline
+from cosim.mavlink.tlog_networks import scan_file
+from cosim.observe.replay import replay
+from cosim.observe.timeline import telemetry_timeline
+from tests.rrd_read import read_rrd
 
 PERIOD_S = 0.1
 HALF = 2_000_000  # the issue's damage: 3 000 flips in the first 2 MB
@@ -53,14 +55,14 @@ def _run(tmp: Path, duration_s: float) -> Path:
 def _load(path: Path) -> SimpleNamespace:
     """A tlog with its scan, replay timeline and per-record byte ranges."""
     data = path.read_bytes()
-    rec = scan(path)
+    rec = scan_file(path)
     return SimpleNamespace(
         path=path,
         data=data,
         rec=rec,
         begin=rec.start - STAMP_LEN,
         end=rec.start + rec.length,
-        tl=telemetry_timeline(scan(path), PERIOD_S),
+        tl=telemetry_timeline(scan_file(path), PERIOD_S),
         positions=int((rec.msgid() == LOCAL_POSITION.msg_id).sum()),
     )
 
@@ -173,7 +175,7 @@ def test_damaged_tlog_replays_every_intact_record(clean, edits):
     path = clean.tmp / "damaged.tlog"
     path.write_bytes(data)
     stats = replay(path, clean.tmp / "damaged.rrd")
-    rec = scan(path)
+    rec = scan_file(path)
     got = _exact(clean, rec, orig, touched)
     assert not (got == -2).any(), "a record read from intact bytes that the clean file lacks"
     exact = got[got >= 0]
@@ -210,7 +212,7 @@ def test_cut_tlog_replays_every_whole_record_before_the_cut(clean, cut, edits):
     path = clean.tmp / "cut.tlog"
     path.write_bytes(data)
     stats = replay(path, clean.tmp / "cut.rrd")
-    rec = scan(path)
+    rec = scan_file(path)
     got = _exact(clean, rec, orig, touched)
     assert not (got == -2).any()
     whole = clean.end <= orig.max() + 1  # bytes deleted inside a record touch it
@@ -264,7 +266,7 @@ def test_issue_file_recovers_most_records_and_beats_pymavlink(paper, caplog):
         stats = replay(paper.damaged, paper.tmp / "damaged.rrd")
     warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
     assert len(warnings) == 1 and "\n" not in warnings[0] and "damaged" in warnings[0]
-    rec = scan(paper.damaged)
+    rec = scan_file(paper.damaged)
     in_span = (paper.begin < paper.span).sum()
     recovered_in_span = (rec.start - STAMP_LEN < paper.span).sum()
     assert recovered_in_span >= 0.8 * in_span  # in the damaged part itself

@@ -76,7 +76,8 @@ def _tlog() -> None:
 
 def _views() -> None:
     """The recording's per-sample loops (`--rrd`): capped served MSDs, delivery ratios."""
-    from cosim.observe.views import cap_served, window_ratio
+    from cosim.observe.delivery import window_ratio
+    from cosim.observe.views import cap_served
 
     xy = np.zeros((3, 2))
     cap_served(np.ones(3, dtype=bool), np.zeros(3, np.int64), xy, xy[:1], np.ones(1, bool), 1)

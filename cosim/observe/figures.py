@@ -21,7 +21,9 @@ import numpy as np
 
 from cosim.core.params import Params
 from cosim.core.types import Snapshot
+from cosim.observe import palette
 from cosim.observe.output import read_metrics
+from cosim.observe.palette import hex_color
 from cosim.observe.views import link_pairs, served_mask
 
 log = logging.getLogger(__name__)
@@ -29,9 +31,12 @@ log = logging.getLogger(__name__)
 SNAPSHOTS = "snapshots.npz"
 MAX_PANELS = 6
 
-MSD_SERVED, MSD_UNSERVED = "#5aaaff", "#e8503c"
-MAP_ALIVE, MAP_OVER, MAP_FAILED = "#1a9850", "#f0b400", "#7f7f7f"
-CENTER = "#c020c0"
+# the palette's colours (shared with the rerun recording), as matplotlib takes them
+MSD_SERVED, MSD_UNSERVED = hex_color(palette.SERVED_MSD), hex_color(palette.UNSERVED_MSD)
+MAP_ALIVE, MAP_OVER = hex_color(palette.MAP_ALIVE), hex_color(palette.MAP_OVER_CAPACITY)
+MAP_FAILED, CENTER = hex_color(palette.MAP_FAILED), hex_color(palette.CENTER)
+LINK, EVENT = hex_color(palette.FIGURE_LINK), hex_color(palette.EVENT_MARK)
+SERIES = {key: hex_color(rgb) for key, rgb in palette.SERIES.items()}
 
 
 class FigureError(ValueError):
@@ -149,9 +154,9 @@ def _events(out_dir: Path) -> tuple[list[tuple[float, str]], list[tuple[float, f
 def _mark(ax, fails: list[tuple[float, str]], jams: list[tuple[float, float]]) -> None:
     """Failure times as dashed red lines, jamming as a shaded span."""
     for t, _ in fails:
-        ax.axvline(t, color="#d62728", ls="--", lw=1.2)
+        ax.axvline(t, color=EVENT, ls="--", lw=1.2)
     for t0, t1 in jams:
-        ax.axvspan(t0, t1, color="#d62728", alpha=0.08, lw=0)
+        ax.axvspan(t0, t1, color=EVENT, alpha=0.08, lw=0)
 
 
 def metrics_figure(out_dir: Path) -> Path:
@@ -176,27 +181,32 @@ def metrics_plot(out_dir: Path):
     fig = _figure(8.0, 7.5)
     axes = fig.subplots(3, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1.2, 1.2]})
     ax = axes[0]
-    ax.plot(t, m["coverage"], color="#1f77b4", lw=1.6, label="coverage")
-    ax.plot(t, m["info_penetration"], color="#ff7f0e", lw=1.6, label="information penetration")
+    ax.plot(t, m["coverage"], color=SERIES["coverage"], lw=1.6, label="coverage")
+    ax.plot(
+        t, m["info_penetration"], color=SERIES["info_penetration"], lw=1.6,
+        label="information penetration",
+    )  # fmt: skip
     if "pdr" in m and np.isfinite(m["pdr"]).any():
-        ax.plot(t, m["pdr"], color="#2ca02c", lw=1.0, alpha=0.8, label="radio delivery ratio")
+        ax.plot(t, m["pdr"], color=SERIES["radio_pdr"], lw=1.0, alpha=0.8,
+                label="radio delivery ratio")  # fmt: skip
     ax.set_ylim(0, 1.02)
     ax.set_ylabel("fraction")
     ax.legend(loc="lower left", fontsize=8)
-    axes[1].plot(t, m["fiedler"], color="#9467bd", lw=1.4, label="Fiedler value λ2")
+    axes[1].plot(t, m["fiedler"], color=SERIES["fiedler"], lw=1.4, label="Fiedler value λ2")
     axes[1].set_ylabel("Fiedler value λ2")
     top = float(np.nanmax(m["fiedler"])) if np.isfinite(m["fiedler"]).any() else 0.0
     axes[1].set_ylim(0, top * 1.1 if top > 0 else 1e-2)
-    axes[2].step(t, m["alive_maps"], where="post", color="#555555", lw=1.4, label="alive MAPs")
+    axes[2].step(t, m["alive_maps"], where="post", color=SERIES["alive_maps"], lw=1.4,
+                 label="alive MAPs")  # fmt: skip
     axes[2].set_ylabel("alive MAPs")
     axes[2].set_ylim(0, max(1.0, float(np.nanmax(m["alive_maps"]))) * 1.08)
     if "components" in m:
         ax2 = axes[2].twinx()
         ax2.step(
-            t, m["components"], where="post", color="#d62728", lw=1.0, alpha=0.7,
+            t, m["components"], where="post", color=SERIES["components"], lw=1.0, alpha=0.7,
             label="components",
         )  # fmt: skip
-        ax2.set_ylabel("components", color="#d62728")
+        ax2.set_ylabel("components", color=SERIES["components"])
         ax2.set_ylim(0, max(2.0, float(np.nanmax(m["components"]))) * 1.1)
         ax2.yaxis.set_major_locator(MaxNLocator(integer=True))
     axes[-1].set_xlabel("simulated time [s]")
@@ -209,7 +219,7 @@ def metrics_plot(out_dir: Path):
             (tf, 0.04),
             xytext=(4, 0),
             textcoords="offset points",
-            color="#d62728",
+            color=EVENT,
             fontsize=8,
         )
     for t0, _ in jams:
@@ -218,7 +228,7 @@ def metrics_plot(out_dir: Path):
             (t0, 0.96),
             xytext=(4, 0),
             textcoords="offset points",
-            color="#d62728",
+            color=EVENT,
             fontsize=8,
             alpha=0.8,
         )
@@ -301,7 +311,7 @@ def snapshots_plot(out_dir: Path):
         i, j, a = d["link_i"][sl], d["link_j"][sl], d["strength"][sl]
         segs = np.stack([q[i], q[j]], axis=1)
         links = LineCollection(
-            segs, colors="#303030", linewidths=look.link_w * (0.3 + 0.9 * a), alpha=0.7
+            segs, colors=LINK, linewidths=look.link_w * (0.3 + 0.9 * a), alpha=0.7
         )
         links.set_gid("links")
         ax.add_collection(links)
@@ -331,7 +341,7 @@ def snapshots_plot(out_dir: Path):
         Line2D([], [], ls="", marker="o", ms=6, color=MAP_OVER, mec="k", label="MAP over capacity"),
         Line2D([], [], ls="", marker="x", ms=6, color=MAP_FAILED, label="failed MAP"),
         Line2D([], [], ls="", marker="+", ms=9, color=CENTER, mew=1.8, label="cluster centre"),
-        Line2D([], [], color="#303030", lw=1, label="link (width ∝ a_ij)"),
+        Line2D([], [], color=LINK, lw=1, label="link (width ∝ a_ij)"),
     ]
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
     _, _, title = _events(out_dir)

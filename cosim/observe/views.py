@@ -1,6 +1,8 @@
 """What a picture of one sample shows: the MAP links and which MSDs are served.
 
-Shared by the figures and the rerun recording (and the tlog replay's links).
+Shared by the figures and the rerun recording (and the tlog replay's links). The served
+rule is the matching's own (`cosim.swarm.matching.keep_nearest`), fed from one nearest-MAP
+scan or the matching tracker's answers instead of the candidate pairs.
 """
 
 from __future__ import annotations
@@ -8,12 +10,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from cosim.core.jit import jit
 from cosim.core.params import Params
 from cosim.core.types import Snapshot
 from cosim.swarm.grid import neighbor_pairs, sq_norm
 from cosim.swarm.law import dense_adjacency, pair_strength
-from cosim.swarm.matching import coverage_radius
+from cosim.swarm.matching import coverage_radius, keep_nearest
 from cosim.swarm.metrics import DENSE_EIG_MAX
 
 #: MSDs a recording draws at most (a fixed 1-in-k subset; the metrics count them all)
@@ -90,78 +91,19 @@ def served_mask(snap: Snapshot, params: Params) -> np.ndarray:
     return served
 
 
-@jit
-def cap_served(served, j, y, q, is_over, n_max):
+def cap_served(
+    served: np.ndarray,
+    site: np.ndarray,
+    y: np.ndarray,
+    q: np.ndarray,
+    is_over: np.ndarray,
+    n_max: int,
+) -> None:
     """Unserve, at each overloaded site, all but its n_max nearest served points (squared
-    distance as `nearest_site` computes it; ties: lower index). Points are bucketed by
-    site in index order; a full bucket keeps those nearer than its n_max-th smallest
-    distance (a selection, not a sort) and, of those at it, the lowest indices."""
-    n_sites = is_over.shape[0]
-    count = np.zeros(n_sites + 1, dtype=np.int64)
-    for m in range(j.shape[0]):
-        if served[m] and is_over[j[m]]:
-            count[j[m] + 1] += 1
-    for s in range(n_sites):
-        count[s + 1] += count[s]
-    fill = count[:-1].copy()
-    members = np.empty(count[-1], dtype=np.int64)
-    for m in range(j.shape[0]):
-        if served[m] and is_over[j[m]]:
-            members[fill[j[m]]] = m
-            fill[j[m]] += 1
-    d2 = np.empty(count[-1])
-    for s in range(n_sites):
-        lo, hi = count[s], count[s + 1]
-        if hi - lo <= n_max:
-            continue
-        for k in range(lo, hi):
-            dx, dy = y[members[k], 0] - q[s, 0], y[members[k], 1] - q[s, 1]
-            d2[k] = dx * dx + dy * dy
-        cut = np.partition(d2[lo:hi], n_max - 1)[n_max - 1]
-        room = n_max  # what the bucket still serves: the nearer ones, then ties in order
-        for k in range(lo, hi):
-            room -= d2[k] < cut
-        for k in range(lo, hi):  # members ascend by index: ties go to the lower ones
-            if d2[k] > cut or (d2[k] == cut and room <= 0):
-                served[members[k]] = False
-            elif d2[k] == cut:
-                room -= 1
-
-
-@jit
-def _row_starts(keys, n):
-    """CSR row pointers of sorted link keys sender · n + receiver: row s is
-    keys[starts[s]:starts[s + 1]]."""
-    starts = np.zeros(n + 1, dtype=np.int64)
-    for k in range(keys.shape[0]):
-        starts[keys[k] // n + 1] += 1
-    for s in range(n):
-        starts[s + 1] += starts[s]
-    return starts
-
-
-@jit
-def _count_at(keys, starts, values, i, j, n):
-    """values of link (i, j) in the sorted keys (row i scanned: a MAP's few links), 0 if
-    it carried nothing."""
-    key = i * n + j
-    for k in range(starts[i], starts[i + 1]):
-        if keys[k] >= key:
-            return values[k] if keys[k] == key else 0
-    return 0
-
-
-@jit
-def window_ratio(keys, sent, delivered, k0, s0, d0, i, j, n):
-    """Per pair (i, j): delivered / sent over both directions between two cumulative
-    sparse counts (now: keys, sent, delivered; then: k0, s0, d0); NaN where none sent."""
-    r1, r0 = _row_starts(keys, n), _row_starts(k0, n)
-    out = np.empty(i.shape[0])
-    for p in range(i.shape[0]):
-        a, b = i[p], j[p]
-        ns = _count_at(keys, r1, sent, a, b, n) - _count_at(k0, r0, s0, a, b, n)
-        ns += _count_at(keys, r1, sent, b, a, n) - _count_at(k0, r0, s0, b, a, n)
-        nd = _count_at(keys, r1, delivered, a, b, n) - _count_at(k0, r0, d0, a, b, n)
-        nd += _count_at(keys, r1, delivered, b, a, n) - _count_at(k0, r0, d0, b, a, n)
-        out[p] = nd / ns if ns > 0 else np.nan
-    return out
+    distance as `nearest_site` computes it; ties: lower index), in place: the matching's
+    capped nearest rule (`keep_nearest`) on the served points of those sites."""
+    at_over = np.flatnonzero(served & is_over[site])
+    diff = y[at_over] - q[site[at_over]]
+    d2 = diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1]
+    keep = keep_nearest(site[at_over], d2, len(q), n_max)
+    served[at_over[~keep]] = False

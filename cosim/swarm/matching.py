@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cosim.core.jit import jit
 from cosim.core.params import Params
 from cosim.swarm.grid import pairs_within
 from cosim.swarm.nearest import NearestTracker, count_assigned  # noqa: F401 (re-exported)
@@ -80,12 +81,56 @@ def serve_nearest(c: Candidates, aspire: np.ndarray, n_max: int) -> np.ndarray:
     """Each MAP serves its N_max nearest aspirants; the rest stay unserved (−1)."""
     msd = np.flatnonzero(aspire >= 0)
     mp = aspire[msd]
-    diff_d2 = _pair_d2(c, msd, mp)
-    ranks = rank_within_map(mp, diff_d2, msd)
+    keep = keep_nearest(mp, _pair_d2(c, msd, mp), c.n_maps, n_max)
     assignment = np.full(c.n_msds, -1, dtype=np.intp)
-    served = ranks < n_max
-    assignment[msd[served]] = mp[served]
+    assignment[msd[keep]] = mp[keep]
     return assignment
+
+
+@jit
+def keep_nearest(site, d2, n_sites, n_max):
+    """Which of the (point, site) pairs, listed by ascending point index, their sites keep:
+    each site its n_max nearest by squared distance d2, ties to the lower point index.
+
+    The capped nearest rule, written once: the matching's `serve_nearest` and the served
+    MSDs a picture shows use it. Pairs are bucketed by site in list order; a full bucket
+    keeps those nearer than its n_max-th smallest distance (a selection, not a sort) and,
+    of those at it, the first listed.
+    """
+    keep = np.ones(site.shape[0], dtype=np.bool_)
+    if n_max <= 0:
+        keep[:] = False
+        return keep
+    start = np.zeros(n_sites + 1, dtype=np.int64)
+    for p in range(site.shape[0]):
+        start[site[p] + 1] += 1
+    for s in range(n_sites):
+        start[s + 1] += start[s]
+    fill = start[:-1].copy()
+    members = np.empty(site.shape[0], dtype=np.int64)
+    for p in range(site.shape[0]):
+        members[fill[site[p]]] = p
+        fill[site[p]] += 1
+    for s in range(n_sites):
+        lo, hi = start[s], start[s + 1]
+        if hi - lo > n_max:
+            _keep_bucket(members[lo:hi], d2, n_max, keep)
+    return keep
+
+
+@jit
+def _keep_bucket(members, d2, n_max, keep):
+    """Unkeep all but the n_max nearest of one site's pairs (`members`, ascending)."""
+    dist = d2[members]
+    cut = np.partition(dist, n_max - 1)[n_max - 1]
+    room = n_max  # what the bucket still serves: the nearer ones, then ties in order
+    for k in range(dist.shape[0]):
+        room -= dist[k] < cut
+    for k in range(dist.shape[0]):  # members ascend by index: ties go to the lower ones
+        if dist[k] > cut or (dist[k] == cut and room <= 0):
+            keep[members[k]] = False
+        elif dist[k] == cut:
+            room -= 1
 
 
 def _pair_d2(c: Candidates, msd: np.ndarray, mp: np.ndarray) -> np.ndarray:

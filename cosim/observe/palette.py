@@ -1,0 +1,53 @@
+"""The one colour palette of the figures (matplotlib, hex) and the rerun recording (RGB).
+
+Every colour is written once, as 8-bit RGB; `hex_color` gives the figures' form of it.
+The values read on the rerun viewer's dark background, and on the figures' white one
+(where MAP markers carry a black edge).
+"""
+
+from __future__ import annotations
+
+RGB = tuple[int, int, int]
+RGBA = tuple[int, int, int, int]
+
+
+def hex_color(rgb: RGB) -> str:
+    """'#rrggbb' of an RGB colour, as matplotlib takes it."""
+    return "#{:02x}{:02x}{:02x}".format(*rgb)
+
+
+# ---------------------------------------------------------------- what a sample shows
+
+SERVED_MSD: RGB = (90, 170, 255)
+UNSERVED_MSD: RGB = (255, 80, 60)
+MAP_ALIVE: RGB = (60, 220, 110)
+MAP_OVER_CAPACITY: RGB = (255, 200, 40)
+MAP_FAILED: RGB = (140, 140, 140)
+MAP_TAKEN_OVER: RGB = (80, 140, 255)  # flown by a MAVLink client (`cosim serve`)
+CENTER: RGB = (230, 60, 230)
+COVERAGE_RING: RGB = (40, 105, 60)
+FIGURE_LINK: RGB = (48, 48, 48)  # the figures' links (their width shows a_ij)
+EVENT_MARK: RGB = (214, 39, 40)  # failure lines and jamming spans in the figures
+GRID: RGBA = (90, 90, 90, 120)  # the rerun viewer's ground grid
+
+#: link strength a_ij: 0 → dim slate, 1 → bright cyan
+STRENGTH_RAMP: tuple[tuple[float, RGB], ...] = ((0.0, (50, 70, 90)), (1.0, (120, 255, 255)))
+#: measured delivery ratio: 0 → red, ½ → amber, 1 → green
+DELIVERY_RAMP: tuple[tuple[float, RGB], ...] = (
+    (0.0, (230, 40, 40)),
+    (0.5, (250, 190, 30)),
+    (1.0, (40, 210, 90)),
+)
+NO_DELIVERY: RGBA = (110, 110, 110, 255)  # no beacon sent over the link in the window
+
+# ---------------------------------------------------------------- metric series
+
+SERIES: dict[str, RGB] = {
+    "coverage": (31, 119, 180),
+    "info_penetration": (255, 127, 14),
+    "radio_pdr": (44, 160, 44),
+    "fiedler": (148, 103, 189),
+    "alive_maps": (140, 140, 140),
+    "components": (214, 39, 40),
+    "beacons_per_s": (23, 190, 207),
+}
