@@ -118,6 +118,7 @@ def _describe_error(
         return f"{where}: unknown key {loc!r} (`cosim keys` lists them)"
     if msg.startswith("key '"):  # a cross-field check that already names its key
         inner, _, rest = msg[len("key '") :].partition("'")
+        where = where if loc else sources.get(inner, where)
         return f"{where}: key {'.'.join(filter(None, (loc, inner)))!r}{rest}"
     if not loc:
         return f"{where}: {msg}"

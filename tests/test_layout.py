@@ -35,7 +35,7 @@ FLOORS: dict[str, set[str]] = {
 }
 #: thin re-exports for users (`cosim.params.Params`, …): outside the floors, imported by none
 FACADE = {"cosim", "cosim.__main__", "cosim.params", "cosim.flocking", "cosim.matching",
-          "cosim.metrics", "cosim.cli", "cosim.sweep"}  # fmt: skip
+          "cosim.metrics", "cosim.cli", "cosim.sweep", "cosim.testing"}  # fmt: skip
 
 
 def module_name(path: Path) -> str:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-import cosim.app.runner as runner
+import cosim.app.resources as resources
 from cosim import scenarios
 from cosim.app.cli import main
 from cosim.core.errors import ScenarioError
@@ -124,7 +124,7 @@ def paper(*overrides: str) -> Params:
 
 
 def test_estimate_grows_linearly_in_msds_and_quadratically_in_maps_in_cosim():
-    est = runner.estimate_resources
+    est = resources.estimate_resources
     msd = [est(paper(f"M={m}"), "cosim").parts["MSDs"] for m in (1000, 2000, 4000)]
     assert msd[2] / msd[1] == pytest.approx(2.0) and msd[1] / msd[0] == pytest.approx(2.0)
     # in the paper's fixed world a larger swarm is a denser one: each MAP hears more
@@ -136,27 +136,27 @@ def test_estimate_grows_linearly_in_msds_and_quadratically_in_maps_in_cosim():
               for n in ("scale-1000", "scale-10000")]  # fmt: skip
     assert scaled[1] / scaled[0] < 10 * 1.5 and scaled[1] < 1e9
     with_rrd = est(paper(), "cosim", recording=True, figures=True)
-    assert with_rrd.memory_bytes > est(paper(), "cosim").memory_bytes + runner.RERUN_BYTES
+    assert with_rrd.memory_bytes > est(paper(), "cosim").memory_bytes + resources.RERUN_BYTES
 
 
 def test_check_refuses_what_does_not_fit_and_force_lets_it_through(monkeypatch, caplog):
-    need = runner.estimate_resources(paper("M=1000000"), "cosim").memory_bytes
-    monkeypatch.setattr(runner, "available_memory", lambda: (0.9 * need, "test"))
+    need = resources.estimate_resources(paper("M=1000000"), "cosim").memory_bytes
+    monkeypatch.setattr(resources, "available_memory", lambda: (0.9 * need, "test"))
     with pytest.raises(ScenarioError) as refused:
-        runner.check_resources(paper("M=1000000"), "cosim")
+        resources.check_resources(paper("M=1000000"), "cosim")
     assert "M=1e6" in str(refused.value) and "available (test)" in str(refused.value)
-    with caplog.at_level(logging.WARNING, logger="cosim.app.runner"):
-        forced = runner.check_resources(paper("M=1000000"), "cosim", force=True)
+    with caplog.at_level(logging.WARNING, logger="cosim.app.resources"):
+        forced = resources.check_resources(paper("M=1000000"), "cosim", force=True)
     assert forced.memory_bytes == need and "--force" in caplog.text
-    monkeypatch.setattr(runner, "available_memory", lambda: (1.1 * need, "test"))
-    assert runner.check_resources(paper("M=1000000"), "cosim").memory_bytes == need
+    monkeypatch.setattr(resources, "available_memory", lambda: (1.1 * need, "test"))
+    assert resources.check_resources(paper("M=1000000"), "cosim").memory_bytes == need
 
 
 def test_force_flag_runs_a_borderline_case(monkeypatch, tmp_path, capsys):
     args = ["run", "paper", "--mode", "kernel", "--set", "duration_s=0.3", "--set", "M=300",
             "--no-figures", "--quiet", "--out", str(tmp_path)]  # fmt: skip
-    need = runner.estimate_resources(paper("duration_s=0.3", "M=300"), "kernel").memory_bytes
-    monkeypatch.setattr(runner, "available_memory", lambda: (need - 1.0, "test"))
+    need = resources.estimate_resources(paper("duration_s=0.3", "M=300"), "kernel").memory_bytes
+    monkeypatch.setattr(resources, "available_memory", lambda: (need - 1.0, "test"))
     assert main(args) == 2
     assert "the run needs about" in capsys.readouterr().err
     assert not (tmp_path / "summary.json").exists()
@@ -165,42 +165,42 @@ def test_force_flag_runs_a_borderline_case(monkeypatch, tmp_path, capsys):
 
 
 def test_unknown_available_memory_checks_nothing(monkeypatch):
-    monkeypatch.setattr(runner, "available_memory", lambda: (None, "unknown"))
-    assert runner.check_resources(paper("M=1e12"), "kernel").memory_bytes > 1e14
+    monkeypatch.setattr(resources, "available_memory", lambda: (None, "unknown"))
+    assert resources.check_resources(paper("M=1e12"), "kernel").memory_bytes > 1e14
 
 
 def test_available_memory_reads_meminfo_and_a_cgroup_limit(monkeypatch, tmp_path):
     meminfo = tmp_path / "meminfo"
     meminfo.write_text("MemTotal:  8000000 kB\nMemAvailable:  4000000 kB\n")
-    monkeypatch.setattr(runner, "MEMINFO", meminfo)
-    monkeypatch.setattr(runner, "CGROUP", tmp_path / "no-cgroup")
-    assert runner.available_memory() == (4000000 * 1024.0, "MemAvailable")
+    monkeypatch.setattr(resources, "MEMINFO", meminfo)
+    monkeypatch.setattr(resources, "CGROUP", tmp_path / "no-cgroup")
+    assert resources.available_memory() == (4000000 * 1024.0, "MemAvailable")
     cgroup = tmp_path / "cgroup"
     cgroup.mkdir()
     (cgroup / "memory.max").write_text("3000000000\n")
     (cgroup / "memory.current").write_text("1000000000\n")
-    monkeypatch.setattr(runner, "CGROUP", cgroup)
-    assert runner.available_memory() == (2e9, "cgroup memory limit")
+    monkeypatch.setattr(resources, "CGROUP", cgroup)
+    assert resources.available_memory() == (2e9, "cgroup memory limit")
     (cgroup / "memory.max").write_text("max\n")
-    assert runner.available_memory()[1] == "MemAvailable"
-    monkeypatch.setattr(runner, "MEMINFO", tmp_path / "no-meminfo")  # elsewhere: sysconf
-    have, source = runner.available_memory()
+    assert resources.available_memory()[1] == "MemAvailable"
+    monkeypatch.setattr(resources, "MEMINFO", tmp_path / "no-meminfo")  # elsewhere: sysconf
+    have, source = resources.available_memory()
     assert have is None or (have > 0 and "physical memory" in source)
 
 
 def test_long_run_is_announced_with_its_estimate(caplog):
-    with caplog.at_level(logging.WARNING, logger="cosim.app.runner"):
-        runner.check_resources(paper("duration_s=100000"), "cosim")
+    with caplog.at_level(logging.WARNING, logger="cosim.app.resources"):
+        resources.check_resources(paper("duration_s=100000"), "cosim")
     assert "of computation" in caplog.text and "duration_s=100000" in caplog.text
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="cosim.app.runner"):
-        runner.check_resources(paper("duration_s=100000"), "serve", paced=True)  # wall-paced
-        runner.check_resources(paper(), "cosim")  # the paper: a few seconds
+    with caplog.at_level(logging.WARNING, logger="cosim.app.resources"):
+        resources.check_resources(paper("duration_s=100000"), "serve", paced=True)  # wall-paced
+        resources.check_resources(paper(), "cosim")  # the paper: a few seconds
     assert caplog.text == ""
 
 
 def test_progress_is_reported_off_a_terminal(monkeypatch, capsys):
-    from cosim.app.cli import Progress
+    from cosim.app.progress import Progress
 
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
     progress = Progress("paper seed 0", enabled=True, every_s=0.0)
@@ -227,10 +227,10 @@ def peak_rss_and_estimate(tmp_path: Path, *args: str) -> tuple[float, float, flo
     assert os.waitstatus_to_exitcode(status) == 0, err.read_text()
     summary = json.loads((tmp_path / "summary.json").read_text())
     estimate = summary["estimate"]
-    foreseen = estimate["memory_parts_bytes"]["runtime"] > runner.BASE_BYTES + runner.RERUN_BYTES
-    base = estimate["memory_bytes"] - (runner.COMPILE_BYTES if foreseen else 0.0)
+    foreseen = estimate["memory_parts_bytes"]["runtime"] > resources.BASE_BYTES + resources.RERUN_BYTES
+    base = estimate["memory_bytes"] - (resources.COMPILE_BYTES if foreseen else 0.0)
     compiled = summary["load_s"] > 1.0 or "compil" in err.read_text()
-    top = base + runner.COMPILE_BYTES if compiled else base
+    top = base + resources.COMPILE_BYTES if compiled else base
     return float(summary.get("peak_rss_bytes") or usage.ru_maxrss * 1024.0), base, top
 
 

@@ -34,7 +34,8 @@ if TYPE_CHECKING:
 
 __all__ = ["Replay", "Run", "ScenarioError", "Sweep", "replay", "run", "run_sweep", "scenario"]
 
-#: what `Run.stats` (summary.json's "stats") holds in a co-simulation
+#: what `Run.stats` (summary.json's "stats") may hold: a co-simulation's counters, the
+#: kernel's (its trackers'), and a served run's (its UDP edge and PX4 layer)
 STATS_KEYS = {
     "mavlink_frames": "frames sent per link kind (vehicle, radio, radio-report, ground, udp)",
     "vehicle": "the vehicle endpoints' counters (telemetry, setpoints accepted/refused, …)",
@@ -44,6 +45,13 @@ STATS_KEYS = {
     "matching_rebuilds": "times the MSD–MAP matching tracker was rebuilt from scratch",
     "rejected": "frames each receiver refused, by receiver and reason",
     "fuzz_injected": "with fuzz_fraction > 0: damage injected, by receiver and kind",
+    "matching_evaluations": "kernel: MSD–MAP distance evaluations of the matching tracker",
+    "pair_rebuilds": "kernel: rebuilds of the MAP pair (Verlet) lists",
+    "udp": "serve: the vehicle ports' datagram counters (in, out, dropped by reason)",
+    "px4": "serve: the PX4 layer's counters (commands, mode changes, offboard losses, …)",
+    "modes": "serve: vehicles per PX4 mode at the end",
+    "radio_ports": "serve: the radio ports' counters, per port and per radio link",
+    "external_vehicles": "serve: each outside vehicle link's counters",
 }
 
 
@@ -65,7 +73,9 @@ def _as_scenario(value: str | Path | Scenario) -> Scenario:
 @dataclass
 class Run:
     """One finished run: its summary (what summary.json holds), the metrics table, the
-    snapshots the figures draw, and where its files went (None: nowhere)."""
+    snapshots the figures draw (a dict each: t_s, coverage, and arrays q and alive of the
+    MAPs, y and served of the MSDs, over, centers, link_i, link_j, strength), and where
+    its files went (None: nowhere)."""
 
     scenario: Scenario
     seed: int
@@ -156,7 +166,15 @@ def run(
             for o in recording:  # closed by run_scenario unless it never started
                 o.close()
         metrics = None if out_dir else read_metrics_table(scratch / "metrics.csv")
-    return Run(scn, seed, mode, summary, keep.kept, out_dir, metrics)
+    return Run(scn, seed, mode, summary, _plain(keep.kept), out_dir, metrics)
+
+
+def _plain(snapshots: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The kept snapshots with numpy scalars as Python numbers (arrays stay arrays)."""
+    import numpy as np
+
+    return [{k: v.item() if isinstance(v, np.generic) else v for k, v in s.items()}
+            for s in snapshots]  # fmt: skip
 
 
 def _seed(seed: int | None, scn: Scenario) -> int:
@@ -216,17 +234,19 @@ def run_sweep(
 ) -> Sweep:
     """Run grid × modes × seeds of a scenario in parallel, as `cosim sweep` runs a sweep
     file: locally on `workers` processes, on a Dask `scheduler` address, or on a
-    LocalCluster. With `out` the run files stay there (a second call resumes); without,
-    they go to a temporary directory."""
+    LocalCluster. `grid` maps scenario keys to the values to run (it overrides the
+    scenario's own value of a key). With `out` the run files stay there (a second call
+    resumes); without, they go to a temporary directory."""
     import pandas as pd
 
     from cosim.app.sweep import run_sweep as run_plan
     from cosim.app.sweepfile import plan_from_table
 
     scn = _as_scenario(scenario)
+    grid = {k: list(v) for k, v in (grid or {}).items()}
+    fixed = {k: v for k, v in scn.overrides if k not in grid}  # the grid varies its keys
     table = {"scenario": scn.source, "modes": list(modes), "seeds": _seed_list(seeds),
-             "grid": {k: list(v) for k, v in (grid or {}).items()},
-             "set": dict(scn.overrides)}  # fmt: skip
+             "grid": grid, "set": fixed}  # fmt: skip
     plan = plan_from_table(table, scn.name, Path(scn.source), "cosim.run_sweep")
     with ExitStack() as stack:
         where = Path(out) if out is not None else Path(

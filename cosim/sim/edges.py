@@ -11,15 +11,12 @@ default, so an edge implements only what it adds.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from cosim.mavlink.codec import FrameBatch, ParsedBatch
 from cosim.sim.phases import Phase
-
-if TYPE_CHECKING:
-    from cosim.sim.engine import CoSimulation
 
 #: (period_s, phase, action): an action the engine runs every period from t = 0
 Periodic = tuple[float, Phase, Callable[[], None]]
@@ -31,8 +28,9 @@ class Edge:
     #: the per-sample columns `columns` adds to metrics.csv
     extra_columns: tuple[str, ...] = ()
 
-    def built(self, sim: CoSimulation) -> None:
-        """The engine's own parts exist (world, endpoint, medium, …): make yours from them."""
+    def built(self, sim: Any) -> None:
+        """The engine's own parts exist (world, endpoint, medium, …; `sim` is the
+        `CoSimulation` being built): make yours from them."""
 
     def dynamics(self, inner: Any) -> Any:
         """The vehicle dynamics to use, given the engine's (e.g. wrapped by a PX4 layer)."""

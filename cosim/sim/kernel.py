@@ -95,8 +95,9 @@ class Kernel:
             u = self._control(idx, n_users)
             w.q[idx], w.p[idx] = zoh_step(w.q[idx], w.p[idx], u, prm.ts)
             w.y = self.mobility.step(w.y)
-            if progress is not None and k % progress_every == 0:
-                progress(k / n_steps)
+            done = k + 1  # steps completed
+            if progress is not None and (done % progress_every == 0 or done == n_steps):
+                progress(done / n_steps)
         wall_s = time.perf_counter() - t0
         stats = {
             "matching_rebuilds": self.tracker.rebuilds,
