@@ -179,3 +179,71 @@ def test_recovery_ratio_is_last_window_over_window_before_failure():
     v[1] *= 2
     r = rp.recovery_ratios(t, v, 10.0, 5.0)
     assert r == pytest.approx([0.5, 0.5])
+
+
+def test_the_package_keeps_every_name_and_no_submodule_shadows_one():
+    """`cosim.app.reproduce` is a package of one subject per module; the names the CLI and
+    the tests import stay on it, and `claims`/`reproduce` are the functions."""
+    from cosim.app.reproduce import Config, ReproduceError, reproduce  # the CLI's names
+
+    assert callable(reproduce) and callable(rp.claims) and callable(rp.additions)
+    assert Config is rp.Config and issubclass(ReproduceError, Exception)
+    for name in rp.__all__:
+        assert getattr(rp, name) is not None, name
+
+
+def _cells(t_s, before, after, t_fail_s, comps_end=1, peak_s=None):
+    """A resilience cell for 2 seeds: `before` up to t_fail_s, `after` from it on."""
+    level = np.where(t_s < t_fail_s, before, after)
+    fied = np.exp(-((t_s - peak_s) ** 2)) if peak_s is not None else np.full_like(t_s, 0.1)
+    comps = np.ones_like(t_s)
+    comps[-1] = comps_end
+    return {"t": t_s, "seeds": [0, 1], "coverage": np.stack([level, level]),
+            "info_penetration": np.stack([level, level]), "fiedler": np.stack([fied, fied]),
+            "components": np.stack([comps, comps])}  # fmt: skip
+
+
+def test_claims_table_on_hand_made_numbers():
+    """Every claim's row, in order, from a hand-made comparison over L and resilience runs."""
+    cfg = rp.Config(seeds=2, Ls=(10, 20, 40, 60), t_fail_s=6.0, window_s=3.0)
+    Ls = list(cfg.Ls)
+
+    def method(cov, ip, comps, fied):
+        return {L: {"coverage": [cov[k]] * 2, "info_penetration": [ip[k]] * 2,
+                    "components": [comps[k]] * 2, "fiedler": [fied[k]] * 2}
+                for k, L in enumerate(Ls)}  # fmt: skip
+
+    comp = {
+        "proposed": method([0.5, 0.96, 0.99, 1.0], [0.5, 0.85, 0.9, 0.9], [3, 2, 1, 1],
+                           [0, 0, 0.1, 0.2]),
+        "p-median": method([0.4, 0.8, 0.96, 0.99], [0.1, 0.2, 0.3, 0.4], [5, 4, 3, 2],
+                           [0, 0, 0, 0]),
+        "circle-packing": method([0.3, 0.5, 0.7, 0.9], [0.2, 0.3, 0.5, 0.7], [2, 1, 1, 1],
+                                 [0, 0.1, 0.3, 0.4]),
+    }  # fmt: skip
+    t_s = np.round(np.arange(0, 12.01, 0.1), 9)
+    res = {"0 %": _cells(t_s, 1.0, 1.0, 6.0, peak_s=4.8)}
+    for f, after, comps_end in ((0.1, 1.0, 1), (0.2, 1.0, 1), (0.3, 1.0, 1), (0.4, 0.9, 2)):
+        res[f"{round(100 * f)} %"] = _cells(t_s, 1.0, after, 6.0, comps_end)
+    res["20 % targeted"] = _cells(t_s, 1.0, 0.8, 6.0, 3)
+    rows = rp.claims(cfg, res, comp)
+    assert [r["verdict"] for r in rows] == [
+        "reproduced", "partly", "reproduced",  # full coverage: 20, 40, never (> 60)
+        "reproduced",  # p-median never connected
+        "reproduced", "partly",  # connected from 40 (proposed), from 20 (circle packing)
+        "reproduced", "reproduced",  # CP's λ₂ higher; penetration ≥ 0.8 with 20 MAPs
+        "reproduced", "partly", "reproduced", "reproduced",  # recovery; spike at 4.8 s
+    ]  # fmt: skip
+    assert [list(r) for r in rows] == [["claim", "measured", "ci", "verdict", "rule"]] * 12
+    assert rows[0]["measured"] == "L = 20" and rows[2]["measured"] == "L > 60"
+    assert rows[7]["measured"] == "proposed: L = 20, p-median: L = > 60, circle-packing: L = > 60"
+    assert rows[8]["measured"] == (
+        "coverage recovery ratio: 10 %: 1.000, 20 %: 1.000, 30 %: 1.000, 40 %: 0.900"
+    )
+    assert rows[10]["measured"] == (
+        "seeds connected at the end: 10 %: 1.00, 20 %: 1.00, 30 %: 1.00, 40 %: 0.00"
+    )
+    assert rows[11]["measured"] == "mean λ₂ peaks at t = 4.8 s (no failure)"
+    extra = rp.additions(cfg, res)
+    assert [r["failure"] for r in extra] == ["20 %", "20 % targeted"]
+    assert [r["connected_at_end"] for r in extra] == ["2/2", "0/2"]

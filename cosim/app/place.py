@@ -1,6 +1,6 @@
 """`cosim place METHOD SCENARIO`: where each method puts the MAPs, and what that gives.
 
-Methods (method.md §12, the paper's comparison, MSDs static):
+Methods (docs/method.md §12, the paper's comparison, MSDs static):
 
 * `proposed` — the paper's loop run to its end without MSD mobility (the kernel);
 * `p-median` — k-medians on the MSD positions (`cosim.swarm.baselines.p_median`);
@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,6 +28,10 @@ from cosim.sim.world import initial_world
 from cosim.swarm.baselines import circle_packing, p_median
 from cosim.swarm.matching import match
 from cosim.swarm.metrics import sample
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.patches import Circle
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +60,7 @@ def evaluate(q: np.ndarray, y: np.ndarray, params: Params) -> dict[str, float | 
             "fiedler": s.fiedler, "components": s.components}  # fmt: skip
 
 
-def write_placement(out_dir: Path, method: str, params: Params, seed: int) -> dict:
+def write_placement(out_dir: Path, method: str, params: Params, seed: int) -> dict[str, Any]:
     """Place, evaluate and write placement.json and placement.png; the JSON's content."""
     q, y = place(method, params, seed)
     data = {"method": method, "L": int(params.L), "seed": seed, **evaluate(q, y, params),
@@ -66,7 +71,7 @@ def write_placement(out_dir: Path, method: str, params: Params, seed: int) -> di
     return data
 
 
-def draw(path: Path, q: np.ndarray, y: np.ndarray, params: Params, data: dict) -> None:
+def draw(path: Path, q: np.ndarray, y: np.ndarray, params: Params, data: dict[str, Any]) -> None:
     """Top view of one placement into a PNG (`draw_on`)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -78,7 +83,7 @@ def draw(path: Path, q: np.ndarray, y: np.ndarray, params: Params, data: dict) -
     fig.savefig(path)
 
 
-def draw_on(ax, q: np.ndarray, y: np.ndarray, params: Params, data: dict) -> None:
+def draw_on(ax: Axes, q: np.ndarray, y: np.ndarray, params: Params, data: dict[str, Any]) -> None:
     """Top view: MSDs, MAPs, their coverage discs of radius r and the links a_ij > 0."""
     from matplotlib.collections import LineCollection
 
@@ -101,7 +106,8 @@ def draw_on(ax, q: np.ndarray, y: np.ndarray, params: Params, data: dict) -> Non
     )
 
 
-def _disc(x: float, y: float, r: float):
+def _disc(x: float, y: float, r: float) -> Circle:
+    """A MAP's coverage disc of radius r, faint so that overlaps show."""
     from matplotlib.patches import Circle
 
     return Circle((x, y), r, facecolor="#1a9850", alpha=0.06, edgecolor="#1a9850", lw=0.3)

@@ -1,0 +1,137 @@
+"""`cosim reproduce`: the paper's results section — figures, and its claims beside our numbers.
+
+    cosim reproduce [--out DIR] [--seeds N] [--quick] [--workers N]
+                    [--scheduler ADDRESS | --local-cluster]
+
+Everything is done for three variants of the proposed method (`VARIANTS`): the kernel
+under each `pair_force` reading (repulsive, the default, and lattice) and the method
+co-simulated with the bump radio and autopilot vehicles. Writes into DIR (default
+out/reproduce):
+
+* resilience: `resilience-{coverage,info_penetration,fiedler}.png` — each metric against
+  time for 0/10/20/30/40 % random MAP failure (and 20 % targeted, dashed) at t = 10 s,
+  seeds 0..N−1, a panel per variant; mean line and 95 % confidence band (Student t over
+  seeds). Run as sweep files (`DIR/sweeps/resilience[-VARIANT].toml` →
+  `DIR/resilience[-VARIANT]/`, through `cosim.app.sweep.run_sweep`);
+* comparison: `comparison-{coverage,fiedler,info_penetration}.png` — each metric
+  against L for the proposed method (sweeps over L with static MSDs,
+  `DIR/comparison[-VARIANT]/`, a line per variant), p-median (seeds 0..N−1) and circle
+  packing (deterministic, seed 0's MSDs), via `cosim.app.place.place` + `evaluate`
+  (`DIR/baselines.json`); and `configurations-L80.png`, the three methods' final
+  placements side by side at L = 80;
+* `claims.json` and `REPRODUCTION.md`: the figures and the claims table, each verdict
+  computed by a rule function of `verdicts` (the Markdown states each rule), for every
+  variant; and our additions (targeted against random failure).
+
+Sweeps and baselines run on a local process pool, or on dask.distributed with
+`--scheduler`/`--local-cluster` (one LocalCluster for the whole reproduction). Finished
+sweep runs are kept (DIR/*/runs/), so a rerun only redoes the baselines.
+
+The modules, one subject each: `verdicts` (the rules and their thresholds), `stats`
+(bands over seeds, recovery ratios), `experiments` (the variants, the configuration, the
+sweeps and baselines run), `claimtable` (the claims table and our additions), `plots`
+(the figures), `report` (claims.json, REPRODUCTION.md) and `pipeline` (`reproduce`, all
+of it in order). Every name is importable from the package itself.
+"""
+
+from __future__ import annotations
+
+from cosim.app.reproduce.claimtable import additions, claims
+from cosim.app.reproduce.experiments import (
+    CONFIG_L,
+    METRICS,
+    RANDOM_FRACTIONS,
+    VARIANTS,
+    Config,
+    ReproduceError,
+    Variant,
+    _run_sweep_file,
+    _sweep_toml,
+    comparison_data,
+    configurations,
+    resilience_data,
+    run_baselines,
+    run_variant,
+)
+from cosim.app.reproduce.pipeline import reproduce
+from cosim.app.reproduce.plots import (
+    LABELS,
+    METHOD_COLORS,
+    VARIANT_STYLES,
+    plot_comparison,
+    plot_configurations,
+    plot_resilience,
+)
+from cosim.app.reproduce.report import write_claims_json, write_markdown
+from cosim.app.reproduce.stats import ci_text, mean_ci, recovery_ratios
+from cosim.app.reproduce.verdicts import (
+    CONNECTED_NOT,
+    CONNECTED_OK,
+    FULL_COVERAGE,
+    HIGH_PENETRATION,
+    PENETRATION_OK,
+    RESTORED,
+    SPIKE_OK,
+    SPIKE_PARTLY,
+    SPIKE_T,
+    smallest_l_connected_from,
+    smallest_l_reaching,
+    verdict_above,
+    verdict_all_at_least,
+    verdict_except_last,
+    verdict_except_last_ci,
+    verdict_fewer,
+    verdict_near,
+    verdict_never,
+    verdict_share,
+)
+
+__all__ = [
+    "CONFIG_L",
+    "CONNECTED_NOT",
+    "CONNECTED_OK",
+    "FULL_COVERAGE",
+    "HIGH_PENETRATION",
+    "LABELS",
+    "METHOD_COLORS",
+    "METRICS",
+    "PENETRATION_OK",
+    "RANDOM_FRACTIONS",
+    "RESTORED",
+    "SPIKE_OK",
+    "SPIKE_PARTLY",
+    "SPIKE_T",
+    "VARIANTS",
+    "VARIANT_STYLES",
+    "Config",
+    "ReproduceError",
+    "Variant",
+    "_run_sweep_file",
+    "_sweep_toml",
+    "additions",
+    "ci_text",
+    "claims",
+    "comparison_data",
+    "configurations",
+    "mean_ci",
+    "plot_comparison",
+    "plot_configurations",
+    "plot_resilience",
+    "recovery_ratios",
+    "reproduce",
+    "resilience_data",
+    "run_baselines",
+    "run_variant",
+    "smallest_l_connected_from",
+    "smallest_l_reaching",
+    "verdict_above",
+    "verdict_all_at_least",
+    "verdict_except_last",
+    "verdict_except_last_ci",
+    "verdict_fewer",
+    "verdict_near",
+    "verdict_never",
+    "verdict_share",
+    "write_claims_json",
+    "write_markdown",
+]

@@ -1,0 +1,68 @@
+"""`reproduce`: run every experiment, then judge the claims, draw the figures and write
+claims.json and REPRODUCTION.md — the one entry point the CLI calls.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from cosim.app.reproduce.claimtable import additions, claims
+from cosim.app.reproduce.experiments import (
+    Config,
+    comparison_data,
+    configurations,
+    resilience_data,
+    run_baselines,
+    run_variant,
+)
+from cosim.app.reproduce.plots import plot_comparison, plot_configurations, plot_resilience
+from cosim.app.reproduce.report import write_claims_json, write_markdown
+
+
+def _run_all(cfg: Config, out: Path, opts: dict[str, Any]) -> dict[str, Any]:
+    """Every variant's sweeps, the baselines (also written to baselines.json) and the
+    configurations: the data of the tables and figures, and each phase's time in s."""
+    timings: dict[str, float] = {}
+    res, comp_records = {}, {}
+    for v in cfg.chosen():
+        r, c, tv = run_variant(cfg, v, out, opts)
+        res[v.name], comp_records[v.name] = resilience_data(cfg, r), c
+        timings.update(tv)
+    t = time.perf_counter()
+    baselines = run_baselines(cfg, opts)
+    timings["baselines_s"] = time.perf_counter() - t
+    (out / "baselines.json").write_text(json.dumps(baselines, indent=1) + "\n", encoding="utf-8")
+    t = time.perf_counter()
+    configs = configurations(cfg)
+    timings["configurations_s"] = time.perf_counter() - t
+    comp = {name: comparison_data(cfg, recs, baselines) for name, recs in comp_records.items()}
+    return {"res": res, "comp": comp, "configs": configs, "timings": timings}
+
+
+def reproduce(out: Path, cfg: Config, workers: int = 2, scheduler: str | None = None,
+              local_cluster: bool = False, quiet: bool = True) -> dict[str, Any]:  # fmt: skip
+    """Run everything, write figures, claims.json and REPRODUCTION.md; return a report.
+    With `local_cluster`, one LocalCluster serves every sweep and the baselines."""
+    if local_cluster:
+        from cosim.app.sweep import dask_client
+
+        with dask_client(None, workers) as client:
+            return reproduce(out, cfg, workers, client.scheduler.address, False, quiet)
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    opts = {"workers": workers, "scheduler": scheduler, "local_cluster": False, "quiet": quiet}
+    data = _run_all(cfg, out, opts)
+    res, comp, timings = data["res"], data["comp"], data["timings"]
+    figures = [*plot_resilience(res, cfg, out), *plot_comparison(comp, cfg, out),
+               plot_configurations(data["configs"], out)]  # fmt: skip
+    report = {"claims": {n: claims(cfg, res[n], comp[n]) for n in res},
+              "additions": {n: additions(cfg, res[n]) for n in res}}  # fmt: skip
+    wall_s = time.perf_counter() - t0
+    write_claims_json(out, cfg, report, data["configs"], timings, wall_s)
+    md = write_markdown(out, report, figures, cfg, wall_s)
+    main = report["claims"][cfg.chosen()[0].name]
+    return {"figures": figures, "markdown": md, "claims": main, "variants": report["claims"],
+            "wall_s": wall_s, "timings": timings}  # fmt: skip

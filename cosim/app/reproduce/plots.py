@@ -1,0 +1,135 @@
+"""The reproduction's figures: resilience against time, the comparison against L and the
+three methods' configurations side by side, each written as a PNG.
+
+Bands are the 95 % Student-t intervals over seeds of `stats.mean_ci`, the same as the
+claims table's CIs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from cosim.app.reproduce.experiments import CONFIG_L, METRICS, Config, Variant
+from cosim.app.reproduce.stats import mean_ci
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+LABELS = {"coverage": "coverage", "info_penetration": "information penetration",
+          "fiedler": "Fiedler value λ₂"}  # fmt: skip
+METHOD_COLORS = {"proposed": "#1a9850", "p-median": "#d73027", "circle-packing": "#4575b4"}
+VARIANT_STYLES = {"repulsive": ("-", "#1a9850"), "lattice": ("--", "#66bd63"),
+                  "cosim": (":", "#00441b")}  # fmt: skip
+
+
+def _figure(
+    width: float = 7.0, height: float = 4.2, cols: int = 1, sharey: bool = True
+) -> tuple[Figure, Any]:
+    """A matplotlib figure on the Agg canvas (no display) and its axes (an array if cols > 1)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=110)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, cols, sharey=sharey, squeeze=False)[0]
+    return fig, axes if cols > 1 else axes[0]
+
+
+def _save(fig: Figure, path: Path, dpi: float | None = None) -> Path:
+    """Lay the figure out and write it to `path` (PNG)."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
+# ---------------------------------------------------------------- resilience against time
+
+
+def _resilience_panel(
+    ax: Axes, cells: dict[str, dict], metric: str, cfg: Config, v: Variant
+) -> None:
+    """One variant's panel: a mean line and band per failure (targeted dashed, in red)."""
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"]
+    for k, (lab, d) in enumerate(cells.items()):
+        m, lo, hi = mean_ci(d[metric])
+        targeted = "targeted" in lab
+        color = "#d73027" if targeted else cmap(k / max(1, len(cfg.fractions) - 1) * 0.9)
+        ax.plot(d["t"], m, color=color, lw=1.3, ls="--" if targeted else "-",
+                label=f"{lab} failure")  # fmt: skip
+        ax.fill_between(d["t"], lo, hi, color=color, alpha=0.2, lw=0)
+    ax.axvline(cfg.t_fail_s, color="#7f7f7f", lw=0.8, ls=":")
+    ax.set_xlabel("t [s]")
+    ax.grid(alpha=0.3)
+    ax.set_title(v.label, fontsize=9)
+
+
+def plot_resilience(res: dict[str, dict], cfg: Config, out: Path) -> list[Path]:
+    """A figure per metric, a panel per variant: the metric's mean and 95 % band against
+    time for each failure fraction."""
+    variants = [v for v in cfg.chosen() if v.name in res]
+    paths = []
+    for metric in METRICS:
+        fig, axes = _figure(5.2 * len(variants), 4.4, cols=max(2, len(variants)))
+        for ax, v in zip(axes, variants, strict=False):
+            _resilience_panel(ax, res[v.name], metric, cfg, v)
+        axes[0].set_ylabel(LABELS[metric])
+        axes[0].legend(fontsize=7)
+        fig.suptitle(f"{LABELS[metric]} after MAP failure at t = {cfg.t_fail_s:g} s "
+                     f"(mean, 95 % CI, {cfg.seeds} seeds)", fontsize=10)  # fmt: skip
+        paths.append(_save(fig, out / f"resilience-{metric}.png"))
+    return paths
+
+
+# ---------------------------------------------------------------- comparison against L
+
+
+def _band(ax: Axes, cells: dict, metric: str, color: str, ls: str, label: str) -> None:
+    """A method's mean of `metric` against L with its 95 % band."""
+    Ls = np.array(list(cells))
+    stats = [mean_ci(cells[L][metric]) for L in Ls]
+    m, lo, hi = (np.array(a, dtype=float) for a in zip(*stats, strict=True))
+    ax.plot(Ls, m, marker="o", ms=3, color=color, lw=1.3, ls=ls, label=label)
+    ax.fill_between(Ls, lo, hi, color=color, alpha=0.15, lw=0)
+
+
+def plot_comparison(comp: dict[str, dict], cfg: Config, out: Path) -> list[Path]:
+    """A figure per metric against L: the baselines and a line per variant of ours."""
+    first = next(iter(comp.values()))
+    paths = []
+    for metric in ("coverage", "fiedler", "info_penetration"):
+        fig, ax = _figure(7.5, 4.6)
+        for v in cfg.chosen():
+            if v.name in comp:
+                ls, color = VARIANT_STYLES[v.name]
+                _band(ax, comp[v.name]["proposed"], metric, color, ls, f"proposed: {v.label}")
+        for method in ("p-median", "circle-packing"):
+            _band(ax, first[method], metric, METHOD_COLORS[method], "-", method)
+        ax.set_xlabel("number of MAPs L")
+        ax.set_ylabel(LABELS[metric])
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        ax.set_title(f"{LABELS[metric]} against L, static MSDs (mean, 95 % CI, "
+                     f"{cfg.seeds} seeds)", fontsize=9)  # fmt: skip
+        paths.append(_save(fig, out / f"comparison-{metric}.png"))
+    return paths
+
+
+# ---------------------------------------------------------------- configurations
+
+
+def plot_configurations(configs: dict[str, dict[str, Any]], out: Path) -> Path:
+    """The final placements of the three methods side by side, at L = CONFIG_L."""
+    from cosim.app.place import draw_on
+
+    fig, axes = _figure(16.5, 5.8, cols=len(configs), sharey=False)
+    for ax, (method, c) in zip(axes, configs.items(), strict=True):
+        draw_on(ax, c["q"], c["y"], c["params"], {"method": method, "L": CONFIG_L, **c})
+    fig.suptitle(f"final configurations at L = {CONFIG_L}, static MSDs, seed 0", fontsize=10)
+    # 6 000 MSD dots: a smaller raster keeps the file small
+    return _save(fig, out / f"configurations-L{CONFIG_L}.png", dpi=80)
