@@ -16,6 +16,7 @@ import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from cosim.core.types import Snapshot
 from cosim.observe import palette
 from cosim.observe.output import read_metrics
 from cosim.observe.palette import hex_color
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 from cosim.observe.views import link_pairs, served_mask
 
 log = logging.getLogger(__name__)
@@ -117,7 +121,7 @@ class SnapshotObserver:
 # ---------------------------------------------------------------- drawing
 
 
-def _figure(width_in: float, height_in: float):
+def _figure(width_in: float, height_in: float) -> Figure:
     """A matplotlib Figure on an Agg canvas."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -166,7 +170,7 @@ def metrics_figure(out_dir: Path) -> Path:
     return path
 
 
-def metrics_plot(out_dir: Path):
+def metrics_plot(out_dir: Path) -> Figure:
     """The Figure of metrics.png, drawn from DIR/metrics.csv (each series labelled)."""
     csv = out_dir / "metrics.csv"
     if not csv.is_file():
@@ -263,6 +267,7 @@ class Look:
 
 
 def _look(n_msds: int, n_maps: int) -> Look:
+    """The `Look` of a panel of n_msds MSDs and n_maps MAPs."""
     stride = max(1, math.ceil(n_msds / FIGURE_MSD_MAX))
     shrink = min(1.0, math.sqrt(80.0 / max(n_maps, 1)))
     big = stride > 1
@@ -276,7 +281,7 @@ def _look(n_msds: int, n_maps: int) -> Look:
     )
 
 
-def snapshots_plot(out_dir: Path):
+def snapshots_plot(out_dir: Path) -> Figure:
     """The Figure of snapshots.png, drawn from DIR/snapshots.npz (artists labelled by what
     they show: served MSD, unserved MSD, MAP, MAP over capacity, failed MAP, centre, links)."""
     npz = out_dir / SNAPSHOTS

@@ -21,7 +21,9 @@ from cosim.swarm.metrics import DENSE_EIG_MAX
 MSD_DISPLAY_MAX = 20_000
 
 
-def link_pairs(q: np.ndarray, alive: np.ndarray, params: Params):
+def link_pairs(
+    q: np.ndarray, alive: np.ndarray, params: Params
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Undirected pairs (i < j) of alive MAPs with a_ij > 0 and their strengths."""
     idx = np.flatnonzero(alive)
     if len(idx) < 2:
