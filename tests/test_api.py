@@ -214,12 +214,10 @@ def test_serve_in_a_thread_answers_pymavlink(tmp_path):
 
 def test_serve_refuses_a_taken_port():
     ports = _ports(2)
-    with cosim.serve(cosim.scenario("paper", L=2, M=100), gcs=None, **ports):
-        with (
-            pytest.raises(cosim.ScenarioError, match="vehicle port|in use"),
-            cosim.serve(cosim.scenario("paper", L=2, M=100), gcs=None, **ports),
-        ):
-            pass
+    first = cosim.serve(cosim.scenario("paper", L=2, M=100), gcs=None, **ports)
+    second = cosim.serve(cosim.scenario("paper", L=2, M=100), gcs=None, **ports)
+    with first, pytest.raises(cosim.ScenarioError, match=r"vehicle port|in use"), second:
+        pass
 
 
 @pytest.mark.cosim_swarm("paper", L=4, M=300, speed=2.0)

@@ -227,7 +227,8 @@ def peak_rss_and_estimate(tmp_path: Path, *args: str) -> tuple[float, float, flo
     assert os.waitstatus_to_exitcode(status) == 0, err.read_text()
     summary = json.loads((tmp_path / "summary.json").read_text())
     estimate = summary["estimate"]
-    foreseen = estimate["memory_parts_bytes"]["runtime"] > resources.BASE_BYTES + resources.RERUN_BYTES
+    runtime = estimate["memory_parts_bytes"]["runtime"]
+    foreseen = runtime > resources.BASE_BYTES + resources.RERUN_BYTES
     base = estimate["memory_bytes"] - (resources.COMPILE_BYTES if foreseen else 0.0)
     compiled = summary["load_s"] > 1.0 or "compil" in err.read_text()
     top = base + resources.COMPILE_BYTES if compiled else base

@@ -286,7 +286,7 @@ def replay(
     """Rebuild a tlog's MAP topology timeline (positions, links, per-link delivery) as a
     rerun recording `rrd` (and/or a viewer, `spawn`); `link_params` are the scenario
     keys links are drawn with (r, d, eps, gamma, n_max, h …)."""
-    from cosim.observe.record import RecordingError
+    from cosim.observe.recorder import RecordingError
     from cosim.observe.replay import ReplayError
     from cosim.observe.replay import replay as rebuild
 

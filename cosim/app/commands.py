@@ -161,7 +161,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from cosim.observe.record import RecordingError
+    from cosim.observe.recorder import RecordingError
     from cosim.observe.replay import ReplayError, replay
 
     if args.rrd is None and not args.spawn:

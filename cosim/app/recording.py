@@ -24,11 +24,9 @@ def rerun_observer(
         return []
     if rrd is not None and rrd.is_dir():
         raise ScenarioError(f"--rrd {rrd}: is a directory; give a file name")
-    from cosim.observe.record import (  # rerun only when asked for
-        MSD_DISPLAY_MAX,
-        RecordingError,
-        RerunObserver,
-    )
+    from cosim.observe.observer import RerunObserver  # rerun only when asked for
+    from cosim.observe.recorder import RecordingError
+    from cosim.observe.views import MSD_DISPLAY_MAX
 
     title = f"{scenario.name} · seed {seed} · {mode}"
     msds = MSD_DISPLAY_MAX if msds is None else msds

@@ -381,21 +381,10 @@ class CoSimulation:
             s = sample(round(self.t_s, 9), q, served, n_users, prm)
             out.append(s)
             if hook is not None:
-                hook(
-                    Snapshot(
-                        s.t_s,
-                        w,
-                        idx,
-                        n_users,
-                        s,
-                        local_assignment(candidates, prm),
-                        self._window_stats(),
-                        tuple(self.events),
-                        self._link_counts,
-                        self._aspirations,
-                        self.taken_over,
-                    )
-                )
+                snap = Snapshot(s.t_s, w, idx, n_users, s, local_assignment(candidates, prm),
+                                self._window_stats(), tuple(self.events), self._link_counts,
+                                self._aspirations, self.taken_over)  # fmt: skip
+                hook(snap)
             if progress is not None:
                 progress(self.t_s / prm.duration_s)
 
