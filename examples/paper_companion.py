@@ -49,14 +49,14 @@ from cosim.mavlink.messages import (
     COMPANION_COMPID,
     DEBUG_FLOATS,
     GCS_SYSID,
-    SETPOINT_TYPE_MASK,
 )
+from cosim.mavlink.px4modes import MAIN_OFFBOARD as OFFBOARD_MAIN
+from cosim.mavlink.px4modes import SETPOINT_TYPE_MASK, main_mode
 from cosim.scenarios import load
 from cosim.swarm.law import control_pairs
 
 log = logging.getLogger("paper_companion")
 
-OFFBOARD_MAIN = 6  # PX4 main mode in custom_mode bits 16–23
 MODE_RETRY_S = 1.0
 USERS_NAME = "USERS"
 
@@ -190,7 +190,7 @@ class Companion:
         if kind == "LOCAL_POSITION_NED":
             m.q, m.p = np.array([msg.x, msg.y]), np.array([msg.vx, msg.vy])
         elif kind == "HEARTBEAT":
-            m.offboard = (msg.custom_mode >> 16) & 0xFF == OFFBOARD_MAIN
+            m.offboard = main_mode(msg.custom_mode) == OFFBOARD_MAIN
 
     def _on_radio(self, m: Map, msg) -> None:
         if msg.get_type() != "DEBUG_FLOAT_ARRAY":

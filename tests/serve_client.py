@@ -40,6 +40,20 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: MAVLink
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
+from cosim.mavlink.px4modes import (
+    MAIN_AUTO,
+    MAIN_OFFBOARD,
+    MAIN_POSCTL,
+    SUB_LAND,
+    SUB_LOITER,
+    SUB_RTL,
+    SUB_TAKEOFF,
+    custom_mode,
+    main_mode,
+    sub_mode,
+)
+from cosim.mavlink.px4modes import mode_name as px4_mode_name
+
 mavutil.set_dialect("common")
 
 REPO = Path(__file__).resolve().parents[1]
@@ -50,27 +64,24 @@ PORT_LO, PORT_HI = 26000, 32000
 LOCK_DIR = Path(tempfile.gettempdir()) / "cosim-test-serve-ports"
 _held_locks: list = []  # lock files kept open (locked) for this process's life
 
-# PX4 custom_mode words (main << 16 | sub << 24)
-OFFBOARD = 0x00060000
-POSCTL = 0x00030000
-AUTO_TAKEOFF = 0x02040000
-AUTO_LOITER = 0x03040000
-AUTO_RTL = 0x05040000
-AUTO_LAND = 0x06040000
-MODE_NAMES = {
-    OFFBOARD: "OFFBOARD",
-    POSCTL: "POSCTL",
-    AUTO_TAKEOFF: "AUTO.TAKEOFF",
-    AUTO_LOITER: "AUTO.LOITER",
-    AUTO_RTL: "AUTO.RTL",
-    AUTO_LAND: "AUTO.LAND",
-}
+# PX4 custom_mode words of the modes the tests watch for (`cosim.mavlink.px4modes`;
+# test_serve.py pins them to PX4's own words)
+OFFBOARD = int(custom_mode(MAIN_OFFBOARD))
+POSCTL = int(custom_mode(MAIN_POSCTL))
+AUTO_TAKEOFF = int(custom_mode(MAIN_AUTO, SUB_TAKEOFF))
+AUTO_LOITER = int(custom_mode(MAIN_AUTO, SUB_LOITER))
+AUTO_RTL = int(custom_mode(MAIN_AUTO, SUB_RTL))
+AUTO_LAND = int(custom_mode(MAIN_AUTO, SUB_LAND))
+MODES = (OFFBOARD, POSCTL, AUTO_TAKEOFF, AUTO_LOITER, AUTO_RTL, AUTO_LAND)
 POSITION_ONLY = 0x9F8  # MAVSDK's type masks
 VELOCITY_ONLY = 0x9C7
 
 
-def mode_name(custom_mode: int) -> str:
-    return MODE_NAMES.get(custom_mode, f"0x{custom_mode:08X}")
+def mode_name(word: int) -> str:
+    """PX4's name of the mode of a custom_mode word (hex for a word of none of MODES)."""
+    if word not in MODES:
+        return f"0x{word:08X}"
+    return px4_mode_name(main_mode(word), sub_mode(word))
 
 
 # ----------------------------------------------------------------------------- ports
@@ -367,6 +378,10 @@ class Client:
             target, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
             timeout_s=timeout_s,
         )  # fmt: skip
+
+    def offboard(self, target: int, timeout_s: float = 1.0):
+        """DO_SET_MODE OFFBOARD, then its COMMAND_ACK (None if none)."""
+        return self.set_mode(target, MAIN_OFFBOARD, timeout_s=timeout_s)
 
     def arm(self, target: int, arm: bool = True, timeout_s: float = 1.0):
         return self.command(

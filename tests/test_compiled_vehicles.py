@@ -9,6 +9,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.params import Params
 from cosim.mavlink.messages import SETPOINT, sysid_of
+from cosim.mavlink.px4modes import SETPOINT_TYPE_MASK
 from cosim.vehicles.dynamics import AutopilotDynamics, Setpoints
 from cosim.vehicles.endpoint import FleetEndpoint
 from tests.reference.vehicles import NumpyAutopilot, NumpyEndpoint
@@ -48,7 +49,7 @@ def test_autopilot_compiled_equals_numpy(mixed, subset, gust):
 def _setpoint_batch(link: np.ndarray, rng: np.random.Generator):
     """Setpoint frames to the vehicles on `link`, a few of them refusable in each way."""
     n = len(link)
-    mask = np.full(n, 0xC00)
+    mask = np.full(n, SETPOINT_TYPE_MASK)
     some = rng.random(n) < 0.3
     mask[some] |= rng.choice([1 | 2, 8 | 16, 64 | 128, 512, 4095], some.sum())
     target = sysid_of(link).astype(np.int64)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
+from cosim.mavlink import px4modes
 from cosim.mavlink.codec import FrameBatch
 from cosim.mavlink.messages import sysid_of
 from cosim.vehicles.endpoint import FleetEndpoint
@@ -17,6 +18,7 @@ VX, VY, VZ = 8, 16, 32
 AX, AY, AZ = 64, 128, 256
 FORCE, YAW, YAW_RATE = 512, 1024, 2048
 POS, VEL, ACC = PX | PY | PZ, VX | VY | VZ, AX | AY | AZ
+CONTROLLER = YAW | YAW_RATE  # what the MAP controllers send: CONTROLLER
 
 COMPANION = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 H = 20.0
@@ -85,6 +87,20 @@ MASK_CASES = {
 }
 
 
+def test_type_mask_words_are_mavlinks():
+    """The shared type_mask bits and the controllers' word, against the MAVLink enum."""
+    bit = {name: getattr(mav, f"POSITION_TARGET_TYPEMASK_{name}_IGNORE") for name in
+           ("X", "Y", "Z", "VX", "VY", "VZ", "AX", "AY", "AZ", "YAW", "YAW_RATE")}  # fmt: skip
+    assert (
+        (bit["X"], bit["Y"], bit["Z"]),
+        (bit["VX"], bit["VY"], bit["VZ"]),
+        (bit["AX"], bit["AY"], bit["AZ"]),
+    ) == px4modes.AXIS_BITS
+    assert px4modes.FORCE_BIT == mav.POSITION_TARGET_TYPEMASK_FORCE_SET == FORCE
+    assert (bit["YAW"], bit["YAW_RATE"]) == (px4modes.YAW_BIT, px4modes.YAW_RATE_BIT)
+    assert px4modes.SETPOINT_TYPE_MASK == CONTROLLER == 0xC00
+
+
 @pytest.mark.parametrize("case", list(MASK_CASES), ids=list(MASK_CASES))
 def test_type_mask_sets_the_used_fields(case):
     mask, use_pos, use_vel, use_acc = MASK_CASES[case]
@@ -112,7 +128,9 @@ def test_type_mask_sets_the_used_fields(case):
 def test_values_are_float32_of_the_wire():
     ep = FleetEndpoint(1, H)
     x, vy, ay = 0.1, 1.0 / 3.0, -2.0 / 7.0
-    frame = setpoint_frame(1, 1, 0xC00, pos=(x, -7.7, -H), vel=(0.2, vy, 0.0), acc=(0.3, ay, 0.0))
+    frame = setpoint_frame(
+        1, 1, CONTROLLER, pos=(x, -7.7, -H), vel=(0.2, vy, 0.0), acc=(0.3, ay, 0.0)
+    )
     ep.receive_setpoints(FrameBatch.from_frames([frame]), np.array([0]), 0.0)
     sp = ep.setpoints
     f32 = np.float32
@@ -127,10 +145,10 @@ def test_batch_of_mixed_lengths_goes_to_the_right_vehicles():
     link = np.array([4, 0, 3, 2])
     frames = [
         setpoint_frame(5, 5, 0xDF8, pos=(1.0, 2.0, -H), vel=(0, 0, 0), acc=(0, 0, 0)),
-        setpoint_frame(1, 1, 0xC00, pos=(-4.0, 8.0, -H), yaw_rate=0.5),
+        setpoint_frame(1, 1, CONTROLLER, pos=(-4.0, 8.0, -H), yaw_rate=0.5),
         setpoint_frame(4, 0, 0xC3F, acc=(-1.0, 0.5, 0.0)),  # target 0: broadcast, accepted
         # MAV_FRAME_GLOBAL (0) and component 0: the zero tail is truncated; refused (frame)
-        setpoint_frame(3, 3, 0xC00, frame=mav.MAV_FRAME_GLOBAL, target_component=0),
+        setpoint_frame(3, 3, CONTROLLER, frame=mav.MAV_FRAME_GLOBAL, target_component=0),
     ]
     assert len({len(f) for f in frames}) > 1  # really mixed lengths
     ok = ep.receive_setpoints(FrameBatch.from_frames(frames), link, 0.0)
@@ -161,32 +179,38 @@ def _flip(frame: bytes, byte: int, bit: int = 0) -> bytes:
 
 VEHICLE = 1
 SYS = int(sysid_of(VEHICLE))
-GOOD = setpoint_frame(SYS, SYS, 0xC00, pos=(-30.0, 40.0, -H), vel=(1.0, 1.0, 0.0))
+GOOD = setpoint_frame(SYS, SYS, CONTROLLER, pos=(-30.0, 40.0, -H), vel=(1.0, 1.0, 0.0))
 REFUSED = {
-    "force bit 512": (setpoint_frame(SYS, SYS, 0xC00 | FORCE), "force setpoint (type_mask 512)"),
+    "force bit 512": (
+        setpoint_frame(SYS, SYS, CONTROLLER | FORCE),
+        "force setpoint (type_mask 512)",
+    ),
     "force, position only": (
         setpoint_frame(SYS, SYS, 0xDF8 | FORCE),
         "force setpoint (type_mask 512)",
     ),
     "MAV_FRAME_BODY_NED": (
-        setpoint_frame(SYS, SYS, 0xC00, frame=mav.MAV_FRAME_BODY_NED),
+        setpoint_frame(SYS, SYS, CONTROLLER, frame=mav.MAV_FRAME_BODY_NED),
         "frame other than MAV_FRAME_LOCAL_NED",
     ),
     "MAV_FRAME_LOCAL_OFFSET_NED": (
-        setpoint_frame(SYS, SYS, 0xC00, frame=mav.MAV_FRAME_LOCAL_OFFSET_NED),
+        setpoint_frame(SYS, SYS, CONTROLLER, frame=mav.MAV_FRAME_LOCAL_OFFSET_NED),
         "frame other than MAV_FRAME_LOCAL_NED",
     ),
-    "wrong target system": (setpoint_frame(SYS, SYS + 1, 0xC00), "wrong target system"),
+    "wrong target system": (setpoint_frame(SYS, SYS + 1, CONTROLLER), "wrong target system"),
     "wrong target component": (
-        setpoint_frame(SYS, SYS, 0xC00, target_component=2),
+        setpoint_frame(SYS, SYS, CONTROLLER, target_component=2),
         "wrong target component",
     ),
-    "corrupted CRC byte": (_flip(setpoint_frame(SYS, SYS, 0xC00), -1, 3), "bad frame or checksum"),
-    "corrupted payload bit": (
-        _flip(setpoint_frame(SYS, SYS, 0xC00), 20, 6),
+    "corrupted CRC byte": (
+        _flip(setpoint_frame(SYS, SYS, CONTROLLER), -1, 3),
         "bad frame or checksum",
     ),
-    "truncated frame": (setpoint_frame(SYS, SYS, 0xC00)[:-3], "bad frame or checksum"),
+    "corrupted payload bit": (
+        _flip(setpoint_frame(SYS, SYS, CONTROLLER), 20, 6),
+        "bad frame or checksum",
+    ),
+    "truncated frame": (setpoint_frame(SYS, SYS, CONTROLLER)[:-3], "bad frame or checksum"),
     "not a setpoint (HEARTBEAT)": (_heartbeat_frame(SYS), "bad frame or checksum"),
 }
 
@@ -211,8 +235,8 @@ def test_refused_setpoint_is_counted_and_changes_nothing(case):
 def test_refusal_in_a_batch_leaves_the_other_vehicles_served():
     ep = FleetEndpoint(3, H)
     frames = [
-        setpoint_frame(1, 1, 0xC00, pos=(5.0, 6.0, -H)),
-        setpoint_frame(2, 2, 0xC00 | FORCE, pos=(50.0, 60.0, -H)),
+        setpoint_frame(1, 1, CONTROLLER, pos=(5.0, 6.0, -H)),
+        setpoint_frame(2, 2, CONTROLLER | FORCE, pos=(50.0, 60.0, -H)),
         setpoint_frame(3, 3, 0xDF8, pos=(-5.0, -6.0, -H), frame=mav.MAV_FRAME_BODY_NED),
     ]
     ok = ep.receive_setpoints(FrameBatch.from_frames(frames), np.array([0, 1, 2]), 2.0)
@@ -231,7 +255,7 @@ def test_refusal_in_a_batch_leaves_the_other_vehicles_served():
 def test_frame_to_another_vehicles_link_is_refused():
     """A setpoint addressed to vehicle 2 arriving on vehicle 0's link is not applied."""
     ep = FleetEndpoint(3, H)
-    frame = setpoint_frame(3, 3, 0xC00)
+    frame = setpoint_frame(3, 3, CONTROLLER)
     ok = ep.receive_setpoints(FrameBatch.from_frames([frame]), np.array([0]), 0.0)
     assert ok.tolist() == [False]
     assert not ep.setpoints.use_pos.any()
@@ -307,7 +331,7 @@ def test_mixed_batch_from_companions_is_split_by_message():
             2,
             1,
             mav.MAV_FRAME_LOCAL_NED,
-            0xC00,
+            CONTROLLER,
             1.0,
             2.0,
             -20.0,

@@ -23,9 +23,11 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.live import external as ext_mod
 from cosim.live.external import ExternalVehicle
+from cosim.mavlink.px4modes import MAIN_AUTO, MAIN_OFFBOARD, SUB_LOITER, custom_mode
 
-LOITER = 0x03040000
-OFFBOARD = 0x00060000
+LOITER = int(custom_mode(MAIN_AUTO, SUB_LOITER))
+OFFBOARD = int(custom_mode(MAIN_OFFBOARD))
+SET_OFFBOARD = (mav.MAV_CMD_DO_SET_MODE, 1.0, float(MAIN_OFFBOARD), 0.0)  # as _commands reads it
 
 
 @pytest.fixture
@@ -82,7 +84,7 @@ def test_offboard_asked_for_only_once_the_stream_runs(link):
     _stream(ext, 10.0, 10.0 + ext_mod.STREAM_LEAD_S - 0.06)
     assert _commands(ap) == [], "asked before the stream had run STREAM_LEAD_S"
     _stream(ext, 10.2, 10.3)
-    assert _commands(ap) == [(mav.MAV_CMD_DO_SET_MODE, 1.0, 6.0, 0.0)]
+    assert _commands(ap) == [SET_OFFBOARD]
     assert ext.counters[f"sent {mav.MAV_CMD_DO_SET_MODE}"] == 1
 
 
@@ -90,7 +92,7 @@ def test_after_a_loss_the_stream_leads_again(link):
     ap, ext = link
     _heartbeat(ap, ext, 10.0)
     _stream(ext, 10.0, 10.3)
-    assert _commands(ap) == [(mav.MAV_CMD_DO_SET_MODE, 1.0, 6.0, 0.0)]
+    assert _commands(ap) == [SET_OFFBOARD]
     # 3 s without a HEARTBEAT: lost (the serve loop fails the MAP; no setpoints meanwhile)
     assert ext.poll(10.0 + ext_mod.HEARTBEAT_LOSS_S + 0.01) == "lost"
     assert _heartbeat(ap, ext, 13.05) == "back"
@@ -99,7 +101,7 @@ def test_after_a_loss_the_stream_leads_again(link):
     _stream(ext, 13.05, 13.2)
     assert _commands(ap) == [], "asked before the restarted stream had run STREAM_LEAD_S"
     _stream(ext, 13.25, 13.35)
-    assert _commands(ap) == [(mav.MAV_CMD_DO_SET_MODE, 1.0, 6.0, 0.0)]
+    assert _commands(ap) == [SET_OFFBOARD]
 
 
 def test_a_stalled_stream_stops_the_requests(link):

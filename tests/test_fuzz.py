@@ -37,6 +37,7 @@ from cosim.mavlink.checks import (
 )
 from cosim.mavlink.codec import BatchCodec, FrameBatch, frame_msgids, split_by_msgid
 from cosim.mavlink.damage import FUZZ_KINDS, Fuzzer
+from cosim.mavlink.px4modes import SETPOINT_TYPE_MASK
 from cosim.mavlink.signing import Signer, Verifier, unsigned
 from cosim.mavlink.wire import CRC_LEN, HEADER_LEN, MAGIC_V2
 from cosim.observe.output import write_summary
@@ -327,7 +328,8 @@ def _packed(codec: BatchCodec, n: int = 12) -> FrameBatch:
     """n frames of `codec`'s message as the simulator's senders make them."""
     fields = {
         SETPOINT_ID: {"x": np.arange(n) + 1.0, "target_system": np.arange(n) + 1,
-                      "target_component": 1, "coordinate_frame": 1, "type_mask": 0xC00},
+                      "target_component": 1, "coordinate_frame": 1,
+                      "type_mask": SETPOINT_TYPE_MASK},
         mav.MAVLink_local_position_ned_message.id: {"x": np.arange(n) - 3.0, "vy": 1.5},
         mav.MAVLink_heartbeat_message.id: {"type": 2, "base_mode": 137, "mavlink_version": 3},
         mav.MAVLink_debug_float_array_message.id: {

@@ -28,9 +28,11 @@ from collections import Counter, defaultdict
 import numpy as np
 import pytest
 
+from cosim.mavlink.px4modes import MAIN_OFFBOARD, MAIN_POSCTL
 from tests.serve_client import (
     AUTO_LAND,
     AUTO_LOITER,
+    AUTO_RTL,
     AUTO_TAKEOFF,
     OFFBOARD,
     POSCTL,
@@ -173,6 +175,25 @@ def test_heartbeat_fields_on_the_ground(idle_capture):
         assert hb.custom_mode == POSCTL, f"single starts in {mode_name(hb.custom_mode)}: {hb}"
 
 
+#: PX4's own custom_mode words (main mode in bits 16–23, sub mode in 24–31), as
+#: QGroundControl and MAVSDK decode them
+PX4_WORDS = {
+    "OFFBOARD": 0x00060000,
+    "POSCTL": 0x00030000,
+    "AUTO.TAKEOFF": 0x02040000,
+    "AUTO.LOITER": 0x03040000,
+    "AUTO.RTL": 0x05040000,
+    "AUTO.LAND": 0x06040000,
+}
+
+
+def test_mode_words_are_px4s():
+    """The mode words the vehicles report and these tests expect are PX4's."""
+    ours = [OFFBOARD, POSCTL, AUTO_TAKEOFF, AUTO_LOITER, AUTO_RTL, AUTO_LAND]
+    assert ours == list(PX4_WORDS.values())
+    assert [mode_name(word) for word in ours] == list(PX4_WORDS)
+
+
 def test_stream_rates_at_rest(idle_capture):
     t = by_type(idle_capture)
     rates = {k: round(rate_hz(v), 1) for k, v in t.items()}
@@ -292,7 +313,7 @@ def test_unknown_command_unsupported_once(client):
 HARMLESS = [
     (mav.MAV_CMD_REQUEST_MESSAGE, (mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, NAN, NAN, NAN, NAN)),
     (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (mav.MAVLINK_MSG_ID_BATTERY_STATUS, 0, NAN, NAN, NAN)),
-    (mav.MAV_CMD_DO_SET_MODE, (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, NAN, NAN, NAN)),
+    (mav.MAV_CMD_DO_SET_MODE, (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAIN_POSCTL, NAN, NAN, NAN)),
     (mav.MAV_CMD_COMPONENT_ARM_DISARM, (0, NAN, NAN, NAN, NAN)),  # disarm a disarmed vehicle
     (mav.MAV_CMD_NAV_TAKEOFF, (NAN, NAN, NAN, NAN, NAN)),  # disarmed: refused
     (31011, (NAN, NAN, NAN, NAN, NAN)),
@@ -396,8 +417,8 @@ def test_set_message_interval_changes_rate(client):
         assert 8 <= r_gpi2 <= 12, f"GLOBAL_POSITION_INT at {r_gpi2:.1f} Hz after interval 0"
         assert r_att2 >= 10, (
             f"ATTITUDE at {r_att2:.1f} Hz 0.6 s after interval 0 (default) following -1 "
-            "(off): a stream turned off never resumes (vehicles/px4.py Px4Fleet.due sets its "
-            "next time to inf; _interval changes interval_s but not next_s)"
+            "(off): a stream turned off never resumes (vehicles/px4/streams.py Streams.due sets "
+            "its next time to inf; set_interval changes interval_s but not next_s)"
         )
     finally:
         client.command_long(1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 0)
@@ -605,7 +626,7 @@ def job_landing(job: Job) -> None:
         assert 1.5 <= delay_s <= 3.5, (
             f"disarmed {delay_s:.2f} s after touchdown (z > -5 cm at t = {touchdown} ms, "
             f"first disarmed HEARTBEAT at t ≈ {disarm} ms); PX4's COM_DISARM_LAND is 2 s "
-            "(vehicles/px4.py _vertical: landed_since_s = -inf while airborne makes "
+            "(vehicles/px4/flight.py _touchdown: landed_since_s = -inf while airborne makes "
             "t - landed_since_s infinite, so it disarms as soon as z > -5 cm)"
         )
         hb = next_heartbeat(c, "a heartbeat after landing")
@@ -633,8 +654,8 @@ def job_amsl(job: Job) -> None:
             lp = c.last("LOCAL_POSITION_NED")
             raise AssertionError(
                 f"takeoff with param7 = {home + 4.0:.1f} m AMSL (home {home:.1f} m): {exc}; "
-                f"now z = {lp.z:.1f} m, climbing at {-lp.vz:.1f} m/s (vehicles/px4.py "
-                "_command, NAV_TAKEOFF: param7 taken as a height above home)"
+                f"now z = {lp.z:.1f} m, climbing at {-lp.vz:.1f} m/s (vehicles/px4/commands.py "
+                "_takeoff: param7 taken as a height above home)"
             ) from None
         assert abs(log.zlast + 4.0) < 0.3, f"takeoff to 4 m above home held at z = {log.zlast}"
 
@@ -649,7 +670,7 @@ def job_offboard(job: Job) -> None:
     s.wait_ready()
     with job.part("main"), start_client(s) as c:
         assert_ack(c.arm(1), mav.MAV_CMD_COMPONENT_ARM_DISARM, ACCEPTED, "arm")
-        assert_ack(c.set_mode(1, 6), mav.MAV_CMD_DO_SET_MODE, TEMP_REJECTED, "offboard, armed")
+        assert_ack(c.offboard(1), mav.MAV_CMD_DO_SET_MODE, TEMP_REJECTED, "offboard, armed")
         hb = next_heartbeat(c, "a heartbeat after the refusal")
         assert hb.custom_mode != OFFBOARD, f"OFFBOARD refused but shown: {hb}"
 
@@ -657,7 +678,7 @@ def job_offboard(job: Job) -> None:
         target = (lp.x + 3.0, lp.y - 2.0, -2.5)
         with Streamer(c, 1, pos=target, type_mask=POSITION_ONLY) as stream:
             time.sleep(0.3)
-            assert_ack(c.set_mode(1, 6), mav.MAV_CMD_DO_SET_MODE, ACCEPTED, "offboard, streaming")
+            assert_ack(c.offboard(1), mav.MAV_CMD_DO_SET_MODE, ACCEPTED, "offboard, streaming")
             hb = next_heartbeat(c, "a heartbeat after offboard")
             assert hb.custom_mode == OFFBOARD, f"heartbeat after the accepted switch: {hb}"
             lp = wait_for(
@@ -684,7 +705,7 @@ def job_offboard(job: Job) -> None:
         vel = (1.0, -0.5, 0.0)
         with Streamer(c, 1, vel=vel, type_mask=VELOCITY_ONLY):
             time.sleep(0.3)
-            assert_ack(c.set_mode(1, 6), mav.MAV_CMD_DO_SET_MODE, ACCEPTED, "offboard, velocity")
+            assert_ack(c.offboard(1), mav.MAV_CMD_DO_SET_MODE, ACCEPTED, "offboard, velocity")
             c.capture(1.2)  # the speed settles
             got = [r.msg for r in c.capture(1.5, "LOCAL_POSITION_NED")]
         assert len(got) > 10, "no LOCAL_POSITION_NED while flying at a velocity"
@@ -807,7 +828,7 @@ def takeover(s: Server) -> None:
         held = c.last("LOCAL_POSITION_NED")
         assert dist(xyz(held), xyz(lp)) < 1.0, f"hold drifted: {xyz(lp)} → {xyz(held)}"
 
-        ack = c.command(4, mav.MAV_CMD_DO_SET_MODE, 1, 6, 0, NAN, NAN, NAN, NAN)
+        ack = c.command(4, mav.MAV_CMD_DO_SET_MODE, 1, MAIN_OFFBOARD, 0, NAN, NAN, NAN, NAN)
         assert_ack(ack, mav.MAV_CMD_DO_SET_MODE, ACCEPTED, "OFFBOARD without a stream (hand back)")
         hb = next_heartbeat(c, "a heartbeat after the hand-back")
         assert hb.custom_mode == OFFBOARD, hb

@@ -46,7 +46,8 @@ class Dynamics(Protocol):
 
     def step(
         self, q: np.ndarray, p: np.ndarray, sp: Setpoints, idx: np.ndarray, t_s: float, dt_s: float
-    ) -> None: ...
+    ) -> None:
+        """Advance vehicles idx of (q, p) by dt_s under setpoints sp, in place."""
 
 
 class IdealDynamics:
@@ -60,6 +61,7 @@ class IdealDynamics:
     def step(
         self, q: np.ndarray, p: np.ndarray, sp: Setpoints, idx: np.ndarray, t_s: float, dt_s: float
     ) -> None:
+        """Advance vehicles idx by dt_s under their setpoints (in place)."""
         idx = _rows(idx, len(q))
         qi, pi = q[idx], p[idx]  # views when idx is every vehicle: all reads happen first
         acc = np.where(sp.use_acc[idx], sp.acc[idx], 0.0)
@@ -129,6 +131,7 @@ class AutopilotDynamics:
     def step(
         self, q: np.ndarray, p: np.ndarray, sp: Setpoints, idx: np.ndarray, t_s: float, dt_s: float
     ) -> None:
+        """Advance vehicles idx by dt_s through the compiled autopilot loop (in place)."""
         idx = np.asarray(idx, dtype=np.intp)
         autopilot_step(
             q, p, sp.pos, sp.vel, sp.acc, sp.use, sp.t_target_s, self.accel, idx,

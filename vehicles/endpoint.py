@@ -254,6 +254,7 @@ class FleetEndpoint:
             )
 
     def _next_seq(self, idx: np.ndarray) -> np.ndarray:
+        """The next sequence number (mod 256) of vehicles idx, counted."""
         seq = self.tx_seq[idx] & 0xFF
         self.tx_seq[idx] += 1
         return seq

@@ -62,7 +62,8 @@ Observer = Callable[[FrameBatch], None]
 class Transport(Protocol):
     """Carries frame batches to the other end of each link."""
 
-    def send(self, batch: FrameBatch, link: np.ndarray) -> None: ...
+    def send(self, batch: FrameBatch, link: np.ndarray) -> None:
+        """Carry frame k of `batch` on the link of vehicle link[k]."""
 
 
 class MemoryTransport:

@@ -27,6 +27,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
+from cosim.mavlink.px4modes import MAIN_OFFBOARD as PX4_OFFBOARD
+from cosim.mavlink.px4modes import SETPOINT_TYPE_MASK as TYPE_MASK_PVA
+from cosim.mavlink.px4modes import main_mode
+
 log = logging.getLogger(__name__)
 
 HEARTBEAT_LOSS_S = 3.0  # no HEARTBEAT for this long: the vehicle is lost
@@ -37,9 +41,7 @@ SETPOINT_MIN_GAP_S = 0.05  # setpoints forwarded at most at 20 Hz (PX4 needs > 2
 STREAM_LEAD_S = 0.2  # requests wait until the setpoint stream has run this long (again)
 STREAM_GAP_S = 0.5  # a longer gap between setpoints: the stream stopped (PX4: < 2 Hz)
 MAX_MESSAGES_PER_POLL = 500
-PX4_OFFBOARD = 6  # PX4 main mode (custom_mode >> 16 & 0xFF)
 ARDUPILOT_GUIDED = 4  # ArduCopter custom mode
-TYPE_MASK_PVA = 0xC00  # position, velocity and acceleration used; yaw and yaw rate not
 
 
 class ExternalError(ValueError):
@@ -152,7 +154,7 @@ class ExternalVehicle:
         """In OFFBOARD (PX4) or GUIDED (ArduPilot), as its last HEARTBEAT said."""
         if self.ardupilot:
             return self.custom_mode == ARDUPILOT_GUIDED
-        return (self.custom_mode >> 16) & 0xFF == PX4_OFFBOARD
+        return main_mode(self.custom_mode) == PX4_OFFBOARD
 
     def ready(self) -> bool:
         """Connected, with a position: it can stand for its MAP."""

@@ -376,11 +376,13 @@ class BatchCodec:
         if plen == self.payload_size:  # views of the batch's own bytes
 
             def records() -> np.ndarray:
+                """Records over the batch's own bytes."""
                 return np.frombuffer(buf, self._full_dtype)
 
         else:  # truncated payloads: zero-padded copies
 
             def records() -> np.ndarray:
+                """Records of the payloads, zero-padded to the full payload."""
                 padded = np.zeros((n, self.payload_size), dtype=np.uint8)
                 padded[:, :plen] = frames[:, HEADER_LEN : HEADER_LEN + plen]
                 return np.frombuffer(padded, self._payload_dtype)

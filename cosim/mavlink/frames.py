@@ -217,6 +217,7 @@ def frame_msgids(batch: FrameBatch) -> np.ndarray:
     buf = batch.buf
 
     def byte(k: int) -> np.ndarray:
+        """Header byte k of every frame (clipped reads; masked out below)."""
         return buf.take(starts + k, mode="clip").astype(np.int64)
 
     ok = ((batch.offsets[1:] - starts) >= HEADER_LEN) & (byte(0) == MAGIC_V2)

@@ -1,7 +1,7 @@
 """PX4's flight modes and setpoint masks as MAVLink carries them, defined once.
 
 HEARTBEAT.custom_mode and DO_SET_MODE carry a PX4 mode as a main mode in bits 16–23 and
-a sub mode in bits 24–31 (PX4's px4_custom_mode.h); SET_POSITION_TARGET_LOCAL_NED's
+a sub mode in bits 24–31 (PX4's own numbering); SET_POSITION_TARGET_LOCAL_NED's
 type_mask sets a bit for each value to ignore. The served vehicles report these modes,
 the links to outside autopilots and the examples ask for them, and the MAP controllers
 send the setpoint mask: all read them from here.
