@@ -178,13 +178,29 @@ def test_run_sweep_tables(tmp_path):
 
 
 def test_replay_of_a_tlog(tmp_path):
-    cosim.run(cosim.scenario("paper", **SMALL), tlog=tmp_path / "run.tlog")
-    rep = cosim.replay(tmp_path / "run.tlog", rrd=tmp_path / "replay.rrd")
-    assert (rep.maps, rep.networks) == (10, 1)
-    assert rep.duration_s == pytest.approx(1.0, abs=0.11)
+    """`cosim.replay` of a library-written tlog. In a child process, as a user's script:
+    rerun's threads stay out of this one (they hold back the suite's wall-clock tests)."""
+    code = f"""
+import cosim
+from pathlib import Path
+folder = Path({str(tmp_path)!r})
+cosim.run(cosim.scenario("paper", duration_s=1.0, L=10, M=200), tlog=folder / "run.tlog")
+rep = cosim.replay(folder / "run.tlog", rrd=folder / "replay.rrd")
+print(rep.maps, rep.networks, rep.duration_s, rep.samples)
+try:
+    cosim.replay(folder / "missing.tlog", rrd=folder / "x.rrd")
+except cosim.ScenarioError as err:
+    print("error:", err)
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=ENV, cwd=ROOT, timeout=300)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    first, error = proc.stdout.strip().splitlines()
+    maps, networks, duration_s, samples = first.split()
+    assert (int(maps), int(networks), int(samples)) == (10, 1, 11)
+    assert float(duration_s) == pytest.approx(1.0, abs=0.11)
     assert (tmp_path / "replay.rrd").stat().st_size > 0
-    with pytest.raises(cosim.ScenarioError):
-        cosim.replay(tmp_path / "missing.tlog", rrd=tmp_path / "x.rrd")
+    assert error.startswith("error: ") and "missing.tlog" in error
 
 
 def _ports(n: int) -> dict[str, int]:

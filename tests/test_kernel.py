@@ -160,7 +160,7 @@ def test_progress_hook_is_monotone():
     fractions = []
     Kernel(Params(duration_s=0.3, L=5, M=100), 0).run(progress=fractions.append)
     assert fractions and fractions == sorted(fractions)
-    assert fractions[0] >= 0.0 and fractions[-1] < 1.0
+    assert fractions[0] > 0.0 and fractions[-1] == 1.0  # the last step done: 100 %
 
 
 def test_same_seed_same_run_other_seed_differs():

@@ -22,6 +22,7 @@ import numpy as np
 
 from cosim.core.params import Params
 from cosim.core.rng import stream
+from cosim.observe.palette import FIGURE_LINK, MAP_ALIVE, SERVED_MSD, hex_color
 from cosim.observe.views import link_pairs
 from cosim.sim.kernel import Kernel
 from cosim.sim.world import initial_world
@@ -87,13 +88,15 @@ def draw_on(ax: Axes, q: np.ndarray, y: np.ndarray, params: Params, data: dict[s
     """Top view: MSDs, MAPs, their coverage discs of radius r and the links a_ij > 0."""
     from matplotlib.collections import LineCollection
 
-    ax.plot(*y.T, ls="", marker=".", ms=1.5, color="#5aaaff", label="MSD")
+    ax.plot(*y.T, ls="", marker=".", ms=1.5, color=hex_color(SERVED_MSD), label="MSD")
     i, j, a = link_pairs(q, np.ones(len(q), dtype=bool), params)
-    ax.add_collection(LineCollection(np.stack([q[i], q[j]], axis=1), colors="#303030",
+    ax.add_collection(LineCollection(np.stack([q[i], q[j]], axis=1), colors=hex_color(FIGURE_LINK),
                                      linewidths=0.3 + 0.9 * a, alpha=0.7))  # fmt: skip
     for x, yy in q:
         ax.add_patch(_disc(x, yy, params.r))
-    ax.scatter(*q.T, s=18, c="#1a9850", edgecolors="k", linewidths=0.3, zorder=3, label="MAP")
+    ax.scatter(
+        *q.T, s=18, c=hex_color(MAP_ALIVE), edgecolors="k", linewidths=0.3, zorder=3, label="MAP"
+    )
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -110,4 +113,5 @@ def _disc(x: float, y: float, r: float) -> Circle:
     """A MAP's coverage disc of radius r, faint so that overlaps show."""
     from matplotlib.patches import Circle
 
-    return Circle((x, y), r, facecolor="#1a9850", alpha=0.06, edgecolor="#1a9850", lw=0.3)
+    alive = hex_color(MAP_ALIVE)
+    return Circle((x, y), r, facecolor=alive, alpha=0.06, edgecolor=alive, lw=0.3)

@@ -43,7 +43,6 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.rng import stream
 from cosim.live.udp import MAX_DATAGRAM, MAX_PEERS, MAX_PER_POLL, close_udp, open_udp
-from cosim.mavlink import wire
 from cosim.mavlink.anyframe import (
     REASONS,
     AnyFrameCodec,
@@ -192,14 +191,8 @@ class RadioPorts:
 
 def frame_bytes(parsed: ParsedBatch, codec: BatchCodec) -> list[bytes]:
     """The wire bytes of every frame of an unsigned one-message `parsed`, as its sender
-    packed them: header and payload back into untruncated rows, then the codec's own
-    truncation and checksum (`finish_rows`)."""
-    n, width = parsed.rows.shape
-    rows = np.zeros((n, codec.frame_size), dtype=np.uint8)
-    rows[:, : min(width, codec.frame_size)] = parsed.rows[:, : codec.frame_size]
-    ends = wire.HEADER_LEN + parsed.rows[:, 1].astype(np.int64)  # past the payload: CRC
-    rows[np.arange(codec.frame_size)[None, :] >= ends[:, None]] = 0
-    return codec.finish_rows(rows).frames()
+    packed them: its rows back untruncated, then the codec's own truncation and checksum."""
+    return codec.finish_rows(codec.untruncated_rows(parsed.rows)).frames()
 
 
 class RadioBridge(Edge):

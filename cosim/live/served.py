@@ -153,7 +153,7 @@ class Served(Edge):
     engine is built with this edge (PX4 layer, vehicle ports, outside vehicles) and the
     radio ports' bridge, on a `PacedEnvironment`."""
 
-    extra_columns = ("maps_taken_over",)
+    added_columns = ("maps_taken_over",)
 
     def __init__(self, params: Params, seed: int, taps: list, options: ServeOptions) -> None:
         if params.L > MAX_SYSID:
@@ -189,6 +189,11 @@ class Served(Edge):
             raise
         if taps:
             self.edge.taps.append(self._tlog_tap())
+
+    @property
+    def extra_columns(self) -> tuple[str, ...]:
+        """metrics.csv's columns after the core ones: the engine's, then this edge's."""
+        return self.sim.extra_columns
 
     # ------------------------------------------------------------------ the edge's hooks
 

@@ -51,3 +51,20 @@ SERIES: dict[str, RGB] = {
     "components": (214, 39, 40),
     "beacons_per_s": (23, 190, 207),
 }
+
+# ---------------------------------------------------------------- the reproduction's figures
+
+#: the placement methods compared (`cosim reproduce`, `cosim place`)
+METHODS: dict[str, RGB] = {
+    "proposed": (26, 152, 80),
+    "p-median": (215, 48, 39),
+    "circle-packing": (69, 117, 180),
+}
+#: the method's variants (pair_force readings, co-simulated)
+VARIANTS: dict[str, RGB] = {
+    "repulsive": (26, 152, 80),
+    "lattice": (102, 189, 99),
+    "cosim": (0, 68, 27),
+}
+TARGETED_FAILURE: RGB = (215, 48, 39)  # the targeted-failure curves
+FAILURE_TIME: RGB = (127, 127, 127)  # the line at the failure instant

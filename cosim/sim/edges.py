@@ -25,8 +25,8 @@ Periodic = tuple[float, Phase, Callable[[], None]]
 class Edge:
     """A part outside the simulated swarm; the engine calls these hooks in this order."""
 
-    #: the per-sample columns `columns` adds to metrics.csv
-    extra_columns: tuple[str, ...] = ()
+    #: the per-sample columns `columns` adds to metrics.csv (after the engine's own)
+    added_columns: tuple[str, ...] = ()
 
     def built(self, sim: Any) -> None:
         """The engine's own parts exist (world, endpoint, medium, …; `sim` is the

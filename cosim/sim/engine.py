@@ -122,7 +122,7 @@ class CoSimulation:
         #: instants of the radio deliveries to come (a heap), kept only with edges: a
         #: paced loop stops the clock at each (`next_radio_us`)
         self._radio_due_us: list[int] | None = [] if self.edges else None
-        added = (c for e in self.edges for c in e.extra_columns)
+        added = (c for e in self.edges for c in e.added_columns)
         self.extra_columns = (*CoSimulation.extra_columns, *added)
         for edge in self.edges:
             edge.built(self)

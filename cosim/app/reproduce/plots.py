@@ -14,6 +14,8 @@ import numpy as np
 
 from cosim.app.reproduce.experiments import CONFIG_L, METRICS, Config, Variant
 from cosim.app.reproduce.stats import mean_ci
+from cosim.observe import palette
+from cosim.observe.palette import hex_color
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -21,9 +23,9 @@ if TYPE_CHECKING:
 
 LABELS = {"coverage": "coverage", "info_penetration": "information penetration",
           "fiedler": "Fiedler value λ₂"}  # fmt: skip
-METHOD_COLORS = {"proposed": "#1a9850", "p-median": "#d73027", "circle-packing": "#4575b4"}
-VARIANT_STYLES = {"repulsive": ("-", "#1a9850"), "lattice": ("--", "#66bd63"),
-                  "cosim": (":", "#00441b")}  # fmt: skip
+METHOD_COLORS = {name: hex_color(rgb) for name, rgb in palette.METHODS.items()}
+LINE_STYLES = {"repulsive": "-", "lattice": "--", "cosim": ":"}
+VARIANT_STYLES = {k: (ls, hex_color(palette.VARIANTS[k])) for k, ls in LINE_STYLES.items()}
 
 
 def _figure(
@@ -59,11 +61,15 @@ def _resilience_panel(
     for k, (lab, d) in enumerate(cells.items()):
         m, lo, hi = mean_ci(d[metric])
         targeted = "targeted" in lab
-        color = "#d73027" if targeted else cmap(k / max(1, len(cfg.fractions) - 1) * 0.9)
+        color = (
+            hex_color(palette.TARGETED_FAILURE)
+            if targeted
+            else cmap(k / max(1, len(cfg.fractions) - 1) * 0.9)
+        )
         ax.plot(d["t"], m, color=color, lw=1.3, ls="--" if targeted else "-",
                 label=f"{lab} failure")  # fmt: skip
         ax.fill_between(d["t"], lo, hi, color=color, alpha=0.2, lw=0)
-    ax.axvline(cfg.t_fail_s, color="#7f7f7f", lw=0.8, ls=":")
+    ax.axvline(cfg.t_fail_s, color=hex_color(palette.FAILURE_TIME), lw=0.8, ls=":")
     ax.set_xlabel("t [s]")
     ax.grid(alpha=0.3)
     ax.set_title(v.label, fontsize=9)
