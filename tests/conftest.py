@@ -31,6 +31,21 @@ settings.load_profile("ci" if os.environ.get("CI") else "cosim")
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
+#: modules whose tests time live servers against the wall clock, with clients in this
+#: process. They run first, in a fresh process: after the CPU-heavy rest of the suite
+#: (minutes, a grown heap) test_pacing's server fell 1.3 s behind at --speed 5 and the
+#: flood test saw a 1.4 s heartbeat gap in 4 of 4 full runs, while the same modules
+#: passed in every run of their own (freezing the heap out of the collector did not help).
+WALL_CLOCK_MODULES = frozenset({
+    "test_serve", "test_radio_ports", "test_serve_clients", "test_vehicle_external",
+    "test_companion_external", "test_external_link",
+})  # fmt: skip
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The wall-clock modules first (a stable sort: each module keeps its order)."""
+    items.sort(key=lambda item: item.module.__name__.rpartition(".")[2] not in WALL_CLOCK_MODULES)
+
 
 def sigma(x: float, eps: float) -> float:
     """method.md §1: (sqrt(1 + ε x²) − 1)/ε of a scalar x (a distance)."""
