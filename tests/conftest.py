@@ -32,10 +32,11 @@ if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
 #: modules whose tests time live servers against the wall clock, with clients in this
-#: process. They run first, in a fresh process: after the CPU-heavy rest of the suite
-#: (minutes, a grown heap) test_pacing's server fell 1.3 s behind at --speed 5 and the
-#: flood test saw a 1.4 s heartbeat gap in 4 of 4 full runs, while the same modules
-#: passed in every run of their own (freezing the heap out of the collector did not help).
+#: process. They run first, while the machine is at full speed: this 2-core VM slows
+#: down under sustained load (a fixed loop: 0.095 s idle, 0.19 s after 30 s and 0.235 s
+#: after 60 s of two busy processes, 0.17 s 10 s after they stopped), and at the end of
+#: a full run test_pacing's server fell 1.3 s behind at --speed 5 and the flood test saw
+#: 1.4 s heartbeat gaps, while the same modules passed in every run of their own.
 WALL_CLOCK_MODULES = frozenset({
     "test_serve", "test_radio_ports", "test_serve_clients", "test_vehicle_external",
     "test_companion_external", "test_external_link",
