@@ -82,8 +82,10 @@ def test_figures_only_where_asked(tmp_path):
 
 def test_progress_callable_sees_the_run_through():
     seen: list[float] = []
-    cosim.run(cosim.scenario("paper", **SMALL), mode="kernel", progress=seen.append)
+    run = cosim.run(cosim.scenario("paper", **SMALL), mode="kernel", progress=seen.append,
+                    keep_snapshots=False)  # fmt: skip
     assert seen and seen[-1] == pytest.approx(1.0) and seen == sorted(seen)
+    assert run.snapshots == []  # as the CLI runs: nothing kept it does not draw
 
 
 def test_observers_see_every_sample():

@@ -63,7 +63,7 @@ def scenario(name_or_path: str | Path | Scenario, **overrides: Any) -> Scenario:
         base, earlier = name_or_path.source, dict(name_or_path.overrides)
     else:
         base, earlier = name_or_path, {}
-    return load(base, values={**earlier, **overrides}) if overrides or earlier else load(base)
+    return load(base, values={**earlier, **overrides})
 
 
 def _as_scenario(value: str | Path | Scenario) -> Scenario:
@@ -124,6 +124,7 @@ def run(
     rings: bool = False,
     rrd_msds: int | None = None,
     force: bool = False,
+    keep_snapshots: bool = True,
 ) -> Run:
     """Run a scenario as `cosim run` does and return the `Run`.
 
@@ -133,7 +134,8 @@ def run(
     (`spawn` shows it in a viewer; `rings`, `rrd_msds` as the CLI's flags). `observers`:
     objects with `on_sample(snapshot)` and `close()`. `progress`: True for a progress
     line on stderr, or a callable taking the fraction done. A run whose memory estimate
-    exceeds what is available raises `ScenarioError` unless `force`."""
+    exceeds what is available raises `ScenarioError` unless `force`. `keep_snapshots`
+    False leaves `Run.snapshots` empty (nothing kept at the figures' times; the CLI)."""
     from cosim.app.runner import run_scenario  # the engine's imports only when running
 
     scn = _as_scenario(scenario)
@@ -150,7 +152,8 @@ def run(
     with ExitStack() as stack:
         scratch = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="cosim-run-")))
         shown = figures and out_dir is not None  # run_scenario draws the figures from `keep`
-        keep = _snapshot_keeper(out_dir if shown else scratch, scn)
+        keeping = shown or keep_snapshots
+        keep = _snapshot_keeper(out_dir if shown else scratch, scn) if keeping else None
         recording = rerun_observer(rrd_path, scn, seed, mode, spawn=spawn, rings=rings,
                                    msds=rrd_msds)  # fmt: skip
         bar = _progress(progress, scn, seed)
@@ -166,7 +169,8 @@ def run(
             for o in recording:  # closed by run_scenario unless it never started
                 o.close()
         metrics = None if out_dir else read_metrics_table(scratch / "metrics.csv")
-    return Run(scn, seed, mode, summary, _plain(keep.kept), out_dir, metrics)
+    kept = _plain(keep.kept) if keep is not None else []
+    return Run(scn, seed, mode, summary, kept, out_dir, metrics)
 
 
 def _plain(snapshots: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -43,7 +43,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path("out") / scenario.name
     result = run(scenario, seed=seed, mode=args.mode, out=out, tlog=args.tlog, rrd=args.rrd,
                  progress=not args.quiet, figures=args.figures, spawn=args.spawn,
-                 rings=args.rings, rrd_msds=args.rrd_msds, force=args.force)  # fmt: skip
+                 rings=args.rings, rrd_msds=args.rrd_msds, force=args.force,
+                 keep_snapshots=False)  # fmt: skip
     if not args.quiet:
         _print_summary(result.summary, out)
         if args.rrd is not None:

@@ -148,13 +148,16 @@ class CoSimulation:
     def schedule_rx(self, delay_us: int, callback: Callable[[], None]) -> None:
         """Run a radio delivery's callback after delay_us (the medium's scheduler)."""
         if self._radio_due_us is not None:
-            heapq.heappush(self._radio_due_us, int(self.env.now) + int(delay_us))
+            self.note_radio_due(int(self.env.now) + int(delay_us))
         wake(self.env, delay_us, Phase.RADIO_RX).callbacks.append(lambda _ev: callback())
 
     def note_radio_due(self, t_us: int) -> None:
         """A radio event at t_us that the medium did not schedule (a port's ingress)."""
-        if self._radio_due_us is not None:
-            heapq.heappush(self._radio_due_us, int(t_us))
+        due = self._radio_due_us
+        if due is not None:
+            while due and due[0] < self.env.now:  # past ones: the heap holds what is to come
+                heapq.heappop(due)
+            heapq.heappush(due, int(t_us))
 
     def next_radio_us(self) -> int | None:
         """The next radio event's instant not yet run, if any (with edges only)."""
