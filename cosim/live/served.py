@@ -360,6 +360,7 @@ class Served(Edge):
         for i, peer, name in px4.requested():
             batch = px4.pack(peer.kind, name, np.array([i]), q, p, t_s)
             edge.send_frames(i, [peer], batch.frames.frames())
+        self._send_replies(px4.outbox())
         texts = px4.texts()
         if texts:  # STATUSTEXT to every link of the vehicle, through the Transport protocol
             frames = [edge.pack(i, msg, int(px4.seq["api"][i])) for i, msg in texts]
@@ -393,13 +394,19 @@ class Served(Edge):
                 edge.counters[i][f"dropped: {msg.get_type()} not handled"] += 1
                 log.debug("vehicle %d: %s not handled: %s", i, msg.get_type(), exc)
                 continue
-            for reply in replies:
-                frame = edge.pack(i, reply.msg, int(px4.seq[peer.kind][i]))
-                px4.seq[peer.kind][i] += 1
-                edge.send_frames(i, [reply.link], [frame])
+            self._send_replies(replies)
         # only messages move a vehicle to or from its controller (a lost stream goes to hold:
         # blocked either way)
         sim.endpoint.blocked[:] = px4.blocked() & ~self.vehicle_external
+
+    def _send_replies(self, replies: list) -> None:
+        """Each reply on the link it answers, numbered in that link kind's sequence."""
+        px4, edge = self.px4, self.edge
+        for reply in replies:
+            i, kind = reply.vehicle, getattr(reply.link, "kind", "peer")
+            frame = edge.pack(i, reply.msg, int(px4.seq[kind][i]))
+            px4.seq[kind][i] += 1
+            edge.send_frames(i, [reply.link], [frame])
 
     def _external_links(self) -> None:
         """Read the outside vehicles; a lost HEARTBEAT fails its MAP, its return revives it."""

@@ -11,14 +11,17 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from cosim.mavlink.px4modes import MAIN_AUTO, SUB_LAND, SUB_LOITER, SUB_RTL, SUB_TAKEOFF
 from cosim.vehicles.px4.geo import local_xy
+from cosim.vehicles.px4.mission_flight import MISSION_COMMANDS
 from cosim.vehicles.px4.modes import do_set_mode, set_mode
 from cosim.vehicles.px4.parameters import FORCE_DISARM
+from cosim.vehicles.px4.standard_modes import MODE_COMMANDS, MODE_REQUESTS
 from cosim.vehicles.px4.state import ACK, Px4State, Reply
 from cosim.vehicles.px4.streams import Streams
 
@@ -63,6 +66,8 @@ class Commands:
             mav.MAV_CMD_SET_MESSAGE_INTERVAL: self._interval,
             mav.MAV_CMD_REQUEST_MESSAGE: self._request,
         }
+        for table in (MODE_COMMANDS, MISSION_COMMANDS):  # handlers of their own modules
+            self._by_id.update({cmd: partial(fn, s) for cmd, fn in table.items()})
 
     def handle(self, i: int, msg, link: object, t_s: float, q: np.ndarray) -> list[Reply]:
         """A command to vehicle i (ignored if for another): its ACK, then its replies."""
@@ -164,6 +169,8 @@ class Commands:
         msgid = int(c.p[0])
         if msgid == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return [Reply(c.i, c.link, self._autopilot_version(c.i))]
+        if msgid in MODE_REQUESTS:  # AVAILABLE_MODES, CURRENT_MODE, PROTOCOL_VERSION
+            return MODE_REQUESTS[msgid](self.s, c)
         result = self.streams.request(c.i, msgid, c.link)
         return [] if result is None else result
 

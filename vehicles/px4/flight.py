@@ -17,6 +17,9 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.mavlink.px4modes import MAIN_AUTO, SUB_LAND, SUB_LOITER, SUB_RTL, SUB_TAKEOFF, mode_name
 from cosim.vehicles.dynamics import Dynamics, Setpoints
+from cosim.vehicles.px4.fence import check as check_fences
+from cosim.vehicles.px4.mission_flight import fly as fly_missions
+from cosim.vehicles.px4.mission_transfer import tick as transfer_tick
 from cosim.vehicles.px4.modes import set_mode
 from cosim.vehicles.px4.parameters import CLIMB_MPS, DESCENT_MPS, DISARM_AFTER_LAND_S, LAND_MPS
 from cosim.vehicles.px4.state import CLIENT, ON_GROUND_Z_M, SELF, Px4State
@@ -37,9 +40,12 @@ def step(s: Px4State, sp: Setpoints, q: np.ndarray, t_s: float, dt_s: float) -> 
         if not s.client_fresh(int(i), t_s):  # PX4: offboard lost → hold
             set_mode(s, int(i), MAIN_AUTO, SUB_LOITER, t_s, q)
             s.statustext(int(i), "Offboard signal lost: hold", mav.MAV_SEVERITY_WARNING)
+    transfer_tick(s, t_s)
     _fly_clients(s, sp, t_s)
     _fly_own(s, sp, q, t_s)
+    fly_missions(s, sp, q, t_s, dt_s)
     _vertical(s, t_s, dt_s)
+    check_fences(s, q, t_s)
 
 
 def _fly_clients(s: Px4State, sp: Setpoints, t_s: float) -> None:

@@ -14,8 +14,10 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mav
 
+from cosim.vehicles.px4.mission_transfer import MISSION_SERVICES
 from cosim.vehicles.px4.parameters import PARAM_NAMES, PARAMS, READ_ONLY
 from cosim.vehicles.px4.state import Px4State, Reply
+from cosim.vehicles.px4.timesync import TIME_SERVICES
 
 FTP_NAK, FTP_UNKNOWN_COMMAND, FTP_FILE_NOT_FOUND = 129, 7, 10  # MAVFTP opcode, error codes
 FTP_OPENS = (4, 6, 11)  # OpenFileRO, CreateFile, OpenFileWO
@@ -92,11 +94,14 @@ def ftp_nak(s: Px4State, i: int, msg, link: object) -> list[Reply]:
     return [Reply(i, link, nak)]
 
 
-#: the request messages these services answer, by pymavlink type name
+#: the request messages these services answer, by pymavlink type name (the mission
+#: protocol's are `cosim.vehicles.px4.mission_transfer`'s, TIMESYNC `timesync`'s)
 SERVICES: dict[str, Callable[[Px4State, int, object, object], list[Reply]]] = {
     "PARAM_REQUEST_LIST": request_list,
     "PARAM_REQUEST_READ": request_read,
     "PARAM_SET": set_param,
     "MISSION_REQUEST_LIST": mission_count,
     "FILE_TRANSFER_PROTOCOL": ftp_nak,
+    **MISSION_SERVICES,
+    **TIME_SERVICES,
 }

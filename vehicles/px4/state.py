@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.params import Params
 from cosim.mavlink.px4modes import MAIN_OFFBOARD, MAIN_POSCTL, custom_mode
+from cosim.vehicles.px4.missions import MissionStore
 from cosim.vehicles.px4.parameters import initial_values
 
 log = logging.getLogger(__name__)
@@ -60,7 +61,8 @@ class Px4State:
     companions: bool  # MAP controllers exist (a swarm scenario)
     events: list[dict] = field(default_factory=list)
     counters: dict[str, int] = field(default_factory=dict)
-    _texts: list = field(default_factory=list)  # (vehicle, STATUSTEXT) to send
+    _texts: list = field(default_factory=list)  # (vehicle, message) to send on every link
+    _outbox: list = field(default_factory=list)  # Replies made outside a request's handling
 
     def __post_init__(self) -> None:
         """The start: in the air in OFFBOARD (`airborne`) or disarmed on the ground."""
@@ -80,6 +82,8 @@ class Px4State:
         self.client: list[ClientSetpoint | None] = [None] * n
         #: each vehicle's parameter values, name → value (`cosim.vehicles.px4.services`)
         self.param_values = initial_values(self.sysids, self.params.offboard_loss_s)
+        #: the mission, geofence and rally points each vehicle stores
+        self.missions = MissionStore(n)
 
     # ------------------------------------------------------------------ views
 
@@ -131,10 +135,24 @@ class Px4State:
     def statustext(self, i: int, text: str, severity: int) -> None:
         """Queue a STATUSTEXT of vehicle i for every link."""
         msg = mav.MAVLink_statustext_message(severity, text.encode()[:STATUSTEXT_LEN], 0, 0)
-        self._texts.append((i, msg))
+        self.broadcast(i, msg)
         log.info("vehicle %d: %s", i, text)
 
+    def broadcast(self, i: int, msg: mav.MAVLink_message) -> None:
+        """Queue a message of vehicle i for every link (STATUSTEXT, MISSION_ITEM_REACHED)."""
+        self._texts.append((i, msg))
+
     def texts(self) -> list[tuple[int, mav.MAVLink_message]]:
-        """The STATUSTEXTs queued since the last call, to send on every link."""
+        """The messages queued for every link since the last call (`broadcast`)."""
         out, self._texts = self._texts, []
+        return out
+
+    def send_later(self, reply: Reply) -> None:
+        """Queue a reply made outside a request's handling (a mission item re-requested
+        after a timeout), sent on its link at the next tick."""
+        self._outbox.append(reply)
+
+    def outbox(self) -> list[Reply]:
+        """The replies queued with `send_later` since the last call."""
+        out, self._outbox = self._outbox, []
         return out

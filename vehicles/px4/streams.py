@@ -14,13 +14,23 @@ from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
+from pymavlink.dialects.v20 import development
 
 from cosim.core.params import Params
 from cosim.mavlink.codec import BatchCodec, FrameBatch
 from cosim.vehicles.px4.state import ACK, Px4State
 from cosim.vehicles.px4.telemetry import FIELDS
 
-STREAMED = {name: BatchCodec(getattr(mav, f"MAVLink_{name}_message")) for name in FIELDS}
+
+
+def message_class(name: str) -> type[mav.MAVLink_message]:
+    """pymavlink's class of a message: common's, else the development dialect's (standard
+    modes: AVAILABLE_MODES, CURRENT_MODE, AVAILABLE_MODES_MONITOR)."""
+    cls = getattr(mav, f"MAVLink_{name}_message", None)
+    return cls if cls is not None else getattr(development, f"MAVLink_{name}_message")
+
+
+STREAMED = {name: BatchCodec(message_class(name)) for name in FIELDS}
 MSG_ID = {name: codec.msg_id for name, codec in STREAMED.items()}
 #: default stream rates [Hz] per link kind (None: the scenario's telemetry rate)
 DEFAULT_HZ = {
@@ -33,6 +43,10 @@ DEFAULT_HZ = {
     "gps_raw_int": 1.0,
     "home_position": 0.5,
     "battery_status": 0.5,
+    "system_time": 1.0,
+    "current_mode": 1.0,
+    "available_modes_monitor": 0.5,
+    "mission_current": 1.0,
 }
 GCS_MAX_HZ = 10.0  # the GCS link never exceeds PX4's 10 Hz
 KINDS = ("api", "gcs", "peer")
