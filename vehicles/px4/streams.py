@@ -22,7 +22,6 @@ from cosim.vehicles.px4.state import ACK, Px4State
 from cosim.vehicles.px4.telemetry import FIELDS
 
 
-
 def message_class(name: str) -> type[mav.MAVLink_message]:
     """pymavlink's class of a message: common's, else the development dialect's (standard
     modes: AVAILABLE_MODES, CURRENT_MODE, AVAILABLE_MODES_MONITOR)."""
