@@ -22,6 +22,7 @@ from cosim.vehicles.px4.mission_flight import fly as fly_missions
 from cosim.vehicles.px4.mission_transfer import tick as transfer_tick
 from cosim.vehicles.px4.modes import set_mode
 from cosim.vehicles.px4.parameters import CLIMB_MPS, DESCENT_MPS, DISARM_AFTER_LAND_S, LAND_MPS
+from cosim.vehicles.px4.standard_modes import track_changes as track_mode_changes
 from cosim.vehicles.px4.state import CLIENT, ON_GROUND_Z_M, SELF, Px4State
 
 GRAVITY_MPS2 = 9.81
@@ -46,6 +47,7 @@ def step(s: Px4State, sp: Setpoints, q: np.ndarray, t_s: float, dt_s: float) -> 
     fly_missions(s, sp, q, t_s, dt_s)
     _vertical(s, t_s, dt_s)
     check_fences(s, q, t_s)
+    track_mode_changes(s)
 
 
 def _fly_clients(s: Px4State, sp: Setpoints, t_s: float) -> None:

@@ -19,3 +19,8 @@ def current_mode(s, ids, q, p, t_s: float) -> dict:
 def modes_monitor(s, ids, q, p, t_s: float) -> dict:
     """AVAILABLE_MODES_MONITOR: the sequence number of the mode list (constant)."""
     return {"seq": 0}
+
+
+def track_changes(s) -> None:
+    """Once per step: a CURRENT_MODE due at once on every link for each vehicle whose
+    mode changed since the last step (stub: to be written)."""
