@@ -21,15 +21,22 @@ from cosim.vehicles.px4.geo import local_xy
 from cosim.vehicles.px4.mission_flight import MISSION_COMMANDS
 from cosim.vehicles.px4.modes import do_set_mode, set_mode
 from cosim.vehicles.px4.parameters import FORCE_DISARM
+from cosim.vehicles.px4.rally import return_target
 from cosim.vehicles.px4.standard_modes import MODE_COMMANDS, MODE_REQUESTS
 from cosim.vehicles.px4.state import ACK, Px4State, Reply
 from cosim.vehicles.px4.streams import Streams
 
+#: what AUTOPILOT_VERSION says the vehicle supports: PX4's bits for what it has (missions
+#: in both forms, fence and rally; not PARAM_ENCODE_BYTEWISE, FTP, attitude targets)
 CAPABILITIES = (
     mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mav.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    | mav.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
 FLIGHT_SW_VERSION = 0x010F0000  # what AUTOPILOT_VERSION reports: PX4 1.15
 VENDOR_ID, PRODUCT_ID = 0x26AC, 0x0011  # PX4's board ids
@@ -146,11 +153,11 @@ class Commands:
         return ACK
 
     def _return(self, c: Command) -> Outcome:
-        """RTL: climb to RTL_RETURN_ALT (if lower), fly home, land there."""
+        """RTL: climb to RTL_RETURN_ALT (if lower), fly home or to the nearest rally point,
+        land there."""
         s, i = self.s, c.i
         set_mode(s, i, MAIN_AUTO, SUB_RTL, c.t_s, c.q)
-        s.hold_xy[i] = s.home_xy[i]
-        s.z_target_m[i] = min(s.z_m[i], -s.param_values[i]["RTL_RETURN_ALT"])
+        s.hold_xy[i], s.z_target_m[i] = return_target(s, i, c.q)
         return ACK
 
     # ------------------------------------------------------------------ streams

@@ -76,7 +76,7 @@ def _fly_own(s: Px4State, sp: Setpoints, q: np.ndarray, t_s: float) -> None:
         if s.main[i] == MAIN_AUTO and s.sub[i] == SUB_LAND:
             s.z_target_m[i] = 0.0
         rtl = s.main[i] == MAIN_AUTO and s.sub[i] == SUB_RTL
-        if rtl and np.hypot(*(q[i] - s.home_xy[i])) < RTL_HOME_M:
+        if rtl and np.hypot(*(q[i] - s.hold_xy[i])) < RTL_HOME_M:  # home or a rally point
             set_mode(s, int(i), MAIN_AUTO, SUB_LAND, t_s, q)
 
 
@@ -96,7 +96,7 @@ def _climb(s: Px4State, dt_s: float) -> np.ndarray:
     returns the altitude error before it."""
     on_ground = ~s.armed & (s.z_m >= 0)
     err = s.z_target_m - s.z_m
-    landing = (s.main == MAIN_AUTO) & (s.sub == SUB_LAND)
+    landing = s.landing()
     vz = np.clip(Z_GAIN_PER_S * err, -CLIMB_MPS, np.where(landing, LAND_MPS, DESCENT_MPS))
     falling = ~s.armed & (s.z_m < 0)  # disarmed in the air (a kill): free fall
     vz[falling] = s.vz_mps[falling] + GRAVITY_MPS2 * dt_s
@@ -107,8 +107,9 @@ def _climb(s: Px4State, dt_s: float) -> np.ndarray:
 
 
 def _touchdown(s: Px4State, t_s: float) -> None:
-    """Landing detection (AUTO.LAND down at the ground) and PX4's disarm after landing."""
-    landing = (s.main == MAIN_AUTO) & (s.sub == SUB_LAND)
+    """Landing detection (AUTO.LAND or a mission's landing down at the ground) and PX4's
+    disarm after landing."""
+    landing = s.landing()
     for i in np.flatnonzero(landing & (s.z_m >= TOUCHDOWN_Z_M) & np.isposinf(s.landed_since_s)):
         s.landed_since_s[i] = t_s
     airborne = s.z_m < ON_GROUND_Z_M

@@ -82,3 +82,52 @@ class MissionStore:
     def clear(self, i: int, mission_type: int) -> None:
         """Vehicle i stores no item of this type (MISSION_CLEAR_ALL, an upload of 0)."""
         self.replace(i, mission_type, [])
+
+
+class MissionProgress:
+    """Per vehicle: where its mission stands (`cosim.vehicles.px4.mission_flight` flies it).
+
+    `current` the item flown next (MISSION_CURRENT.seq), `reached` the last reached (−1:
+    none), `finished` after the last item, `started` once flown, `seen` the mission's
+    store version these refer to (a new upload starts over), `hold_until_s` the end of
+    a hold at a reached waypoint (NaN: not reached yet), `speed_mps` the cruise speed
+    (MPC_XY_CRUISE, DO_CHANGE_SPEED), `landing` a NAV_LAND descending, `takeoff_first`
+    the climb PX4 inserts when a mission starts on the ground, `jumps` the DO_JUMP
+    repeats left per (vehicle, item)."""
+
+    def __init__(self, n: int, cruise_mps: float) -> None:
+        self.cruise_mps = cruise_mps
+        self.current = np.zeros(n, dtype=np.int64)
+        self.reached = np.full(n, -1, dtype=np.int64)
+        self.finished = np.zeros(n, dtype=bool)
+        self.started = np.zeros(n, dtype=bool)
+        self.seen = np.zeros(n, dtype=np.int64)
+        self.hold_until_s = np.full(n, np.nan)
+        self.speed_mps = np.full(n, cruise_mps)
+        self.landing = np.zeros(n, dtype=bool)
+        self.takeoff_first = np.zeros(n, dtype=bool)
+        self.jumps: dict[tuple[int, int], int] = {}
+
+    def restart(self, i: int, seq: int = 0) -> None:
+        """Vehicle i's mission from item seq, as new: nothing reached, jumps reset."""
+        self.current[i], self.reached[i] = seq, -1
+        self.finished[i] = self.started[i] = self.landing[i] = False
+        self.hold_until_s[i] = np.nan
+        self.speed_mps[i] = self.cruise_mps
+        self.jumps = {k: v for k, v in self.jumps.items() if k[0] != i}
+
+    def go_to(self, i: int, seq: int) -> None:
+        """Vehicle i flies item seq next (DO_SET_MISSION_CURRENT, MISSION_SET_CURRENT)."""
+        self.current[i] = seq
+        self.finished[i] = self.landing[i] = False
+        self.hold_until_s[i] = np.nan
+
+
+class FenceState:
+    """Per vehicle: its fence areas (`cosim.vehicles.px4.fence`), the store version they
+    were built from, and whether the vehicle is outside."""
+
+    def __init__(self, n: int) -> None:
+        self.version = np.zeros(n, dtype=np.int64)
+        self.areas: dict[int, list] = {}
+        self.outside = np.zeros(n, dtype=bool)

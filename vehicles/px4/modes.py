@@ -18,10 +18,13 @@ from cosim.mavlink.px4modes import (
     MAIN_AUTO,
     MAIN_OFFBOARD,
     MAIN_POSCTL,
+    SUB_MISSION,
     SUB_RTL,
     SUB_TAKEOFF,
     mode_name,
 )
+from cosim.vehicles.px4.missions import MISSION
+from cosim.vehicles.px4.rally import return_target
 from cosim.vehicles.px4.state import ACK, CLIENT, COMPANION, SELF, Px4State
 
 
@@ -67,6 +70,23 @@ def enter_offboard(s: Px4State, i: int, t_s: float, q: np.ndarray) -> int:
     return ACK
 
 
+def enter_mission(s: Px4State, i: int, t_s: float, q: np.ndarray) -> int:
+    """AUTO.MISSION: refused without a mission (PX4: not possible); resumes at the
+    current item, or starts over after a finished mission. Taking a vehicle from its MAP
+    controller is a takeover (event, STATUSTEXT), as a client's."""
+    if s.missions.count(i, MISSION) == 0:
+        s.statustext(i, "Mission start denied! No valid mission", mav.MAV_SEVERITY_CRITICAL)
+        return mav.MAV_RESULT_TEMPORARILY_REJECTED
+    was = int(s.owner[i])
+    if s.progress.finished[i]:
+        s.progress.restart(i)
+    set_mode(s, i, MAIN_AUTO, SUB_MISSION, t_s, q)
+    if was == COMPANION:
+        s.event(t_s, "takeover", i, by="mission")
+        s.statustext(i, "Mission: flown by its mission", mav.MAV_SEVERITY_NOTICE)
+    return ACK
+
+
 def do_set_mode(s: Px4State, i: int, p: list[float], t_s: float, q: np.ndarray) -> int:
     """MAV_CMD_DO_SET_MODE (param1 base mode with the custom flag, param2 main, param3
     sub mode): the result code its ACK carries."""
@@ -77,6 +97,8 @@ def do_set_mode(s: Px4State, i: int, p: list[float], t_s: float, q: np.ndarray) 
     main, sub = int(p[1]), int(p[2]) if math.isfinite(p[2]) else 0
     if main == MAIN_OFFBOARD:
         return enter_offboard(s, i, t_s, q)
+    if main == MAIN_AUTO and sub == SUB_MISSION:
+        return enter_mission(s, i, t_s, q)
     if main == MAIN_AUTO and sub in AUTO_SUBS:
         if sub == SUB_TAKEOFF and not s.armed[i]:
             return mav.MAV_RESULT_TEMPORARILY_REJECTED
@@ -84,7 +106,7 @@ def do_set_mode(s: Px4State, i: int, p: list[float], t_s: float, q: np.ndarray) 
         if sub == SUB_TAKEOFF:
             s.z_target_m[i] = -s.param_values[i]["MIS_TAKEOFF_ALT"]
         if sub == SUB_RTL:
-            s.hold_xy[i] = s.home_xy[i]
+            s.hold_xy[i], s.z_target_m[i] = return_target(s, i, q)
         return ACK
     if main == MAIN_POSCTL:
         set_mode(s, i, main, 0, t_s, q)

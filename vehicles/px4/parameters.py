@@ -22,6 +22,10 @@ PARAMS = {
     "RTL_RETURN_ALT": 30.0,
     "MPC_XY_VEL_MAX": 12.0,
     "NAV_RCL_ACT": 0.0,
+    "NAV_ACC_RAD": 10.0,  # a waypoint's default acceptance radius [m]
+    "NAV_MC_ALT_RAD": 0.8,  # ... and its altitude acceptance [m]
+    "MPC_XY_CRUISE": 5.0,  # the mission's horizontal speed [m/s] (DO_CHANGE_SPEED sets it)
+    "GF_ACTION": 2.0,  # geofence breach: 0 none, 1 warn, 2 hold, 3 return, 4 terminate, 5 land
 }
 PARAM_NAMES = list(PARAMS)
 READ_ONLY = ("MAV_SYS_ID",)  # the id stays i + 1

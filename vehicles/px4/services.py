@@ -1,10 +1,11 @@
-"""A served vehicle's request–reply services other than commands: parameters, an empty
-mission, and MAVFTP refused.
+"""A served vehicle's request–reply services other than commands: parameters, the
+mission protocol, time sync, and MAVFTP refused.
 
 What MAVProxy, QGroundControl and MAVSDK ask for on connecting: the parameter list
-(PARAM_REQUEST_LIST / READ, PARAM_SET echoed with the value it now has), the mission
-(none: MISSION_COUNT 0) and MAVFTP (NAKed at once, so they fall back to the parameter
-protocol instead of waiting for a timeout). `SERVICES` maps each message to its handler.
+(PARAM_REQUEST_LIST / READ, PARAM_SET echoed with the value it now has), the mission,
+geofence and rally points (`cosim.vehicles.px4.mission_transfer`) and MAVFTP (NAKed at
+once, so they fall back to the parameter protocol instead of waiting for a timeout).
+`SERVICES` maps each message to its handler.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mav
 
+from cosim.vehicles.px4.mission_flight import FLIGHT_SERVICES
 from cosim.vehicles.px4.mission_transfer import MISSION_SERVICES
 from cosim.vehicles.px4.parameters import PARAM_NAMES, PARAMS, READ_ONLY
 from cosim.vehicles.px4.state import Px4State, Reply
@@ -63,16 +65,6 @@ def set_param(s: Px4State, i: int, msg, link: object) -> list[Reply]:
     return param_replies(s, i, link, [msg.param_id])
 
 
-def mission_count(s: Px4State, i: int, msg, link: object) -> list[Reply]:
-    """MISSION_REQUEST_LIST: an empty mission (MISSION_COUNT 0)."""
-    if not s.for_me(i, msg):
-        return []
-    count = mav.MAVLink_mission_count_message(
-        msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
-    )
-    return [Reply(i, link, count)]
-
-
 def ftp_nak(s: Px4State, i: int, msg, link: object) -> list[Reply]:
     """MAVFTP is not offered: NAK each request (FileNotFound for an open, else
     UnknownCommand), so MAVProxy and QGroundControl fall back to PARAM_REQUEST_LIST
@@ -100,8 +92,8 @@ SERVICES: dict[str, Callable[[Px4State, int, object, object], list[Reply]]] = {
     "PARAM_REQUEST_LIST": request_list,
     "PARAM_REQUEST_READ": request_read,
     "PARAM_SET": set_param,
-    "MISSION_REQUEST_LIST": mission_count,
     "FILE_TRANSFER_PROTOCOL": ftp_nak,
     **MISSION_SERVICES,
+    **FLIGHT_SERVICES,
     **TIME_SERVICES,
 }

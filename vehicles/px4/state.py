@@ -17,8 +17,15 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.params import Params
-from cosim.mavlink.px4modes import MAIN_OFFBOARD, MAIN_POSCTL, custom_mode
-from cosim.vehicles.px4.missions import MissionStore
+from cosim.mavlink.px4modes import (
+    MAIN_AUTO,
+    MAIN_OFFBOARD,
+    MAIN_POSCTL,
+    SUB_LAND,
+    SUB_MISSION,
+    custom_mode,
+)
+from cosim.vehicles.px4.missions import FenceState, MissionProgress, MissionStore
 from cosim.vehicles.px4.parameters import initial_values
 
 log = logging.getLogger(__name__)
@@ -84,6 +91,8 @@ class Px4State:
         self.param_values = initial_values(self.sysids, self.params.offboard_loss_s)
         #: the mission, geofence and rally points each vehicle stores
         self.missions = MissionStore(n)
+        self.fences = FenceState(n)
+        self.progress = MissionProgress(n, self.param_values[0]["MPC_XY_CRUISE"] if n else 0.0)
 
     # ------------------------------------------------------------------ views
 
@@ -96,9 +105,24 @@ class Px4State:
         """Each vehicle's PX4 custom_mode word, as its HEARTBEAT reports it."""
         return custom_mode(self.main, self.sub)
 
+    @property
+    def mission_current_seq(self) -> np.ndarray:
+        """Each vehicle's current mission item (MISSION_CURRENT.seq)."""
+        return self.progress.current
+
+    def in_mission(self) -> np.ndarray:
+        """Vehicles in AUTO.MISSION."""
+        return (self.main == MAIN_AUTO) & (self.sub == SUB_MISSION)
+
+    def landing(self) -> np.ndarray:
+        """Vehicles landing: in AUTO.LAND, or on a mission's NAV_LAND descent."""
+        auto_land = (self.main == MAIN_AUTO) & (self.sub == SUB_LAND)
+        return auto_land | (self.in_mission() & self.progress.landing)
+
     def taken_over(self) -> np.ndarray:
-        """Vehicles a client flies (their MAP controller's setpoints are refused)."""
-        return self.owner == CLIENT
+        """Vehicles a client or a mission flies (their MAP controller's setpoints are
+        refused)."""
+        return (self.owner == CLIENT) | self.in_mission()
 
     def blocked(self) -> np.ndarray:
         """Vehicles that refuse their MAP controller's setpoints (not flown by it)."""
