@@ -188,7 +188,8 @@ def _land(s, sp, q, i: int, item: Item, xy: np.ndarray, t_s: float) -> bool:
 def _finish(s: Px4State, i: int, t_s: float, q: np.ndarray) -> None:
     """After the last item: the mission is complete; the vehicle holds where it is."""
     s.progress.finished[i] = True
-    s.hold_xy[i], s.z_target_m[i] = q[i], s.z_m[i]
+    s.hold_xy[i] = q[i]
+    s.z_target_m[i] = 0.0 if s.progress.landing[i] else s.z_m[i]  # a landing goes on down
     s.statustext(i, "Mission finished, loitering", mav.MAV_SEVERITY_INFO)
     s.event(t_s, "mission_finished", i)
     _announce(s, i)
