@@ -108,7 +108,8 @@ def _breach(s: Px4State, i: int, q: np.ndarray, t_s: float) -> None:
     by = {COMPANION: "controller", CLIENT: "client"}.get(int(s.owner[i]), "autopilot")
     if s.in_mission()[i]:
         by = "mission"
-    s.event(t_s, "geofence_breach", i, action=action, by=by)
+    north_m, east_m = (round(float(v), 2) for v in q[i])
+    s.event(t_s, "geofence_breach", i, action=action, by=by, north_m=north_m, east_m=east_m)
     s.count(f"geofence breaches: {action}")
     if action != "none":
         s.statustext(i, f"Geofence breached: {action}", mav.MAV_SEVERITY_CRITICAL)

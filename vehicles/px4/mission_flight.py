@@ -65,6 +65,9 @@ def fly(s: Px4State, sp: Setpoints, q: np.ndarray, t_s: float, dt_s: float) -> N
         if prog.seen[i] != s.missions.version[MISSION][i]:  # a new upload: start over
             prog.seen[i] = s.missions.version[MISSION][i]
             prog.restart(i)
+            if s.missions.count(i, MISSION) == 0:  # cleared in flight: hold where it is
+                prog.finished[i] = True
+                s.hold_xy[i], s.z_target_m[i] = q[i], s.z_m[i]
         if prog.finished[i]:  # complete: hold there
             _hold(sp, i, s.hold_xy[i], t_s)
             continue
