@@ -278,9 +278,7 @@ def test_mission_flown_on_a_swarm_map_while_the_rest_flocks(server):
         assert pos is not None
         legs = [(pos.x + 15.0, pos.y, 20.0), (pos.x + 15.0, pos.y + 15.0, 20.0)]
         upload(gcs, 6, [(*offset(n, e), alt) for n, e, alt in legs])
-        gcs.mav.command_long_send(6, 1, mav.MAV_CMD_MISSION_START, 0, 0, 1, 0, 0, 0, 0, 0)
-        ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=2)
-        assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
+        assert command(gcs, 6, mav.MAV_CMD_MISSION_START, 0, 1) == mav.MAV_RESULT_ACCEPTED
         reached = []
         deadline = time.monotonic() + 30
         while len(reached) < 2 and time.monotonic() < deadline:
@@ -294,9 +292,7 @@ def test_mission_flown_on_a_swarm_map_while_the_rest_flocks(server):
         for (_seq, n, e), (tn, te, _alt) in zip(reached, legs, strict=True):
             assert math.hypot(n - tn, e - te) <= 2.0 + 0.2
         time.sleep(1.0)
-        gcs.mav.command_long_send(6, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
-        ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=2)
-        assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
+        assert command(gcs, 6, mav.MAV_CMD_DO_SET_MODE, 1, 6) == mav.MAV_RESULT_ACCEPTED
         time.sleep(2.0)
     finally:
         gcs.close()
@@ -310,6 +306,19 @@ def test_mission_flown_on_a_swarm_map_while_the_rest_flocks(server):
     rows = [{k: float(v) if v else math.nan for k, v in r.items()} for r in rows]
     assert max(r["maps_taken_over"] for r in rows) == 1 and rows[-1]["maps_taken_over"] == 0
     assert rows[-1]["alive_maps"] == 8
+
+
+def command(gcs, target: int, cmd: int, *params: float) -> int | None:
+    """One COMMAND_LONG; the result of its COMMAND_ACK (None: none within 5 s)."""
+    while gcs.recv_match(blocking=False) is not None:  # what queued up before it
+        pass
+    gcs.mav.command_long_send(target, 1, cmd, 0, *(list(params) + [0.0] * 7)[:7])
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+        if ack is not None and ack.command == cmd:
+            return ack.result
+    return None
 
 
 def upload(gcs, target: int, points: list[tuple[float, float, float]]) -> None:
