@@ -343,7 +343,7 @@ def mission_current(s: Px4State, ids: np.ndarray, q, p, t_s: float) -> dict:
     state — complete, active (AUTO.MISSION), paused (AUTO.LOITER after a start), not
     started, or unknown (no mission, or another mode after a start)."""
     prog = s.progress
-    total = np.array([s.missions.count(int(i), MISSION) for i in ids], dtype=np.int64)
+    total = s.missions.counts[MISSION][ids]
     mission_mode = s.in_mission()[ids]
     paused = (s.main[ids] == MAIN_AUTO) & (s.sub[ids] == SUB_LOITER)
     state = np.select(

@@ -65,6 +65,8 @@ class MissionStore:
         self.n = n
         self._items: dict[int, list[list[Item]]] = {t: [[] for _ in range(n)] for t in TYPES}
         self.version = {t: np.zeros(n, dtype=np.int64) for t in TYPES}
+        #: per type, each vehicle's item count (what the streams read, vectorised)
+        self.counts = {t: np.zeros(n, dtype=np.int64) for t in TYPES}
 
     def items(self, i: int, mission_type: int) -> list[Item]:
         """Vehicle i's stored items of one type (a list not to be changed in place)."""
@@ -78,6 +80,7 @@ class MissionStore:
         """Vehicle i's items of one type become `items` (an upload's end, or a clear)."""
         self._items[mission_type][i] = list(items)
         self.version[mission_type][i] += 1
+        self.counts[mission_type][i] = len(items)
 
     def clear(self, i: int, mission_type: int) -> None:
         """Vehicle i stores no item of this type (MISSION_CLEAR_ALL, an upload of 0)."""
