@@ -41,6 +41,7 @@ from cosim.sim.edges import Edge, Periodic
 from cosim.sim.engine import CoSimulation
 from cosim.sim.phases import Phase, everyone
 from cosim.vehicles.px4 import KINDS, Px4Dynamics, Px4Fleet, mode_name
+from cosim.vehicles.px4.timesync import TimeBase
 
 log = logging.getLogger(__name__)
 
@@ -441,6 +442,7 @@ class Served(Edge):
         samples: list = []
         sampler = sim.start(on_sample, progress, samples)
         slice_us = max(1, round(self.params.ts * US))  # the simulation advances in steps of ts
+        self.px4.time_base = TimeBase(time.time(), self.env.speed, lambda: self.env.now / US)
         try:
             self.env.run_paced(sampler, slice_us, self._inbound, self._next_stop)
         finally:

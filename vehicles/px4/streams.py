@@ -42,9 +42,8 @@ DEFAULT_HZ = {
     "gps_raw_int": 1.0,
     "home_position": 0.5,
     "battery_status": 0.5,
-    "system_time": 1.0,
-    "current_mode": 1.0,
-    "available_modes_monitor": 0.5,
+    "system_time": 1.0,  # PX4: onboard links only (not in its GCS link's Normal mode)
+    "current_mode": 0.5,  # and at once on a mode change (standard_modes.track_changes)
     "mission_current": 1.0,
 }
 GCS_MAX_HZ = 10.0  # the GCS link never exceeds PX4's 10 Hz

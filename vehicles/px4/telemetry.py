@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as mav
 from cosim.mavlink.px4modes import MAIN_AUTO, SUB_LAND, SUB_TAKEOFF
 from cosim.vehicles.px4.geo import latlon
 from cosim.vehicles.px4.mission_flight import mission_current
-from cosim.vehicles.px4.standard_modes import current_mode, modes_monitor
+from cosim.vehicles.px4.standard_modes import current_mode
 from cosim.vehicles.px4.state import Px4State
 from cosim.vehicles.px4.timesync import system_time
 
@@ -190,6 +190,5 @@ FIELDS: dict[str, Callable[..., Fields]] = {
     "battery_status": battery_status,
     "system_time": system_time,
     "current_mode": current_mode,
-    "available_modes_monitor": modes_monitor,
     "mission_current": mission_current,
 }
