@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
@@ -23,7 +22,7 @@ from cosim.vehicles.px4.modes import do_set_mode, set_mode
 from cosim.vehicles.px4.parameters import FORCE_DISARM
 from cosim.vehicles.px4.rally import return_target
 from cosim.vehicles.px4.standard_modes import MODE_COMMANDS, MODE_REQUESTS
-from cosim.vehicles.px4.state import ACK, Px4State, Reply
+from cosim.vehicles.px4.state import ACK, Command, Px4State, Reply
 from cosim.vehicles.px4.streams import Streams
 
 #: what AUTOPILOT_VERSION says the vehicle supports: PX4's bits for what it has (missions
@@ -43,19 +42,6 @@ VENDOR_ID, PRODUCT_ID = 0x26AC, 0x0011  # PX4's board ids
 UID_BASE = 0x5155_4100_0000  # AUTOPILOT_VERSION.uid: this base + the system id
 #: a command's outcome: a MAV_RESULT for its ACK, or ACCEPTED with these replies after it
 Outcome = int | list[Reply]
-
-
-@dataclass
-class Command:
-    """One COMMAND_LONG or COMMAND_INT to vehicle i, its parameters as floats."""
-
-    i: int
-    msg: mav.MAVLink_message
-    p: list[float]  # param1–param4
-    p7: float  # param7 (COMMAND_INT: z)
-    link: object
-    t_s: float
-    q: np.ndarray
 
 
 class Commands:

@@ -32,11 +32,10 @@ from cosim.vehicles.px4.geo import local_xy
 from cosim.vehicles.px4.missions import MISSION, Item
 from cosim.vehicles.px4.modes import do_set_mode, set_mode
 from cosim.vehicles.px4.rally import return_target
-from cosim.vehicles.px4.state import ACK, Px4State, Reply
+from cosim.vehicles.px4.state import ACK, Command, Px4State, Reply
 
 if TYPE_CHECKING:
     from cosim.vehicles.dynamics import Setpoints
-    from cosim.vehicles.px4.commands import Command
 
 APPROACH_GAIN_PER_S = 1.0  # slowing down to a stop at a waypoint: v = gain · distance
 NO_MISSION_TOTAL = 65535  # MISSION_CURRENT.total without a mission (PX4: UINT16_MAX)

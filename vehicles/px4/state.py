@@ -49,6 +49,19 @@ class ClientSetpoint:
 
 
 @dataclass
+class Command:
+    """One COMMAND_LONG or COMMAND_INT to vehicle i, its parameters as floats."""
+
+    i: int
+    msg: mav.MAVLink_message
+    p: list[float]  # param1–param4
+    p7: float  # param7 (COMMAND_INT: z)
+    link: object
+    t_s: float
+    q: np.ndarray
+
+
+@dataclass
 class Reply:
     """A message one vehicle sends back over the link a request came on."""
 
