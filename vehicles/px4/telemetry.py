@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mav
 from cosim.mavlink.px4modes import MAIN_AUTO, SUB_LAND, SUB_TAKEOFF
 from cosim.vehicles.px4.geo import latlon
 from cosim.vehicles.px4.mission_flight import mission_current
+from cosim.vehicles.px4.missions import FENCE
 from cosim.vehicles.px4.standard_modes import current_mode
 from cosim.vehicles.px4.state import Px4State
 from cosim.vehicles.px4.timesync import system_time
@@ -27,6 +28,7 @@ SENSORS = (
     | mav.MAV_SYS_STATUS_SENSOR_GPS
     | mav.MAV_SYS_STATUS_PREARM_CHECK
 )
+GEOFENCE = mav.MAV_SYS_STATUS_GEOFENCE
 BATTERY_MV = 16000  # a 4S pack, charged
 BATTERY_PERCENT = 80
 NO_CELL = 65535  # BATTERY_STATUS.voltages: cell not present
@@ -102,11 +104,16 @@ def global_position(s: Px4State, ids: np.ndarray, q, p, t_s: float) -> Fields:
 
 
 def sys_status(s: Px4State, ids: np.ndarray, q, p, t_s: float) -> Fields:
-    """SYS_STATUS: every sensor present and healthy, a charged battery."""
+    """SYS_STATUS: every sensor present and healthy, a charged battery; the geofence bit
+    present and enabled with a fence, healthy unless the vehicle is outside it (MAVProxy
+    says "fence breach" when that health bit drops)."""
+    fenced = s.missions.counts[FENCE][ids] > 0
+    fence_bit = np.where(fenced, GEOFENCE, 0)
+    healthy = np.where(s.fences.outside[ids], 0, GEOFENCE)
     return {
-        "onboard_control_sensors_present": SENSORS,
-        "onboard_control_sensors_enabled": SENSORS,
-        "onboard_control_sensors_health": SENSORS,
+        "onboard_control_sensors_present": SENSORS | fence_bit,
+        "onboard_control_sensors_enabled": SENSORS | fence_bit,
+        "onboard_control_sensors_health": SENSORS | healthy,
         "load": 200,
         "voltage_battery": BATTERY_MV,
         "current_battery": -1,
