@@ -58,6 +58,7 @@ class Commands:
             mav.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._return,
             mav.MAV_CMD_SET_MESSAGE_INTERVAL: self._interval,
             mav.MAV_CMD_REQUEST_MESSAGE: self._request,
+            mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._capabilities,
         }
         for table in (MODE_COMMANDS, MISSION_COMMANDS):  # handlers of their own modules
             self._by_id.update({cmd: partial(fn, s) for cmd, fn in table.items()})
@@ -166,6 +167,11 @@ class Commands:
             return MODE_REQUESTS[msgid](self.s, c)
         result = self.streams.request(c.i, msgid, c.link)
         return [] if result is None else result
+
+    def _capabilities(self, c: Command) -> Outcome:
+        """REQUEST_AUTOPILOT_CAPABILITIES (520, what QGroundControl 4.x sends): the
+        AUTOPILOT_VERSION, as REQUEST_MESSAGE 148."""
+        return [Reply(c.i, c.link, self._autopilot_version(c.i))]
 
     def _autopilot_version(self, i: int) -> mav.MAVLink_message:
         """AUTOPILOT_VERSION of vehicle i: PX4's capabilities, a uid of its system id."""

@@ -46,6 +46,9 @@ DEFAULT_HZ = {
     "current_mode": 0.5,  # and at once on a mode change (standard_modes.track_changes)
     "mission_current": 1.0,
 }
+#: streams a link kind does not send until SET_MESSAGE_INTERVAL asks: PX4's GCS link
+#: (its "normal" mode) sends no SYSTEM_TIME; its onboard link (api) does, at 1 Hz
+OFF_BY_DEFAULT = {"gcs": ("system_time",)}
 GCS_MAX_HZ = 10.0  # the GCS link never exceeds PX4's 10 Hz
 KINDS = ("api", "gcs", "peer")
 STREAM_OFF = -1  # SET_MESSAGE_INTERVAL's interval for "stop"
@@ -81,8 +84,13 @@ class Streams:
             rates = {k: (params.telemetry_hz if hz is None else hz) for k, hz in DEFAULT_HZ.items()}
             if kind == "gcs":
                 rates = {k: min(hz, GCS_MAX_HZ) for k, hz in rates.items()}
-            self.interval_s[kind] = {k: np.full(n, 1.0 / hz) for k, hz in rates.items()}
-            self.next_s[kind] = {k: np.zeros(n) for k in rates}
+            rates |= {k: 0.0 for k in OFF_BY_DEFAULT.get(kind, ())}  # 1 / 0 Hz: never due
+            self.interval_s[kind] = {
+                k: np.full(n, 1.0 / hz if hz > 0 else math.inf) for k, hz in rates.items()
+            }
+            self.next_s[kind] = {
+                k: np.where(np.isfinite(self.interval_s[kind][k]), 0.0, math.inf) for k in rates
+            }
 
     def set_interval(self, i: int, msgid: int, interval_us: float, kind: str) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL of vehicle i on links of `kind`: −1 off, 0 (or not
