@@ -415,8 +415,12 @@ def test_timesync_reply_ignored(qgc):
 
 @BOTH
 def test_system_time_is_the_wall_clock(qgc):
-    """SYSTEM_TIME's unix time within 1 s of the client's clock (at --speed 4 too), its
-    time_boot_ms the simulated clock."""
+    """PX4's GCS link sends no SYSTEM_TIME until asked (its "normal" mode; MAVSDK's api
+    link gets it at 1 Hz); once asked for, its unix time is within 1 s of the client's
+    clock (at --speed 4 too), its time_boot_ms the simulated clock."""
+    assert qgc.recv("SYSTEM_TIME", 1.5) is None
+    ack, _ = qgc.request(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_SYSTEM_TIME, 1e6)
+    assert ack.result == ACCEPTED
     m = qgc.recv("SYSTEM_TIME", 2.0)
     assert m is not None, "no SYSTEM_TIME in 2 s"
     assert abs(m.time_unix_usec / 1e6 - time.time()) < 1.0, m
@@ -425,3 +429,10 @@ def test_system_time_is_the_wall_clock(qgc):
     boot_s = (later.time_boot_ms - m.time_boot_ms) / 1e3
     speed = 4.0 if qgc.sysid == SWARM_VEHICLE + 1 else 1.0
     assert boot_s == pytest.approx(wall_s * speed, rel=0.05)
+
+
+@SINGLE
+def test_request_autopilot_capabilities(qgc):
+    """MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520, QGroundControl 4.x): AUTOPILOT_VERSION."""
+    ack, got = qgc.request(mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1, kind="AUTOPILOT_VERSION")
+    assert ack.result == ACCEPTED and len(got) == 1 and got[0].capabilities == CAPABILITIES
