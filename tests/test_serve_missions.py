@@ -253,9 +253,13 @@ def test_mavproxy_wp_load_and_list(server, tmp_path):
         out.expect("20 2 0.0000000000 0.0000000000", 5)  # the last item, read back
         out.send(f"wp save {tmp_path / 'way.txt'}")
         out.expect("Saved 4 waypoints", 5)
+        out.send("long MISSION_START 0 0")  # arms and flies it (takeoff, 2 waypoints, RTL)
+        out.expect("MISSION_START: ACCEPTED", 5)
+        mode = out.expect("Mode ", 5)
     finally:
         proc.kill()
         proc.wait(timeout=10)
+    assert "MISSION" in mode, mode
     assert not any("fence breach" in line for line in out.seen)  # SYS_STATUS: fence healthy
     saved = (tmp_path / "way.txt").read_text().splitlines()
     assert saved[0].startswith("QGC WPL 110") and len(saved) == 5

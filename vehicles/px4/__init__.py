@@ -4,15 +4,21 @@ What MAVSDK, MAVProxy, QGroundControl and pymavlink scripts rely on (PX4's comma
 and mavlink modules; docs/px4.md): identity (system id i + 1, component 1), HEARTBEAT
 with PX4's custom_mode encoding, streams at per-link rates, COMMAND_LONG/COMMAND_INT
 with exactly one COMMAND_ACK each, arming, PX4's modes (OFFBOARD, AUTO.LOITER/TAKEOFF/
-LAND/RTL, POSCTL), offboard setpoints with loss failsafe, parameters and an empty
-mission. In parts, one subject each:
+LAND/RTL/MISSION, POSCTL) and the MAVLink standard modes, offboard setpoints with loss
+failsafe, parameters, the mission protocol for missions, geofences and rally points,
+AUTO.MISSION, PROTOCOL_VERSION, TIMESYNC. In parts, one subject each:
 
 - `state`: what the layer knows per vehicle (arming, mode, owner, altitude, heading)
 - `parameters`: PX4's parameters and the defaults the flight follows
 - `modes`: mode transitions (PX4's mode numbers are `cosim.mavlink.px4modes`')
 - `commands`: COMMAND_LONG / COMMAND_INT, one ACK each
 - `offboard`: a client's setpoints
-- `services`: parameters, the empty mission, MAVFTP refused
+- `services`: parameters, MAVFTP refused; the routing of the other request messages
+- `missions`, `mission_items`, `mission_transfer`: what is stored, what is accepted, the
+  mission protocol (upload, download, clear)
+- `mission_flight`, `fence`, `rally`: AUTO.MISSION, the geofence, RTL's destination
+- `standard_modes`, `timesync`: AVAILABLE_MODES / CURRENT_MODE / PROTOCOL_VERSION,
+  TIMESYNC / SYSTEM_TIME
 - `flight`: the failsafe, own modes' setpoints, altitude; `Px4Dynamics`
 - `telemetry`, `streams`, `geo`: what is streamed, when and on which link, positions
 - `fleet`: `Px4Fleet`, the parts wired together

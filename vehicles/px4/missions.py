@@ -20,9 +20,10 @@ FENCE = mav.MAV_MISSION_TYPE_FENCE  # 1
 RALLY = mav.MAV_MISSION_TYPE_RALLY  # 2
 TYPES = (MISSION, FENCE, RALLY)
 TYPE_NAMES = {MISSION: "mission", FENCE: "fence", RALLY: "rally"}
-#: items a vehicle can store per type (PX4's dataman: DM_KEY_WAYPOINTS_OFFBOARD_0_MAX,
-#: DM_KEY_FENCE_POINTS_MAX, DM_KEY_SAFE_POINTS_MAX)
-CAPACITY = {MISSION: 2000, FENCE: 64, RALLY: 8}
+#: items a vehicle can store per type (PX4's dataman: DM_KEY_WAYPOINTS_OFFBOARD_0_MAX as
+#: PX4 SITL builds it, 10 000 (boards: 500); DM_KEY_FENCE_POINTS_MAX 64;
+#: DM_KEY_SAFE_POINTS_MAX 32)
+CAPACITY = {MISSION: 10_000, FENCE: 64, RALLY: 32}
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ from cosim.mavlink.px4modes import (
     MAIN_POSCTL,
     SUB_LAND,
     SUB_LOITER,
+    SUB_MISSION,
     SUB_RTL,
     SUB_TAKEOFF,
     custom_mode,
@@ -44,7 +45,6 @@ from cosim.mavlink.px4modes import (
 from cosim.vehicles.px4.modes import do_set_mode
 from cosim.vehicles.px4.state import Reply
 
-SUB_MISSION = 4  # AUTO.MISSION (px4_custom_mode.h PX4_CUSTOM_SUB_MODE_AUTO_MISSION)
 NON_STANDARD = mav.MAV_STANDARD_MODE_NON_STANDARD
 ADVANCED = dev.MAV_MODE_PROPERTY_ADVANCED
 #: PROTOCOL_VERSION: MAVLink 2.0 (version 200), speaks 1.0 to 2.0, as PX4 1.15
