@@ -189,8 +189,13 @@ def test_rtl_item_returns_to_the_nearest_rally_point():
     rally point nearer than home and lands there."""
     f = Flight()
     wp = mav.MAV_CMD_NAV_WAYPOINT
-    f.upload(RALLY, [f.item(0, mav.MAV_CMD_NAV_RALLY_POINT, 60, 10, 10, mission_type=RALLY),
-                     f.item(1, mav.MAV_CMD_NAV_RALLY_POINT, -90, 0, 10, mission_type=RALLY)])
+    f.upload(
+        RALLY,
+        [
+            f.item(0, mav.MAV_CMD_NAV_RALLY_POINT, 60, 10, 10, mission_type=RALLY),
+            f.item(1, mav.MAV_CMD_NAV_RALLY_POINT, -90, 0, 10, mission_type=RALLY),
+        ],
+    )
     f.upload(MISSION, [f.item(0, wp, 50, 0, 10, p2=1.0),
                        f.item(1, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, frame=MIS)])  # fmt: skip
     f.command(mav.MAV_CMD_MISSION_START, 0, 0)
@@ -199,8 +204,9 @@ def test_rtl_item_returns_to_the_nearest_rally_point():
     assert math.dist(f.q[0], (60.0, 10.0)) < 1.5, f.q[0]
 
 
-@pytest.mark.parametrize(("action", "mode"), [(2, "AUTO.LOITER"), (3, "AUTO.RTL"),
-                                               (5, "AUTO.LAND"), (1, "AUTO.MISSION")])
+@pytest.mark.parametrize(
+    ("action", "mode"), [(2, "AUTO.LOITER"), (3, "AUTO.RTL"), (5, "AUTO.LAND"), (1, "AUTO.MISSION")]
+)
 def test_geofence_breach_takes_gf_action(action, mode):
     """A mission that leaves an inclusion polygon: the breach's STATUSTEXT, event and the
     GF_ACTION mode (warn only: the mission flies on)."""
@@ -208,8 +214,13 @@ def test_geofence_breach_takes_gf_action(action, mode):
     f.px4.param_values[0]["GF_ACTION"] = float(action)
     vertex = mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
     corners = [(-30, -30), (30, -30), (30, 30), (-30, 30)]
-    f.upload(FENCE, [f.item(k, vertex, n, e, 0, p1=4, frame=mav.MAV_FRAME_GLOBAL_INT,
-                            mission_type=FENCE) for k, (n, e) in enumerate(corners)])
+    f.upload(
+        FENCE,
+        [
+            f.item(k, vertex, n, e, 0, p1=4, frame=mav.MAV_FRAME_GLOBAL_INT, mission_type=FENCE)
+            for k, (n, e) in enumerate(corners)
+        ],
+    )
     f.upload(MISSION, [f.item(0, mav.MAV_CMD_NAV_WAYPOINT, 80, 0, 10, p2=1.0)])
     f.command(mav.MAV_CMD_MISSION_START, 0, 0)
     f.run_until(lambda: any(e["kind"] == "geofence_breach" for e in f.px4.events), 60.0)
