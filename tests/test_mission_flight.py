@@ -243,3 +243,32 @@ def test_exclusion_circle_and_inside_rule():
     assert not inside(fence, np.array([20.0, 1.0]))  # in the exclusion
     assert not inside(fence, np.array([0.0, 60.0]))  # outside the inclusion
     assert inside([], np.array([1e6, 0.0]))  # no fence: inside
+
+
+def test_non_finite_items_fly_without_error():
+    """NaN and infinite parameters, altitudes and counts (what a hostile client may upload):
+    the mission flies to its end and the fence check runs, nothing raises."""
+    f = Flight()
+    nan, inf = math.nan, math.inf
+    wp = mav.MAV_CMD_NAV_WAYPOINT
+    f.upload(MISSION, [
+        f.item(0, wp, 10, 0, nan, p1=nan, p2=nan),
+        f.item(1, mav.MAV_CMD_DO_JUMP, p1=nan, p2=inf, frame=MIS),
+        f.item(2, mav.MAV_CMD_DO_CHANGE_SPEED, p2=nan, frame=MIS),
+        f.item(3, mav.MAV_CMD_NAV_LOITER_TIME, 0, 10, 5, p1=nan),
+        f.item(4, mav.MAV_CMD_NAV_DELAY, p1=-inf, frame=MIS),
+    ])  # fmt: skip
+    vertex = mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+    circle = mav.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
+    gint = mav.MAV_FRAME_GLOBAL_INT
+    f.upload(
+        FENCE,
+        [
+            f.item(0, vertex, 0, 0, 0, p1=nan, frame=gint, mission_type=FENCE),
+            f.item(1, circle, 0, 0, 0, p1=nan, frame=gint, mission_type=FENCE),
+        ],
+    )
+    f.command(mav.MAV_CMD_MISSION_START, 0, 0)
+    f.run_until(lambda: f.px4.progress.finished[0], 60.0)
+    assert [r[0] for r in f.reached] == [0, 3, 4]
+    assert not any(e["kind"] == "geofence_breach" for e in f.px4.events)

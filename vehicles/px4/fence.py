@@ -11,6 +11,7 @@ GF_ACTION's action — 0 none, 1 warn, 2 hold (PX4's default), 3 return, 4 termi
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +33,7 @@ CIRCLES = {
     mav.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION: True,
     mav.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION: False,
 }
+MIN_VERTICES = 3  # a polygon of fewer is no area (the upload refuses it too)
 ACTIONS = {0: "none", 1: "warn", 2: "hold", 3: "return", 4: "terminate", 5: "land"}
 
 
@@ -52,19 +54,21 @@ class Area:
 
 
 def areas(s: Px4State, items: list[Item]) -> list[Area]:
-    """The fence items of one vehicle as areas (a polygon cut short is ignored)."""
+    """The fence items of one vehicle as areas (a polygon cut short or of fewer than 3
+    vertices, a circle of no finite positive radius are ignored)."""
     out, k = [], 0
     while k < len(items):
         item = items[k]
         if item.command in POLYGONS:
-            n = max(int(item.param1), 1)
+            n = max(int(item.param1), 1) if math.isfinite(item.param1) else 1
             group = items[k : k + n]
-            if len(group) == n and all(it.command == item.command for it in group):
+            whole = len(group) == n >= MIN_VERTICES
+            if whole and all(it.command == item.command for it in group):
                 xy = [local_xy(s.params, it.lat_deg, it.lon_deg) for it in group]
                 out.append(Area(POLYGONS[item.command], polygon=Path(np.array(xy))))
             k += n
             continue
-        if item.command in CIRCLES:
+        if item.command in CIRCLES and math.isfinite(item.param1) and item.param1 > 0:
             centre = np.array(local_xy(s.params, item.lat_deg, item.lon_deg))
             out.append(Area(CIRCLES[item.command], centre=centre, radius_m=item.param1))
         k += 1

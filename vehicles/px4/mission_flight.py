@@ -123,7 +123,8 @@ def _do(s: Px4State, i: int, item: Item) -> None:
     if item.command == mav.MAV_CMD_DO_CHANGE_SPEED:  # param2 ≤ 0 (PX4's −1): the default
         default_mps = s.param_values[i]["MPC_XY_CRUISE"]
         prog.speed_mps[i] = item.param2 if item.param2 > 0 else default_mps
-    if item.command == mav.MAV_CMD_DO_JUMP:
+    finite = math.isfinite(item.param1) and math.isfinite(item.param2)
+    if item.command == mav.MAV_CMD_DO_JUMP and finite:  # (NaN: no jump)
         key = (i, item.seq)
         left = prog.jumps.setdefault(key, int(item.param2))
         if left > 0 and 0 <= int(item.param1) < s.missions.count(i, MISSION):
@@ -160,8 +161,8 @@ def _nav(s: Px4State, sp: Setpoints, q: np.ndarray, i: int, item: Item, t_s: flo
     _reached(s, i, item.seq)
     timed = (mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_CMD_NAV_LOITER_TIME, mav.MAV_CMD_NAV_DELAY)
     hold_s = item.param1 if cmd in timed else 0
-    if hold_s > 0 or cmd == mav.MAV_CMD_NAV_LOITER_UNLIM:
-        prog.hold_until_s[i] = t_s + max(hold_s, 0.0)
+    if hold_s > 0 or cmd == mav.MAV_CMD_NAV_LOITER_UNLIM:  # (a NaN hold is none)
+        prog.hold_until_s[i] = t_s + (hold_s if hold_s > 0 else 0.0)
         s.hold_xy[i] = xy
         return False
     prog.go_to(i, item.seq + 1)
