@@ -34,7 +34,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("cosim", "vehicles", "radio", "scenarios")
-COPIED = (*PACKAGES, "tests", "pyproject.toml")
+COPIED = (*PACKAGES, "tests", "examples", "pyproject.toml")
 TIMEOUT_S = 600
 log = logging.getLogger("mutants")
 
@@ -208,6 +208,31 @@ MUTANTS: tuple[Mutant, ...] = (
       "test_serve"),
     m("px4-gcs-rate-cap", "vehicles/px4/streams.py", "rates = {k: min(hz, GCS_MAX_HZ) for k, hz",
       "rates = {k: max(hz, GCS_MAX_HZ) for k, hz", "test_serve"),
+    # --- missions, geofence, standard modes, time (issue 20)
+    m("mission-no-rerequest", "vehicles/px4/mission_transfer.py",
+      "        elif t.upload and t_s - t.last_sent_s >= RETRY_S:",
+      "        elif False:", "test_mission_protocol"),
+    m("mission-acceptance-radius", "vehicles/px4/mission_flight.py",
+      "    return 0 <= dist_m <= radius_m and alt_ok",
+      "    return 0 <= dist_m <= 2 * radius_m and alt_ok",
+      "test_mission_flight", "test_serve_missions"),
+    m("mission-jump-repeats", "vehicles/px4/mission_flight.py",
+      "            prog.jumps[key] = left - 1", "            prog.jumps[key] = left",
+      "test_mission_flight"),
+    m("mission-hold-time", "vehicles/px4/mission_flight.py",
+      "        if cmd == mav.MAV_CMD_NAV_LOITER_UNLIM or t_s < prog.hold_until_s[i]:",
+      "        if cmd == mav.MAV_CMD_NAV_LOITER_UNLIM:", "test_mission_flight"),
+    m("fence-exclusion-ignored", "vehicles/px4/fence.py",
+      "    return (not included or any(included)) and not excluded",
+      "    return not included or any(included)", "test_mission_flight"),
+    m("rally-nearest", "vehicles/px4/rally.py",
+      "    nearest = candidates[np.argmin(", "    nearest = candidates[np.argmax(",
+      "test_mission_flight", "test_serve_missions"),
+    m("mode-change-not-announced", "vehicles/px4/standard_modes.py",
+      "    changed = np.flatnonzero(words != last)", "    changed = np.flatnonzero(words != words)",
+      "test_qgc_connect"),
+    m("timesync-speed", "vehicles/px4/timesync.py", "        return t_s / self.speed",
+      "        return t_s", "test_qgc_connect"),
     m("external-stream-lead", "cosim/live/external.py",
       "        return fresh and now_s - self.stream_since_s >= STREAM_LEAD_S",
       "        return fresh", "test_external_link"),

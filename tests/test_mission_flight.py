@@ -115,6 +115,19 @@ def test_a_mission_flown_item_by_item():
     assert "Mission finished, loitering" in f.texts
 
 
+def test_waypoint_hold_time():
+    """A waypoint's param1: the vehicle stays there that long after reaching it, then the
+    mission goes on (here: it ends)."""
+    f = Flight()
+    f.upload(MISSION, [f.item(0, mav.MAV_CMD_NAV_WAYPOINT, 10, 0, 5, p1=3.0, p2=1.0)])
+    f.command(mav.MAV_CMD_MISSION_START, 0, 0)
+    f.run_until(lambda: f.reached, 60.0)
+    reached_s, xy = f.reached[0][1], f.reached[0][2]
+    f.run_until(lambda: f.px4.progress.finished[0], 10.0)
+    assert f.t_s - reached_s == pytest.approx(3.0, abs=0.02)
+    assert math.dist(f.q[0], xy) < 1.0
+
+
 def test_speed_change_sets_the_cruise():
     """DO_CHANGE_SPEED 8 m/s: the leg after it is flown at 8 m/s, the one before at
     MPC_XY_CRUISE (5 m/s)."""
