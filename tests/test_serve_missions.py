@@ -42,6 +42,7 @@ from cosim.vehicles.px4.geo import EARTH_RADIUS_M
 HOME = (47.397742, 8.545594)  # the scenarios' home_lat_deg, home_lon_deg
 PLAN = ROOT / "examples" / "square.plan"
 EXAMPLE = ROOT / "examples" / "mavsdk_mission.py"
+FORMED_MS = 20_000  # SWARM's 8 MAPs are one component by then (measured: from ~13 s)
 
 
 @pytest.fixture
@@ -270,16 +271,20 @@ def test_mavproxy_wp_load_and_list(server, tmp_path):
 
 
 def test_mission_flown_on_a_swarm_map_while_the_rest_flocks(server):
-    """A mission on MAP 5 of a flying swarm (pymavlink: upload, MISSION_START): a takeover
-    by its mission (event, maps_taken_over 1), the other MAPs keep their controllers; at
-    its end MAP 5 holds; OFFBOARD with no stream hands it back."""
+    """A mission on MAP 5 of a swarm that has formed (pymavlink: upload, MISSION_START): a
+    takeover by its mission (event, maps_taken_over 1); the swarm stays one component
+    while it flies, the others flocking around it; at its end MAP 5 holds; OFFBOARD with
+    no stream hands it back."""
     srv = server("paper", *SWARM, n=8)
     gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{srv.vehicle_port(5)}",
                                      source_system=255, source_component=190)  # fmt: skip
     try:
         gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
-        pos = gcs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
-        assert pos is not None
+        pos = None
+        deadline = time.monotonic() + 20
+        while (pos is None or pos.time_boot_ms < FORMED_MS) and time.monotonic() < deadline:
+            pos = gcs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=1)
+        assert pos is not None and pos.time_boot_ms >= FORMED_MS, "the swarm did not form"
         legs = [(pos.x + 15.0, pos.y, 20.0), (pos.x + 15.0, pos.y + 15.0, 20.0)]
         upload(gcs, 6, [(*offset(n, e), alt) for n, e, alt in legs])
         assert command(gcs, 6, mav.MAV_CMD_MISSION_START, 0, 1) == mav.MAV_RESULT_ACCEPTED
@@ -304,11 +309,14 @@ def test_mission_flown_on_a_swarm_map_while_the_rest_flocks(server):
     summary = srv.summary()
     mine = [(e["kind"], e.get("by"), e.get("to")) for e in summary["events"] if e["maps"] == [5]]
     assert ("takeover", "mission", None) in mine and ("mission_finished", None, None) in mine
+    times = {e["kind"]: e["t_s"] for e in summary["events"] if e["maps"] == [5]}
     assert ("handback", None, "controller") in mine
     with open(srv.out / "metrics.csv", newline="") as f:  # (pdr is empty in a sample
         rows = list(csv.DictReader(f))  # without a beacon sent)
     rows = [{k: float(v) if v else math.nan for k, v in r.items()} for r in rows]
     assert max(r["maps_taken_over"] for r in rows) == 1 and rows[-1]["maps_taken_over"] == 0
+    flown = [r for r in rows if times["takeover"] <= r["t_s"] <= times["mission_finished"]]
+    assert flown and all(r["components"] == 1 for r in flown), [r["components"] for r in flown]
     assert rows[-1]["alive_maps"] == 8
 
 
