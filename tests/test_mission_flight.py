@@ -285,3 +285,22 @@ def test_non_finite_items_fly_without_error():
     f.run_until(lambda: f.px4.progress.finished[0], 60.0)
     assert [r[0] for r in f.reached] == [0, 3, 4]
     assert not any(e["kind"] == "geofence_breach" for e in f.px4.events)
+
+
+def test_breach_by_the_swarm_law_is_an_event_and_takes_the_map():
+    """A swarm MAP flown by its controller (OFFBOARD, airborne) that is outside its fence:
+    the breach names the controller, and hold takes the MAP from it (blocked)."""
+    f = Flight()
+    prm = cosim.scenario("paper", L=2).params
+    px4 = Px4Fleet(prm, 2, np.array([1, 2]), airborne=True, companions=True)
+    q = np.array([[0.0, 0.0], [100.0, 0.0]])
+    circle = f.item(0, mav.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, 0, 0, 0, p1=50,
+                    frame=mav.MAV_FRAME_GLOBAL_INT, mission_type=FENCE)  # fmt: skip
+    for i in (0, 1):
+        px4.missions.replace(i, FENCE, [circle])
+    assert not px4.blocked().any()
+    px4.step(Setpoints(2), q, np.zeros((2, 2)), 0.01, 0.01)
+    breaches = [e for e in px4.events if e["kind"] == "geofence_breach"]
+    assert [(e["maps"], e["by"], e["action"]) for e in breaches] == [([1], "controller", "hold")]
+    assert px4.blocked().tolist() == [False, True]
+    assert mode_name(int(px4.main[1]), int(px4.sub[1])) == "AUTO.LOITER"
