@@ -278,6 +278,14 @@ def test_ramp_and_event_text():
         {"t_s": 10.0, "kind": "jamming_start", "center_m": (5.0, -3.0), "radius_m": 30.0}
     )
     assert level == "WARN" and "(5, -3)" in text and "30 m" in text
+    level, text = event_text({"t_s": 3.0, "kind": "geofence_breach", "maps": [4], "by": "mission",
+                              "action": "return", "north_m": 20.1, "east_m": -3.0})  # fmt: skip
+    assert level == "WARN" and text == (
+        "geofence breach: MAP 4 at (20.1, -3) m, flown by its mission: return"
+    )
+    assert event_text({"kind": "takeover", "maps": [2], "by": "mission"})[1] == (
+        "takeover: MAP 2 flown by its mission"
+    )
 
 
 def test_events_wait_for_their_time_and_refusals_are_summed(tmp_path):

@@ -16,6 +16,23 @@ Line = tuple[float, str, str]  # (t_s, level, text)
 SLACK_S = 1e-9  # an event stamped this much after the sample is still due at it
 
 
+def _breach(e: dict, maps: str) -> tuple[str, str]:
+    where = f"({e.get('north_m', math.nan):g}, {e.get('east_m', math.nan):g}) m"
+    by, action = e.get("by", "?"), e.get("action", "?")
+    return "WARN", f"geofence breach: MAP {maps} at {where}, flown by its {by}: {action}"
+
+
+#: the mission events of served vehicles (`cosim.vehicles.px4`): kind → (level, line)
+MISSION_KINDS = {
+    "mission_uploaded": lambda e, maps: (
+        "INFO",
+        f"{e.get('mission_type', 'mission')} uploaded: MAP {maps}, {e.get('count')} items",
+    ),
+    "mission_finished": lambda e, maps: ("INFO", f"mission finished: MAP {maps}"),
+    "geofence_breach": _breach,
+}
+
+
 def event_text(e: dict) -> tuple[str, str]:
     """(level, one line) of a run event."""
     kind = e.get("kind", "")
@@ -31,13 +48,16 @@ def event_text(e: dict) -> tuple[str, str]:
         return "INFO", f"jamming ends: disk at ({x:g}, {y:g}) m"
     maps = ", ".join(str(m) for m in e.get("maps", []))
     if kind == "takeover":
-        return "WARN", f"takeover: MAP {maps} flown by a MAVLink client"
+        by = "its mission" if e.get("by") == "mission" else "a MAVLink client"
+        return "WARN", f"takeover: MAP {maps} flown by {by}"
     if kind == "handback":
         return "INFO", f"handback: MAP {maps} back to its {e.get('to', 'controller')}"
     if kind == "mode":
         return "INFO", f"mode: MAP {maps} now {e.get('mode', '?')}"
     if kind in ("armed", "disarmed"):
         return "INFO", f"{kind}: MAP {maps}" + (f" ({e['reason']})" if "reason" in e else "")
+    if kind in MISSION_KINDS:
+        return MISSION_KINDS[kind](e, maps)
     if kind == "refused":
         n = len(e.get("vehicles", []))
         return "ERROR", f"{n} setpoint(s) refused: {e.get('reason', '?')}"
