@@ -297,3 +297,12 @@ def test_the_repository_root_is_not_needed():
                           env=ENV, cwd=str(ROOT.parent))  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "6"
+
+
+def test_serve_writes_the_rerun_recording_it_is_asked_for(tmp_path):
+    """cosim.serve(..., rrd=PATH) records as `cosim serve --rrd` does (it wrote nothing)."""
+    rrd = tmp_path / "live.rrd"
+    scn = cosim.scenario("single", duration_s=0.5)
+    with cosim.serve(scn, speed=5.0, gcs=None, rrd=rrd, **_ports(1)) as swarm:
+        assert swarm.endpoints
+    assert rrd.is_file() and rrd.stat().st_size > 1000

@@ -131,11 +131,13 @@ class _Server(threading.Thread):
         self.error: BaseException | None = None
 
     def run(self) -> None:
+        from cosim.app.recording import rerun_observer
         from cosim.app.runner import run_scenario
         from cosim.live.clock import Stopped
         from cosim.live.served import Served
 
         scenario, seed, options, out, tlog, rrd, resources = self.args
+        observers = rerun_observer(rrd, scenario, seed, "serve")  # as `cosim serve --rrd`
 
         def factory(params, seed_, taps):
             self.served = Served(params, seed_, taps, options)
@@ -143,13 +145,16 @@ class _Server(threading.Thread):
             return self.served
 
         try:
-            run_scenario(scenario, seed, out, "serve", tlog=tlog, figures=False,
-                         factory=factory, resources=resources, rrd=rrd)  # fmt: skip
+            run_scenario(scenario, seed, out, "serve", observers=observers, tlog=tlog,
+                         figures=False, factory=factory, resources=resources,
+                         rrd=rrd)  # fmt: skip
         except Stopped:
             pass
         except BaseException as exc:  # handed to the caller's thread
             self.error = exc
         finally:
+            for o in observers:
+                o.close()
             self.ready.set()
 
 

@@ -80,7 +80,7 @@ RING_SEGMENTS = 32
 LEGEND = """\
 **MSDs** (ground): blue served · red unserved. **MAPs** (altitude h, id labels): green alive ·
 yellow over capacity (> N_max users) · grey failed, left where it failed · blue flown by a
-MAVLink client (`cosim serve`). **Magenta** c0…:
+MAVLink client or its mission (`cosim serve`). **Magenta** c0…:
 cluster centres. **Links**: MAP pairs with a_ij > 0, dim = weak … bright cyan = 1.
 **Radio delivery** tab: the links coloured by measured beacon delivery over the last second,
 red 0 · amber ½ · green 1 · grey nothing sent. Drag to orbit, scroll to zoom, double-click
