@@ -180,3 +180,17 @@ def test_local_statistics_assign_by_each_maps_own_estimate():
     stats = local_statistics(y, server, centers).reshape(2, 2, 3)
     np.testing.assert_array_equal(stats[0], [[0, 0, 1], [10, 0, 1]])
     np.testing.assert_array_equal(stats[1], [[10, 0, 1], [0, 0, 0]])
+
+
+def test_center_error_and_disagreement():
+    from cosim.swarm.consensus import center_disagreement_m, center_error_m
+
+    truth = np.array([[0.0, 0.0], [100.0, 0.0]])
+    off = np.array([[3.0, 4.0], [0.0, 0.0]])
+    est = np.array([truth, truth + off, truth + 1000.0])  # 3 MAPs
+    alive = np.array([True, True, False])
+    mean, worst = center_error_m(est, truth, alive)
+    assert (mean, worst) == (1.25, 2.5)  # MAP 1: (5 + 0) / 2; the failed MAP 2 not counted
+    assert center_disagreement_m(est, alive) == pytest.approx((2.5 + 2.5 + 0 + 0) / 4)
+    assert center_disagreement_m(est[:1], alive[:1]) == 0.0
+    assert np.isnan(center_error_m(est, truth, np.zeros(3, dtype=bool))[0])

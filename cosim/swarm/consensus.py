@@ -207,3 +207,24 @@ class DistributedKMeans:
     def current(self) -> np.ndarray:
         """(n, k, 2) each MAP's running ratio now (the estimates until the epoch ends)."""
         return ratios(self.consensus.mass, self.estimates)
+
+
+def center_error_m(
+    estimates: np.ndarray, truth: np.ndarray, alive: np.ndarray
+) -> tuple[float, float]:
+    """(mean, max) over alive MAPs of the mean distance [m] between a MAP's k centres and
+    the true ones, matched by label (labels are aligned by the shared start); NaN, NaN
+    with no MAP alive."""
+    if not alive.any():
+        return float("nan"), float("nan")
+    per_map = np.hypot(*(estimates[alive] - truth[None]).transpose(2, 0, 1)).mean(axis=1)
+    return float(per_map.mean()), float(per_map.max())
+
+
+def center_disagreement_m(estimates: np.ndarray, alive: np.ndarray) -> float:
+    """The spread of the alive MAPs' estimates [m]: the mean distance of a MAP's centre to
+    the alive MAPs' mean of that centre, over MAPs and labels (0: all agree)."""
+    if not alive.any():
+        return float("nan")
+    est = estimates[alive]
+    return float(np.hypot(*(est - est.mean(axis=0)).transpose(2, 0, 1)).mean())
