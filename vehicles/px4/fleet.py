@@ -16,11 +16,13 @@ import numpy as np
 from cosim.vehicles.dynamics import Setpoints
 from cosim.vehicles.px4.commands import Commands
 from cosim.vehicles.px4.flight import step as fly
+from cosim.vehicles.px4.mission_transfer import Transfers
 from cosim.vehicles.px4.modes import enter_offboard, set_mode
 from cosim.vehicles.px4.offboard import on_setpoint
 from cosim.vehicles.px4.services import SERVICES
 from cosim.vehicles.px4.state import Px4State, Reply
 from cosim.vehicles.px4.streams import StreamBatch, Streams
+from cosim.vehicles.px4.timesync import NO_WALL
 
 COMMAND_TYPES = ("COMMAND_LONG", "COMMAND_INT")
 
@@ -35,6 +37,9 @@ class Px4Fleet(Px4State):
         self.streams = Streams(self.params, self.n)
         self.seq = self.streams.seq  # per link kind: the next sequence number per vehicle
         self.commands = Commands(self, self.streams)
+        self.transfers = Transfers()  # the mission protocol's transfers
+        self.reported_modes = self.custom_modes()  # what CURRENT_MODE last said
+        self.time_base = NO_WALL  # `cosim serve` maps the clock to the wall's at its start
 
     def handle(self, i: int, msg, link: object, t_s: float, q: np.ndarray) -> list[Reply]:
         """One decoded message from a client to vehicle i at time t_s; the replies."""

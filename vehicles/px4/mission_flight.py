@@ -320,10 +320,8 @@ def set_current(s: Px4State, i: int, msg, link: object) -> list[Reply]:
 def _announce(s: Px4State, i: int) -> None:
     """MISSION_CURRENT due at once on every link (PX4 sends it when the current item
     changes)."""
-    streams = getattr(s, "streams", None)
-    if streams is not None:
-        for due in streams.next_s.values():
-            due["mission_current"][i] = 0.0
+    for due in s.streams.next_s.values():
+        due["mission_current"][i] = 0.0
 
 
 #: MAV_CMD → handler (s, c: Command) -> Outcome

@@ -141,15 +141,6 @@ class Transfers:
         return False
 
 
-def transfers(s: Px4State) -> Transfers:
-    """The fleet's mission protocol state (kept on the layer's state, made at first use)."""
-    book = getattr(s, "_mission_transfers", None)
-    if book is None:
-        book = Transfers()
-        s._mission_transfers = book  # type: ignore[attr-defined]
-    return book
-
-
 # ----------------------------------------------------------------------------- replies
 
 
@@ -163,7 +154,7 @@ def _ack(s: Px4State, i: int, p: Partner, result: int, mission_type: int) -> Rep
 def _request(s: Px4State, i: int, t: Transfer) -> Reply:
     """Ask t's partner for item t.seq (MISSION_REQUEST_INT, or MISSION_REQUEST in float
     mode); the retry clock restarts."""
-    book = transfers(s)
+    book = s.transfers
     t.last_sent_s = book.now_s
     kind = (
         mav.MAVLink_mission_request_int_message
@@ -176,9 +167,7 @@ def _request(s: Px4State, i: int, t: Transfer) -> Reply:
 def _item(s: Px4State, i: int, p: Partner, mission_type: int, seq: int, as_int: bool) -> Reply:
     """Stored item seq of a type to p, `current` set on the mission's current item."""
     item = s.missions.items(i, mission_type)[seq]
-    current_seq = getattr(s, "mission_current_seq", None)
-    current_seq = 0 if current_seq is None else int(current_seq[i])
-    current = int(mission_type == MISSION and seq == current_seq)
+    current = int(mission_type == MISSION and seq == s.mission_current_seq[i])
     return Reply(i, p.link, to_message(item.renumbered(seq), p.target, current, as_int))
 
 
@@ -204,7 +193,7 @@ def on_count(s: Px4State, i: int, msg, link: object) -> list[Reply]:
     """MISSION_COUNT: start an upload (or clear the type, or refuse)."""
     if not _addressed(s, i, msg):
         return []
-    book, p, kind = transfers(s), Partner.of(msg, link), int(msg.mission_type)
+    book, p, kind = s.transfers, Partner.of(msg, link), int(msg.mission_type)
     if not book.free_for(i, p):
         return _busy(s, i, p, kind, "WPM: IGN MISSION_COUNT: Busy")
     if kind not in TYPES:
@@ -224,7 +213,7 @@ def on_item(s: Px4State, i: int, msg, link: object) -> list[Reply]:
     """MISSION_ITEM / MISSION_ITEM_INT: the upload's next item, checked and stored."""
     if not _addressed(s, i, msg):
         return []
-    book, p, kind, seq = transfers(s), Partner.of(msg, link), int(msg.mission_type), int(msg.seq)
+    book, p, kind, seq = s.transfers, Partner.of(msg, link), int(msg.mission_type), int(msg.seq)
     t = book.active.get(i)
     if t is not None and t.sent_all:
         del book.active[i]
@@ -268,7 +257,7 @@ def on_item(s: Px4State, i: int, msg, link: object) -> list[Reply]:
 def _clear(s: Px4State, i: int, kind: int) -> None:
     """Vehicle i stores no item of this type (an upload of 0 items, MISSION_CLEAR_ALL)."""
     s.missions.clear(i, kind)
-    book = transfers(s)
+    book = s.transfers
     last = book.last_upload.get(i)
     if last is not None and last[1] == kind:
         del book.last_upload[i]
@@ -279,7 +268,7 @@ def on_clear_all(s: Px4State, i: int, msg, link: object) -> list[Reply]:
     """MISSION_CLEAR_ALL: clear one type, or all three (255)."""
     if not _addressed(s, i, msg):
         return []
-    book, p, kind = transfers(s), Partner.of(msg, link), int(msg.mission_type)
+    book, p, kind = s.transfers, Partner.of(msg, link), int(msg.mission_type)
     if not book.free_for(i, p):
         return _busy(s, i, p, kind, "WPM: IGN CLEAR CMD: Busy")
     if kind != TYPE_ALL and kind not in TYPES:
@@ -296,7 +285,7 @@ def on_request_list(s: Px4State, i: int, msg, link: object) -> list[Reply]:
     """MISSION_REQUEST_LIST: start a download, answered with MISSION_COUNT."""
     if not _addressed(s, i, msg):
         return []
-    book, p, kind = transfers(s), Partner.of(msg, link), int(msg.mission_type)
+    book, p, kind = s.transfers, Partner.of(msg, link), int(msg.mission_type)
     if not book.free_for(i, p):
         s.statustext(i, "Mission download request ignored, already active", INFO)
         return [_ack(s, i, p, mav.MAV_MISSION_DENIED, kind)]
@@ -312,7 +301,7 @@ def on_request(s: Px4State, i: int, msg, link: object) -> list[Reply]:
     """MISSION_REQUEST / MISSION_REQUEST_INT: one item, MISSION_ITEM / MISSION_ITEM_INT."""
     if not _addressed(s, i, msg):
         return []
-    book, p, kind, seq = transfers(s), Partner.of(msg, link), int(msg.mission_type), int(msg.seq)
+    book, p, kind, seq = s.transfers, Partner.of(msg, link), int(msg.mission_type), int(msg.seq)
     as_int = msg.get_type() == "MISSION_REQUEST_INT"
     book.set_int(i, p, as_int)
     t = book.active.get(i)
@@ -344,7 +333,7 @@ def on_ack(s: Px4State, i: int, msg, link: object) -> list[Reply]:
     between int and float mode (UNSUPPORTED, as PX4)."""
     if not _addressed(s, i, msg):
         return []
-    book, p = transfers(s), Partner.of(msg, link)
+    book, p = s.transfers, Partner.of(msg, link)
     t = book.active.get(i)
     if t is None or t.partner != p:
         return []
@@ -370,7 +359,7 @@ def tick(s: Px4State, t_s: float) -> None:
     """Every step: re-ask an upload's item after RETRY_S, give a transfer up TIMEOUT_S
     after the partner's last message (STATUSTEXT "Operation timeout", MISSION_ACK
     OPERATION_CANCELLED; a download whose items were all sent ends quietly)."""
-    book = transfers(s)
+    book = s.transfers
     book.now_s = t_s
     for i, t in list(book.active.items()):
         if t_s - t.last_recv_s > TIMEOUT_S:

@@ -118,12 +118,9 @@ def track_changes(s) -> None:
 
     The stream's next instant goes back by one interval (to the last one, already past),
     so the extra message goes out now and the stream keeps its cadence; a stream turned
-    off (infinite interval) stays off. The words last seen are kept on s."""
+    off (infinite interval) stays off. The words last seen are `s.reported_modes`."""
     words = s.custom_modes()
-    last = getattr(s, "reported_modes", None)
-    s.reported_modes = words.copy()
-    if last is None:
-        return
+    last, s.reported_modes = s.reported_modes, words
     changed = np.flatnonzero(words != last)
     if not len(changed):
         return

@@ -13,7 +13,7 @@ stable at any speed:
   simulated time / S, time_boot_ms = the simulated time (as every time_boot_ms here).
 
 `cosim serve` sets the run's `TimeBase` on the PX4 layer (`s.time_base`) when the run
-starts; without one (a layer built outside a serve) the unix time starts at 0, the
+starts; until then (`NO_WALL`, and outside a serve) the unix time starts at 0, the
 speed is 1 and the TIMESYNC clock reads 0.
 """
 
@@ -47,18 +47,13 @@ class TimeBase:
 NO_WALL = TimeBase()  # outside `cosim serve`
 
 
-def time_base(s) -> TimeBase:
-    """The PX4 layer's `TimeBase` (`NO_WALL` if none was set)."""
-    return getattr(s, "time_base", NO_WALL)
-
-
 def timesync(s, i: int, msg, link: object) -> list[Reply]:
     """TIMESYNC: a request (tc1 0) answered with tc1 = the vehicle's clock [ns] (never 0,
     which would read as a request), ts1 echoed; a reply ignored and counted."""
     if msg.tc1 != 0:
         s.count("timesync replies ignored")
         return []
-    base = time_base(s)
+    base = s.time_base
     tc1 = max(1, round(base.wall_s(base.now_s()) * NS))
     s.count("timesync requests answered")
     return [Reply(i, link, mav.MAVLink_timesync_message(tc1, int(msg.ts1)))]
@@ -66,7 +61,7 @@ def timesync(s, i: int, msg, link: object) -> list[Reply]:
 
 def system_time(s, ids, q, p, t_s: float) -> dict:
     """SYSTEM_TIME: the wall clock's unix time the simulated t_s maps to, and t_s itself."""
-    base = time_base(s)
+    base = s.time_base
     unix_us = round((base.unix_start_s + base.wall_s(t_s)) * US)
     return {"time_unix_usec": unix_us, "time_boot_ms": round(t_s * MS)}
 
