@@ -64,6 +64,9 @@ def fly(s: Px4State, sp: Setpoints, q: np.ndarray, t_s: float, dt_s: float) -> N
         if prog.seen[i] != s.missions.version[MISSION][i]:  # a new upload: start over
             prog.seen[i] = s.missions.version[MISSION][i]
             prog.restart(i)
+            items = s.missions.items(i, MISSION)
+            nav = [k for k, it in enumerate(items) if it.command in NAV_COMMANDS]
+            prog.last_nav[i] = nav[-1] if nav else -1
             if s.missions.count(i, MISSION) == 0:  # cleared in flight: hold where it is
                 prog.finished[i] = True
                 s.hold_xy[i], s.z_target_m[i] = q[i], s.z_m[i]
@@ -208,8 +211,7 @@ def _reached(s: Px4State, i: int, seq: int) -> None:
 
 def _last_nav(s: Px4State, i: int, seq: int) -> bool:
     """No navigation item follows item seq (the vehicle stops at it)."""
-    later = s.missions.items(i, MISSION)[seq + 1 :]
-    return not any(it.command in NAV_COMMANDS for it in later)
+    return seq >= s.progress.last_nav[i]
 
 
 def _target(s: Px4State, q: np.ndarray, i: int, item: Item) -> tuple[np.ndarray, float]:

@@ -96,8 +96,9 @@ class MissionProgress:
     store version these refer to (a new upload starts over), `hold_until_s` the end of
     a hold at a reached waypoint (NaN: not reached yet), `speed_mps` the cruise speed
     (MPC_XY_CRUISE, DO_CHANGE_SPEED), `landing` a NAV_LAND descending, `takeoff_first`
-    the climb PX4 inserts when a mission starts on the ground, `jumps` the DO_JUMP
-    repeats left per (vehicle, item)."""
+    the climb PX4 inserts when a mission starts on the ground, `last_nav` the mission's
+    last navigation item (where it stops), `jumps` the DO_JUMP repeats left per
+    (vehicle, item)."""
 
     def __init__(self, n: int, cruise_mps: float) -> None:
         self.cruise_mps = cruise_mps
@@ -110,6 +111,7 @@ class MissionProgress:
         self.speed_mps = np.full(n, cruise_mps)
         self.landing = np.zeros(n, dtype=bool)
         self.takeoff_first = np.zeros(n, dtype=bool)
+        self.last_nav = np.full(n, -1, dtype=np.int64)  # the mission's last nav item
         self.jumps: dict[tuple[int, int], int] = {}
 
     def restart(self, i: int, seq: int = 0) -> None:
