@@ -414,18 +414,22 @@ class _Lines:
         self.proc.stdin.flush()
 
 
+def start_mavproxy(push_port: int, cwd: Path) -> subprocess.Popen:
+    """MAVProxy listening on a push port (no state files), its output merged, text mode."""
+    return subprocess.Popen(
+        [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{push_port}", "--no-state"],
+        cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+
+
 def test_mavproxy_sees_the_px4_vehicle_and_its_offboard_mode(serve, tmp_path):
     """MAVProxy on MAP 3's push port: heartbeat, PX4 detected (its mode names), OFFBOARD;
     a mode change to hold and the hand-back through MAVProxy's `long` command."""
     if not MAVPROXY.exists():
         pytest.skip(f"MAVProxy is not installed next to {sys.executable}")
     srv = serve("paper", "L=8", "M=200", n=8, speed=1.0)
-    proc = subprocess.Popen(
-        [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{srv.push_port(3)}",
-         "--no-state"],
-        cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )  # fmt: skip
+    proc = start_mavproxy(srv.push_port(3), tmp_path)
     try:
         out = _Lines(proc)
         out.expect("Detected vehicle 4:1", 20)  # system id 4 = MAP 3, component 1

@@ -30,6 +30,7 @@ from test_serve_clients import (
     _mavsdk,
     _mavsdk_log,
     mavsdk_drone,
+    start_mavproxy,
     wait_for,
 )
 
@@ -236,12 +237,7 @@ def test_mavproxy_wp_load_and_list(server, tmp_path):
     path = tmp_path / "square.txt"
     path.write_text(WPL.format(lat0=HOME[0], lon0=HOME[1], lat1=lat1, lon1=lon1, lat2=lat2,
                                lon2=lon2))  # fmt: skip
-    proc = subprocess.Popen(
-        [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{srv.push_port(0)}",
-         "--no-state"],
-        cwd=tmp_path, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )  # fmt: skip
+    proc = start_mavproxy(srv.push_port(0), tmp_path)
     try:
         out = _Lines(proc)
         out.expect("online system 1", 20)
