@@ -30,7 +30,7 @@ from pymavlink.dialects.v20 import common as mav
 from cosim.mavlink.px4modes import MAIN_AUTO, SUB_LOITER, SUB_MISSION, SUB_RTL
 from cosim.vehicles.px4.geo import local_xy
 from cosim.vehicles.px4.missions import MISSION, Item
-from cosim.vehicles.px4.modes import do_set_mode, set_mode
+from cosim.vehicles.px4.modes import enter_mission, set_mode
 from cosim.vehicles.px4.rally import return_target
 from cosim.vehicles.px4.state import ACK, Command, Px4State, Reply
 
@@ -279,7 +279,7 @@ def _mission_start(s: Px4State, c: Command) -> int:
         s.armed[c.i] = True
         s.home_xy[c.i] = c.q[c.i]
         s.event(c.t_s, "armed", c.i)
-    return _enter(s, c)
+    return enter_mission(s, c.i, c.t_s, c.q)
 
 
 def _set_current(s: Px4State, c: Command) -> int:
@@ -298,12 +298,6 @@ def _set_current(s: Px4State, c: Command) -> int:
         s.progress.go_to(c.i, seq_i)
     _announce(s, c.i)
     return ACK
-
-
-def _enter(s: Px4State, c: Command) -> int:
-    """AUTO.MISSION through DO_SET_MODE (`cosim.vehicles.px4.modes.do_set_mode`)."""
-    base = float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-    return do_set_mode(s, c.i, [base, MAIN_AUTO, SUB_MISSION, 0.0], c.t_s, c.q)
 
 
 def set_current(s: Px4State, i: int, msg, link: object) -> list[Reply]:

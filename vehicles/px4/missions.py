@@ -100,15 +100,14 @@ class MissionProgress:
     last navigation item (where it stops), `jumps` the DO_JUMP repeats left per
     (vehicle, item)."""
 
-    def __init__(self, n: int, cruise_mps: float) -> None:
-        self.cruise_mps = cruise_mps
+    def __init__(self, n: int) -> None:
         self.current = np.zeros(n, dtype=np.int64)
         self.reached = np.full(n, -1, dtype=np.int64)
         self.finished = np.zeros(n, dtype=bool)
         self.started = np.zeros(n, dtype=bool)
         self.seen = np.zeros(n, dtype=np.int64)
         self.hold_until_s = np.full(n, np.nan)
-        self.speed_mps = np.full(n, cruise_mps)
+        self.speed_mps = np.zeros(n)  # set from MPC_XY_CRUISE when the mission starts
         self.landing = np.zeros(n, dtype=bool)
         self.takeoff_first = np.zeros(n, dtype=bool)
         self.last_nav = np.full(n, -1, dtype=np.int64)  # the mission's last nav item
@@ -119,7 +118,6 @@ class MissionProgress:
         self.current[i], self.reached[i] = seq, -1
         self.finished[i] = self.started[i] = self.landing[i] = False
         self.hold_until_s[i] = np.nan
-        self.speed_mps[i] = self.cruise_mps
         self.jumps = {k: v for k, v in self.jumps.items() if k[0] != i}
 
     def go_to(self, i: int, seq: int) -> None:

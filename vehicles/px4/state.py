@@ -105,7 +105,7 @@ class Px4State:
         #: the mission, geofence and rally points each vehicle stores
         self.missions = MissionStore(n)
         self.fences = FenceState(n)
-        self.progress = MissionProgress(n, self.param_values[0]["MPC_XY_CRUISE"] if n else 0.0)
+        self.progress = MissionProgress(n)
 
     # ------------------------------------------------------------------ views
 
