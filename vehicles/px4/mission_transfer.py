@@ -13,8 +13,7 @@ Per vehicle one transfer at a time, with one partner (system, component, link):
   CAPACITY is NO_SPACE; an unknown type INVALID.
 - **download**: MISSION_REQUEST_LIST → MISSION_COUNT; each MISSION_REQUEST_INT →
   MISSION_ITEM_INT, MISSION_REQUEST → MISSION_ITEM; the partner's MISSION_ACK ends it.
-  `current` is 1 on the mission's current item (`s.mission_current_seq[i]` if the
-  mission's execution provides it, else item 0).
+  `current` is 1 on the mission's current item (`s.progress.current`).
 - **MISSION_CLEAR_ALL** (mission_type 255: all three) → MISSION_ACK ACCEPTED.
 
 Addressed are target system 0 or the vehicle's, target component 0, 1 or 190
@@ -167,7 +166,7 @@ def _request(s: Px4State, i: int, t: Transfer) -> Reply:
 def _item(s: Px4State, i: int, p: Partner, mission_type: int, seq: int, as_int: bool) -> Reply:
     """Stored item seq of a type to p, `current` set on the mission's current item."""
     item = s.missions.items(i, mission_type)[seq]
-    current = int(mission_type == MISSION and seq == s.mission_current_seq[i])
+    current = int(mission_type == MISSION and seq == s.progress.current[i])
     return Reply(i, p.link, to_message(item.renumbered(seq), p.target, current, as_int))
 
 

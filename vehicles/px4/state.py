@@ -118,11 +118,6 @@ class Px4State:
         """Each vehicle's PX4 custom_mode word, as its HEARTBEAT reports it."""
         return custom_mode(self.main, self.sub)
 
-    @property
-    def mission_current_seq(self) -> np.ndarray:
-        """Each vehicle's current mission item (MISSION_CURRENT.seq)."""
-        return self.progress.current
-
     def in_mission(self) -> np.ndarray:
         """Vehicles in AUTO.MISSION."""
         return (self.main == MAIN_AUTO) & (self.sub == SUB_MISSION)
