@@ -37,12 +37,13 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.rng import stream
-from cosim.live.udp import MAX_DATAGRAM, MAX_PEERS, MAX_PER_POLL, close_udp, open_udp
+from cosim.live.udp import MAX_DATAGRAM, MAX_PEERS, MAX_PER_POLL, close_udp, open_all, open_udp
 from cosim.mavlink.anyframe import (
     REASONS,
     AnyFrameCodec,
@@ -87,14 +88,8 @@ class RadioPorts:
         self.listening = np.zeros(n, dtype=bool)
         self.counters: list[Counter[str]] = [Counter() for _ in range(n)]
         self.selector = selectors.DefaultSelector()
-        self.sockets: list[socket.socket] = []
         self.stamped = False
-        try:
-            for i, port in enumerate(self.ports):
-                self.sockets.append(self._open(bind, port, i))
-        except BaseException:
-            self.close()
-            raise
+        self.sockets = open_all(self.selector, self.ports, partial(self._open, bind))
 
     def _open(self, bind: str, port: int, i: int) -> socket.socket:
         what = f"MAP {i}: radio port"

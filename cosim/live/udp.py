@@ -18,6 +18,7 @@ import socket
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
@@ -48,6 +49,19 @@ def open_udp(selector, bind: str, port: int, key: int, what: str, hint: str = ""
     sock.setblocking(False)
     selector.register(sock, selectors.EVENT_READ, key)
     return sock
+
+
+def open_all(selector, ports: list[int], open_one) -> list[socket.socket]:
+    """Every port opened by open_one(port, index); if one fails, those already open are
+    closed before the error goes on."""
+    sockets: list[socket.socket] = []
+    try:
+        for i, port in enumerate(ports):
+            sockets.append(open_one(port, i))
+    except BaseException:
+        close_udp(selector, sockets)
+        raise
+    return sockets
 
 
 def close_udp(selector, sockets: list[socket.socket]) -> None:
@@ -91,16 +105,8 @@ class UdpEdge:
         self.has_peer = np.zeros(self.n, dtype=bool)  # vehicles with a learned peer
         self.counters: list[Counter[str]] = [Counter() for _ in range(self.n)]
         self.selector = selectors.DefaultSelector()
-        self.sockets: list[socket.socket] = []
-        self.packers = []
-        try:
-            for i, port in enumerate(self.ports):
-                self.sockets.append(self._open(bind, port, i))
-        except BaseException:
-            self.close()
-            raise
-        for sysid in sysids:
-            self.packers.append(mav.MAVLink(None, srcSystem=int(sysid), srcComponent=1))
+        self.sockets = open_all(self.selector, self.ports, partial(self._open, bind))
+        self.packers = [mav.MAVLink(None, srcSystem=int(s), srcComponent=1) for s in sysids]
         self.taps: list[Callable[[list[bytes]], None]] = []
 
     def _open(self, bind: str, port: int, i: int) -> socket.socket:
