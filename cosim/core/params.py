@@ -24,7 +24,10 @@ MAX_TIME_S = 1.0e9
 TIME_KEYS = (
     "ts", "duration_s", "sample_period_s", "window_s", "beacon_period_s", "centroid_period_s",
     "neighbor_timeout_s", "latency_s", "control_period_s", "autopilot_tau_s", "offboard_loss_s",
+    "consensus_epoch_s", "ground_outage",
 )  # fmt: skip
+DEBUG_FLOATS = 58  # DEBUG_FLOAT_ARRAY.data: float[58] (the beacon's room)
+CONSENSUS_FIRST = 6  # beacon data: x, y, vx, vy, N_u, epoch number, then 3k totals
 MAX_FRAME_BITS = 8 * 280  # the longest MAVLink 2 frame (signed), for the airtime bound
 #: Rules across keys that `Params._consistent` checks, as `cosim keys` states them.
 TICK_KEYS = ("ts", "sample_period_s", "beacon_period_s", "centroid_period_s", "control_period_s")
@@ -209,6 +212,23 @@ class Params(BaseModel):
     ground_pdr: float = Field(
         0.9, ge=0.0, le=1.0, description="delivery probability of the lossy ground link [1]"
     )
+    centers: Literal["ground", "consensus"] = Field(
+        "ground",
+        description="who gives the MAPs the cluster centres: the ground station, or the "
+        "MAPs themselves by consensus over the D2D radio (no ground station)",
+    )
+    ground_outage: float | None = Field(
+        None,
+        ge=0.0,
+        description="time at which the ground station and its link die; the MAPs keep the "
+        "last centres they heard (no effect with centers = consensus) [s]",
+    )
+    consensus_epoch_s: float = Field(
+        1.0,
+        gt=0.0,
+        description="consensus: the MAPs agree on new centres and restart their statistics "
+        "from what they serve now this often (a shared clock) [s]",
+    )
     autopilot_kp: float = Field(4.0, ge=0.0, description="autopilot position gain [1/s²]")
     autopilot_kv: float = Field(4.0, ge=0.0, description="autopilot velocity gain [1/s]")
     autopilot_tau_s: float = Field(
@@ -276,9 +296,22 @@ class Params(BaseModel):
                 _bad("duration_s", self.duration_s, f"gives {steps:g} steps of ts; at most 1e8")
             )
         self._times_fit_the_clock()
+        self._consensus_fits()
         if not all(map(math.isfinite, (*self.sigma_consts, self.r * self.r))):
             raise ValueError(_bad("r", self.r, f"r² or ε·r² (eps = {self.eps:g}) overflows"))
         return self
+
+    def _consensus_fits(self) -> None:
+        """Consensus: the statistics of k clusters and the epoch ride in the beacon."""
+        if self.centers != "consensus":
+            return
+        if CONSENSUS_FIRST + 3 * self.k > DEBUG_FLOATS:
+            most = (DEBUG_FLOATS - CONSENSUS_FIRST) // 3
+            raise ValueError(_bad("k", self.k, f"at most {most} with centers = 'consensus' "
+                                  f"(a beacon carries 6 + 3k of {DEBUG_FLOATS} floats)"))
+        if self.consensus_epoch_s < self.beacon_period_s:
+            raise ValueError(_bad("consensus_epoch_s", self.consensus_epoch_s,
+                                  f"must be ≥ beacon_period_s = {self.beacon_period_s:g}"))
 
     def _times_fit_the_clock(self) -> None:
         """Every time ≤ MAX_TIME_S, and a frame's airtime too (the clock counts int64 µs)."""

@@ -15,6 +15,7 @@ COMPONENTS: tuple[str, ...] = (
     "vehicles",
     "ground",
     "fuzz",
+    "consensus",
 )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,6 +23,14 @@ class Sample:
     components: int
     served_msds: int
     overloaded_maps: int
+    #: mean and max over alive MAPs of the distance [m] from the centres a MAP holds to the
+    #: centralised Lloyd centres of all MSDs (matched by label; `cosim.swarm.consensus`)
+    center_error_m: float = math.nan
+    center_error_max_m: float = math.nan
+    #: the spread of the alive MAPs' centres [m] (0: they agree)
+    center_disagreement_m: float = math.nan
+    #: bytes of consensus statistics put on the air per second (beacon fields)
+    consensus_bytes_per_s: float = 0.0
 
     @staticmethod
     def columns() -> list[str]:

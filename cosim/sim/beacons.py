@@ -1,7 +1,9 @@
 """Beacons: the MAP state each controller broadcasts over the radio, and their storing.
 
 A beacon is a `DEBUG_FLOAT_ARRAY` named `BEACON` from a MAP's companion computer:
-array_id = MAP id, data = x, y, vx, vy, N_u. Delivered copies go into the receivers'
+array_id = MAP id, data = x, y, vx, vy, N_u; with `centers = "consensus"` also data[5] =
+epoch number (epoch + 1) and data[6 : 6 + 3k] = the MAP's running totals
+(`cosim.swarm.consensus`). Delivered copies go into the receivers'
 `Knowledge` (what each MAP heard); the frames are packed and read by compiled loops
 straight from the frame bytes.
 """
@@ -95,6 +97,38 @@ def store_beacons(valid, rows, payload_len, at_rec, name, frame, receiver, known
         known.nu[rid, s] = v[k, 4]
         known.heard_us[rid, s] = t_us
     return sender_of, verdict
+
+
+@jit
+def beacon_consensus(rows, payload_len, at_rec, sender_of, first, width):
+    """Of the frames that carry a MAP id: the position (data[0:2]), the epoch number
+    (data[first]; 0: none) and the `width` running totals after it (float32 → float64)."""
+    at = at_rec[0]
+    scratch = np.empty(1, dtype=np.uint32)
+    n = sender_of.shape[0]
+    xy = np.zeros((n, 2))
+    epoch_no = np.zeros(n)
+    totals = np.zeros((n, width))
+    for k in range(n):
+        if sender_of[k] >= 0:
+            for c in range(2):
+                xy[k, c] = wire.read_f32(rows, k, payload_len, at.data + 4 * c, scratch)
+            epoch_no[k] = wire.read_f32(rows, k, payload_len, at.data + 4 * first, scratch)
+            for c in range(width):
+                off = at.data + 4 * (first + 1 + c)
+                totals[k, c] = wire.read_f32(rows, k, payload_len, off, scratch)
+    return xy, epoch_no, totals
+
+
+@jit
+def write_consensus(frames, at_rec, first, epoch_no, totals):
+    """Write the epoch number and running totals of frame k at data[first], data[first + 1:]."""
+    at = at_rec[0]
+    scratch = np.empty(1, dtype=np.float32)
+    for k in range(frames.shape[0]):
+        wire.write_f32(frames, k, at.data + 4 * first, epoch_no[k], scratch)
+        for c in range(totals.shape[1]):
+            wire.write_f32(frames, k, at.data + 4 * (first + 1 + c), totals[k, c], scratch)
 
 
 def count_beacon_refusals(counter: Counter[str], verdict: np.ndarray, frame: np.ndarray) -> None:

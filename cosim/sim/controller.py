@@ -16,7 +16,7 @@ from collections import Counter
 
 import numpy as np
 
-from cosim.core.params import Params
+from cosim.core.params import CONSENSUS_FIRST, Params
 from cosim.mavlink.codec import FrameBatch, ParsedBatch, check_uint32, split_by_msgid
 from cosim.mavlink.messages import (
     AUTOPILOT_COMPID,
@@ -37,11 +37,13 @@ from cosim.sim.beacons import (
     BEACON_NAME10,
     BEACON_OK,
     BEACON_SENDER,
+    beacon_consensus,
     beacon_fields,
     beacon_verdicts,
     count_beacon_refusals,
     pack_beacons,
     store_beacons,
+    write_consensus,
 )
 from cosim.sim.centers import center_reasons, centers_carried, centers_fields
 from cosim.sim.knowledge import (
@@ -66,6 +68,8 @@ from cosim.sim.vehicle_link import (
     setpoint_time_ms,
     store_state_rows,
 )
+from cosim.sim.agreement import within_range
+from cosim.swarm.consensus import ConsensusBank
 from cosim.swarm.law import control_heard
 from cosim.vehicles.transport import count_reasons
 
@@ -105,6 +109,20 @@ class ControllerBank:
         #: frames refused, per link (`LINKS`) and machine reason (`stats["rejected"]`)
         self.rejected: dict[str, Counter[str]] = {link: Counter() for link in LINKS}
         self._header = setpoint_header(self.period_s, params.h)
+        #: centers = "consensus": every MAP's consensus state (`use_consensus`), else None
+        self.consensus: ConsensusBank | None = None
+
+    def use_consensus(self, bank: ConsensusBank) -> None:
+        """The MAPs agree on the centres themselves: they hold the shared start from the
+        outset, put their running totals in their beacons and take their neighbours'."""
+        self.consensus = bank
+        self.hold_estimates(np.arange(self.n))
+        self.has_centers[:] = True
+
+    def hold_estimates(self, ids: np.ndarray) -> None:
+        """MAPs ids take their consensus estimates as the centres they fly to."""
+        est = self.consensus.estimates[ids]
+        self.centers[ids] = est[:, :, 0] + 1j * est[:, :, 1]
 
     # ------------------------------------------------------------------ inputs
 
@@ -159,7 +177,24 @@ class ControllerBank:
         stored = sender_of[frame] >= 0
         if stored.any():
             self._rx.add(receiver[stored], sender_of[frame[stored]])
+            if self.consensus is not None:
+                self._consensus_in(parsed, sender_of, frame[stored], receiver[stored], t_us)
         count_beacon_refusals(self.rejected["radio"], verdict, frame)
+
+    def _consensus_in(self, parsed, sender_of, frame, receiver, t_us: int) -> None:
+        """The running totals of the stored beacon copies that carry some, from MAPs the
+        receiver counts as neighbours (within r of its own position), into the bank."""
+        bank = self.consensus
+        xy, epoch_no, totals = beacon_consensus(
+            parsed.rows, parsed.payload_len, DEBUG_ARRAY_AT, sender_of, CONSENSUS_FIRST,
+            bank.width,
+        )  # fmt: skip
+        own = self.own_q[receiver]
+        near = within_range(np.column_stack([own.real, own.imag]), xy[frame], self.params.r)
+        keep = near & (epoch_no[frame] >= 1)
+        f, r = frame[keep], receiver[keep]
+        epochs = epoch_no[f].astype(np.int64) - 1
+        bank.receive(r, sender_of[f], epochs, totals[f], np.full(len(r), t_us))
 
     def load_knowledge(self, kq, kp, knu, heard_us) -> None:
         """Set every MAP's knowledge from L×L tables (row i: what MAP i heard of column j;
@@ -205,14 +240,18 @@ class ControllerBank:
 
     # ------------------------------------------------------------------ outputs
 
-    def beacons(self, ids: np.ndarray, t_us: int) -> FrameBatch:
-        """Beacon frames of MAPs `ids` (their own telemetry state and user count)."""
+    def beacons(self, ids: np.ndarray, t_us: int, consensus=None) -> FrameBatch:
+        """Beacon frames of MAPs `ids` (their own telemetry state and user count; with
+        `consensus` = (epochs, totals) of these MAPs, those too)."""
         frames = DEBUG_ARRAY.template_rows(len(ids))
         pack_beacons(
             frames, DEBUG_ARRAY_AT, np.asarray(ids, dtype=np.intp), self.own_q,
             self.own_p, self.own_users, int(t_us), BEACON_NAME10, self.sysids,
             self.beacon_seq, COMPANION_COMPID,
         )  # fmt: skip
+        if consensus is not None:
+            epochs, totals = consensus
+            write_consensus(frames, DEBUG_ARRAY_AT, CONSENSUS_FIRST, epochs + 1.0, totals)
         return DEBUG_ARRAY.finish_rows(frames)
 
     def heartbeat(self, ids: np.ndarray) -> FrameBatch:

@@ -16,6 +16,7 @@ was damaged in `stats["fuzz_injected"]`.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import logging
 import time
@@ -39,6 +40,7 @@ from cosim.mavlink.messages import (
 from cosim.radio.ground import make_ground_model
 from cosim.radio.medium import Medium
 from cosim.radio.models import make_loss_model
+from cosim.sim.agreement import center_columns, consensus_bank, statistics_of
 from cosim.sim.controller import ControllerBank, centers_fields
 from cosim.sim.damage import RECEIVERS, make_fuzzers
 from cosim.sim.edges import Edge
@@ -93,6 +95,14 @@ class CoSimulation:
         self.dynamics = make_dynamics(params, params.L, gusts)
         self.endpoint = FleetEndpoint(params.L, params.h)
         self.controllers = ControllerBank(params, params.L)
+        #: centers = "consensus": no ground station; the MAPs agree (`cosim.sim.agreement`)
+        self.consensus = consensus_bank(params, seed) if params.centers == "consensus" else None
+        if self.consensus is not None:
+            self.controllers.use_consensus(self.consensus)
+            self.world.centers = self.consensus.estimates[0].copy()  # the truth's start
+        #: the ground station and its link died (`ground_outage`); always with consensus
+        self.ground_dead = self.consensus is not None
+        self._bytes_at_sample = 0
         self.fuzzers = make_fuzzers(params, seed)
         self.medium = Medium(
             params, make_loss_model(params), DEBUG_ARRAY, stream(seed, "radio"), self.schedule_rx,
@@ -304,9 +314,23 @@ class CoSimulation:
         self._match()
         idx = self.alive
         senders = idx[self.controllers.has_telemetry[idx]]
-        batch = self.controllers.beacons(senders, self.env.now)
+        consensus = self._consensus_round(senders) if self.consensus is not None else None
+        batch = self.controllers.beacons(senders, self.env.now, consensus)
         self.tap("radio", batch, senders)  # frame k is MAP senders[k]'s beacon
         self.medium.broadcast(self.t_s, batch, senders, idx, self.world.q, self._beacons_delivered)
+
+    def _consensus_round(self, senders: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The beaconing MAPs push (a new epoch: they agree and restart from the MSDs
+        they serve now) and fly to their estimates; returns what their beacons carry."""
+        w, idx = self.world, self.alive
+
+        def server() -> np.ndarray:
+            local = local_assignment(lambda: self.tracker.candidates(w.y, w.q[idx]), self.params)()
+            return np.where(local >= 0, idx[np.maximum(local, 0)], -1)
+
+        out = self.consensus.round(senders, self.env.now, statistics_of(w.y, server))
+        self.controllers.hold_estimates(senders)
+        return out
 
     def _beacons_delivered(self, parsed: ParsedBatch, senders, frame, receiver) -> None:
         """Built-in beacon copies the medium delivered: into the MAPs, then to the edges."""
@@ -329,7 +353,9 @@ class CoSimulation:
 
     def _ground(self) -> None:
         w, prm = self.world, self.params
-        w.centers = self.lloyd.step(w.y, w.centers, prm.kmeans_iters)
+        w.centers = self.lloyd.step(w.y, w.centers, prm.kmeans_iters)  # also the truth
+        if self.ground_dead:
+            return
         batch = DEBUG_ARRAY.pack(
             centers_fields(w.centers, self.env.now), sysid=GCS_SYSID, compid=GCS_COMPID
         )
@@ -346,6 +372,13 @@ class CoSimulation:
                 edge.centers_delivered(batch, reached)
 
         wake(self.env, 0, Phase.GROUND_RX).callbacks.append(deliver)
+
+    def _ground_outage(self) -> None:
+        """The ground station and its link die: no CENTERS from now on (the MAPs keep
+        the last ones they heard); the truth goes on for the metrics."""
+        self.ground_dead = True
+        self.events.append({"t_s": self.t_s, "kind": "ground_outage"})
+        log.info("t=%.2f s: the ground station is lost", self.t_s)
 
     def _deliver_centers(self, batch: FrameBatch, receivers: np.ndarray) -> None:
         """The CENTERS frame into the MAPs it reached; with fuzzing, some of them get a
@@ -382,6 +415,7 @@ class CoSimulation:
 
             served = served_count(n_users, candidates, prm)
             s = sample(round(self.t_s, 9), q, served, n_users, prm)
+            s = dataclasses.replace(s, **self._center_columns(idx))
             out.append(s)
             if hook is not None:
                 snap = Snapshot(s.t_s, w, idx, n_users, s, local_assignment(candidates, prm),
@@ -395,6 +429,25 @@ class CoSimulation:
 
     def _aspirations(self) -> np.ndarray:
         return self.tracker.nearest
+
+    def _center_columns(self, idx: np.ndarray) -> dict:
+        """The sample's centre columns (`center_columns`): the alive MAPs that hold centres
+        against the truth; the consensus bytes their beacons carried since the last one."""
+        bank, bytes_now = self.consensus, 0
+        if bank is not None:
+            bytes_now = bank.bytes_sent
+        sent, self._bytes_at_sample = bytes_now - self._bytes_at_sample, bytes_now
+        return center_columns(
+            self.centers_held(idx), self.world.centers, sent, self.params.sample_period_s
+        )
+
+    def centers_held(self, ids: np.ndarray | None = None) -> np.ndarray:
+        """(n, k, 2) the centres MAPs ids (default: every MAP) fly to now, of those that
+        hold some (the built-in controllers' estimates or the ground's last centres)."""
+        c = self.controllers
+        ids = np.arange(self.params.L) if ids is None else ids
+        ids = ids[c.has_centers[ids]]
+        return c.centers[ids].view(np.float64).reshape(len(ids), -1, 2)
 
     def _link_counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(sorted keys sender · L + receiver, sent, delivered) of every link used."""
@@ -449,6 +502,8 @@ class CoSimulation:
         if prm.companions:  # the MAP controllers: beacons, centres, control
             env.process(self._every(prm.beacon_period_s, Phase.RADIO_TX, self._beacons))
             env.process(self._every(prm.centroid_period_s, Phase.GROUND_TX, self._ground))
+            if prm.ground_outage is not None and self.consensus is None:
+                env.process(self._once(prm.ground_outage, Phase.FAIL, self._ground_outage))
             if self.taps:  # only a tlog reads them
                 env.process(self._every(RX_REPORT_S, Phase.SAMPLE, self._rx_reports, RX_REPORT_S))
             env.process(self._every(prm.control_s, Phase.CONTROL, self._control))
@@ -482,6 +537,8 @@ class CoSimulation:
             "matching_rebuilds": self.tracker.rebuilds,
             "rejected": self._rejected(),
         }
+        if self.consensus is not None:
+            stats["consensus"] = {"bytes_sent": self.consensus.bytes_sent}
         if self.fuzzers:
             stats["fuzz_injected"] = {
                 r: dict(sorted(f.injected.items())) for r, f in self.fuzzers.items()

@@ -2,24 +2,35 @@
 
 Every MAP sees every neighbour exactly. This is the reference the co-simulation must
 reproduce in ideal mode, and the speed floor. Order within step k (t = k·T_s):
-failures due → matching → metrics sample → centres (Lloyd) → control → ZOH → MSDs move.
+failures due (and a ground outage) → matching → a consensus round (`centers =
+"consensus"`, at each beacon period) → centres (Lloyd) → metrics sample → control → ZOH
+→ MSDs move.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
 
 import numpy as np
 
+from cosim.core.clock import us
 from cosim.core.params import Params
 from cosim.core.rng import stream
 from cosim.core.types import ProgressHook, RunResult, Sample, SampleHook, Snapshot
+from cosim.sim.agreement import (
+    center_columns,
+    consensus_bank,
+    statistics_of,
+    to_wire,
+    within_range,
+)
 from cosim.sim.world import choose_failures, failure_steps, initial_world, world_mobility
 from cosim.swarm.clustering import LloydTracker
 from cosim.swarm.grid import PairTracker
-from cosim.swarm.law import control_mated, zoh_step
+from cosim.swarm.law import control_mated, control_mated_each, zoh_step
 from cosim.swarm.matching import Candidates, CoverageTracker, assign
 from cosim.swarm.metrics import sample
 
@@ -44,6 +55,13 @@ class Kernel:
         self.pair_tracker = PairTracker(params.r)
         self.lloyd = LloydTracker()
         self.events: list[dict] = []
+        #: centres = "consensus": every MAP's estimates; the truth starts where they do
+        self.consensus = consensus_bank(params, seed) if params.centers == "consensus" else None
+        if self.consensus is not None:
+            self.world.centers = self.consensus.estimates[0].copy()
+        #: centres = "ground": what the MAPs hold (frozen at a ground outage)
+        self.held: np.ndarray | None = None
+        self._bytes_at_sample = 0
         if params.jamming:
             log.warning("the kernel has no radio: the scenario's jamming events are ignored")
 
@@ -64,13 +82,54 @@ class Kernel:
     def _control(self, idx: np.ndarray, n_users: np.ndarray) -> np.ndarray:
         """u (L_alive×2) of the alive MAPs, with wire rounding when the params ask for it."""
         w, prm = self.world, self.params
-        q, p, centers = w.q[idx], w.p[idx], w.centers
+        q, p = w.q[idx], w.p[idx]
         if prm.wire_float32:
-            q, p, centers = f32(q), f32(p), f32(centers)
+            q, p = f32(q), f32(p)
         i, j = self.pair_tracker.candidates(q)
         mate = self.pair_tracker.mates(len(q))
-        u = control_mated(q, p, n_users, centers, i, j, mate, prm.law_record)
+        if self.consensus is not None:  # each MAP its own estimates (not sent: no rounding)
+            centers = self.consensus.estimates[idx]
+            u = control_mated_each(q, p, n_users, centers, i, j, mate, prm.law_record)
+        else:
+            centers = self._held_centers()
+            u = control_mated(q, p, n_users, centers, i, j, mate, prm.law_record)
         return f32(u) if prm.wire_float32 else u
+
+    def _held_centers(self) -> np.ndarray:
+        """The centres the MAPs hold (ground mode): the ground's, rounded as the wire does,
+        until a ground outage; then the last ones they heard."""
+        if self.held is None:
+            return f32(self.world.centers) if self.params.wire_float32 else self.world.centers
+        return self.held
+
+    def _ground_outage(self, t_s: float) -> None:
+        """The ground station and its link die at `ground_outage`: the centres freeze."""
+        out = self.params.ground_outage
+        if self.held is None and out is not None and self.consensus is None and t_s >= out:
+            self.held = self._held_centers().copy()
+            self.events.append({"t_s": t_s, "kind": "ground_outage"})
+
+    def _consensus_round(self, k: int, idx: np.ndarray) -> None:
+        """One synchronous consensus round on the ideal MAP graph (the pairs within r),
+        when a beacon period starts at step k: every alive MAP pushes, every neighbour
+        receives, as the co-simulation's ideal radio delivers it."""
+        prm, w, bank = self.params, self.world, self.consensus
+        t_us, period_us = us(k * prm.ts), us(prm.beacon_period_s)
+        if k and t_us // period_us == us((k - 1) * prm.ts) // period_us:
+            return
+        q = f32(w.q[idx]) if prm.wire_float32 else w.q[idx]
+
+        def server() -> np.ndarray:
+            local = assign(self.tracker.candidates(w.y, w.q[idx]), prm)[0]
+            return np.where(local >= 0, idx[np.maximum(local, 0)], -1)
+
+        epochs, totals = bank.round(idx, t_us, statistics_of(w.y, server))
+        if prm.wire_float32:
+            totals = to_wire(totals)
+        i, j = self.pair_tracker.candidates(q)  # receiver i hears sender j
+        near = within_range(q[i], q[j], prm.r)
+        i, j = i[near], j[near]
+        bank.receive(idx[i], idx[j], epochs[j], totals[j], np.full(len(i), t_us))
 
     def run(
         self, on_sample: SampleHook | None = None, progress: ProgressHook | None = None
@@ -85,13 +144,17 @@ class Kernel:
         for k in range(n_steps + 1):
             t_s = round(k * prm.ts, 9)
             self._apply_failures(k, due)
+            self._ground_outage(t_s)
             idx = w.alive_idx
             n_users = self.tracker.n_users(w.y, w.q[idx])
+            if self.consensus is not None:
+                self._consensus_round(k, idx)
+            # the co-simulation's order: radio, the centres (the truth), then a sample
+            w.centers = self.lloyd.step(w.y, w.centers, prm.kmeans_iters)
             if k % every == 0 or k == n_steps:
                 samples.append(self._sample(t_s, idx, n_users, on_sample))
             if k == n_steps:
                 break
-            w.centers = self.lloyd.step(w.y, w.centers, prm.kmeans_iters)
             u = self._control(idx, n_users)
             w.q[idx], w.p[idx] = zoh_step(w.q[idx], w.p[idx], u, prm.ts)
             w.y = self.mobility.step(w.y)
@@ -109,6 +172,22 @@ class Kernel:
     def _aspirations(self) -> np.ndarray:
         return self.tracker.nearest
 
+    def _center_columns(self, idx: np.ndarray) -> dict:
+        """The sample's centre columns (`center_columns`) for the alive MAPs."""
+        bank = self.consensus
+        if bank is not None:
+            held = bank.estimates[idx]
+            sent, self._bytes_at_sample = bank.bytes_sent - self._bytes_at_sample, bank.bytes_sent
+        else:
+            held, sent = np.broadcast_to(self._held_centers(), (len(idx), self.params.k, 2)), 0
+        return center_columns(held, self.world.centers, sent, self.params.sample_period_s)
+
+    def centers_held(self) -> np.ndarray:
+        """(L, k, 2) the centres each MAP holds now (its consensus estimates, or the ground's)."""
+        if self.consensus is not None:
+            return self.consensus.estimates.copy()
+        return np.broadcast_to(self._held_centers(), (self.params.L, self.params.k, 2)).copy()
+
     def _sample(
         self, t_s: float, idx: np.ndarray, n_users: np.ndarray, hook: SampleHook | None
     ) -> Sample:
@@ -122,6 +201,7 @@ class Kernel:
         served = served_count(n_users, candidates, prm)
         i, j, _ = self.pair_tracker.pairs(q)
         s = sample(t_s, q, served, n_users, prm, pairs=(i, j))
+        s = dataclasses.replace(s, **self._center_columns(idx))
         if hook is not None:
             events = tuple(self.events)
             hook(

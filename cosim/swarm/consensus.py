@@ -35,9 +35,12 @@ MAPs and deliveries (numpy; no per-MAP loop).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from cosim.core.rng import stream
 
 STATS = 3  # per cluster: Σx, Σy, count
 MIN_COUNT = 1e-9  # a ratio needs at least this much count mass; else the old centre stays
@@ -63,150 +66,174 @@ def local_statistics(y: np.ndarray, server: np.ndarray, centers: np.ndarray) -> 
 def ratios(mass: np.ndarray, previous: np.ndarray) -> np.ndarray:
     """(L, k, 2) centres Σx / count, Σy / count of each node's mass; a cluster whose count
     mass is below MIN_COUNT keeps its `previous` centre."""
-    m = mass.reshape(mass.shape[0], -1, STATS)
+    m = mass.reshape(mass.shape[0], previous.shape[1], STATS)
     count = m[:, :, 2:3]
     ok = count > MIN_COUNT
     return np.where(ok, m[:, :, :2] / np.where(ok, count, 1.0), previous)
 
 
+def _last_per_key(keys: np.ndarray, order_key: np.ndarray) -> np.ndarray:
+    """Indices of the entry with the largest `order_key` per distinct key, by key."""
+    order = np.lexsort((order_key, keys))
+    k = keys[order]
+    last = np.ones(len(k), dtype=bool)
+    last[:-1] = k[1:] != k[:-1]
+    return order[last]
+
+
 @dataclass
-class RunningSums:
-    """Per link (receiver, sender): the last running total the receiver got from the
-    sender. Keys are receiver · n + sender, kept sorted; values (links, width)."""
+class Links:
+    """Per link (receiver, sender): the last running total the receiver accepted, the
+    epoch it belongs to, and when the link last carried anything (for the out-degree).
+    Keys are receiver · n + sender, kept sorted; links are never dropped."""
 
     n: int
     width: int
     keys: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    values: np.ndarray = field(init=False)
+    last: np.ndarray = field(init=False)
+    epoch: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    heard_us: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def __post_init__(self) -> None:
-        self.values = np.zeros((0, self.width))
+        self.last = np.zeros((0, self.width))
 
-    def exchange(self, receivers: np.ndarray, senders: np.ndarray, totals: np.ndarray):
-        """Record the running totals delivered on these links (each link at most once);
-        return what each delivery adds to its receiver: total − the last one received."""
-        keys = receivers.astype(np.int64) * self.n + senders
-        new = np.setdiff1d(keys, self.keys, assume_unique=False)
+    def slots(self, keys: np.ndarray) -> np.ndarray:
+        """The slot of each key (new links inserted: nothing received, never heard)."""
+        new = np.setdiff1d(keys, self.keys)
         if new.size:
             merged = np.concatenate([self.keys, new])
             order = np.argsort(merged, kind="stable")
-            values = np.concatenate([self.values, np.zeros((new.size, self.width))])
-            self.keys, self.values = merged[order], values[order]
-        pos = np.searchsorted(self.keys, keys)
-        delta = totals - self.values[pos]
-        self.values[pos] = totals
+            grow = new.size
+            self.keys = merged[order]
+            self.last = np.concatenate([self.last, np.zeros((grow, self.width))])[order]
+            self.epoch = np.concatenate([self.epoch, np.full(grow, -1, np.int64)])[order]
+            self.heard_us = np.concatenate([self.heard_us, np.full(grow, NEVER_US)])[order]
+        return np.searchsorted(self.keys, keys)
+
+    def exchange(self, pos: np.ndarray, epochs: np.ndarray, totals: np.ndarray) -> np.ndarray:
+        """Accept running totals on the links at `pos` (each at most once); return what
+        each adds to its receiver: the total minus the last one of the same epoch (a
+        total of a new epoch counts whole)."""
+        same = (self.epoch[pos] == epochs)[:, None]
+        delta = totals - np.where(same, self.last[pos], 0.0)
+        self.last[pos], self.epoch[pos] = totals, epochs
         return delta
 
-    def in_flight(self, sent: np.ndarray) -> np.ndarray:
-        """Mass pushed on the known links but not received yet, per sender (for the
-        conservation check): Σ over links of (sender's total − receiver's last)."""
-        senders = self.keys % self.n
-        pending = np.zeros((self.n, self.width))
-        np.add.at(pending, senders, sent[senders] - self.values)
-        return pending
+    def in_degree(self, since_us: int) -> np.ndarray:
+        """Per node, the senders it heard at or after since_us."""
+        recent = self.keys[self.heard_us >= since_us] // self.n
+        return np.bincount(recent, minlength=self.n)
 
 
-@dataclass
-class PushSum:
-    """Ratio consensus with running sums over a broadcast medium (the module docstring).
+NEVER_US = np.iinfo(np.int64).min // 2
 
-    `mass` (n, width) each node's current mass; `sent` (n, width) its running total of
-    pushed shares (what it broadcasts); `links` the receivers' last totals."""
 
-    n: int
-    width: int
-    mass: np.ndarray = field(init=False)
-    sent: np.ndarray = field(init=False)
-    links: RunningSums = field(init=False)
+def consensus_bytes(epoch_no: np.ndarray, totals: np.ndarray) -> int:
+    """Bytes the consensus fields take in beacons (epoch number, then the float32
+    totals), past MAVLink 2's truncation of trailing zero bytes."""
+    if not len(totals):
+        return 0
+    fields = np.column_stack([epoch_no, totals]).astype("<f4")
+    raw = fields.view(np.uint8).reshape(len(fields), -1)
+    nonzero = raw != 0
+    last = raw.shape[1] - np.argmax(nonzero[:, ::-1], axis=1)
+    return int(np.where(nonzero.any(axis=1), last, 0).sum())
 
-    def __post_init__(self) -> None:
-        self.restart(np.zeros((self.n, self.width)))
 
-    def restart(self, mass: np.ndarray) -> None:
-        """A new epoch: masses from fresh data, nothing pushed, no link history."""
-        self.mass = np.array(mass, dtype=np.float64, copy=True)
-        self.sent = np.zeros_like(self.mass)
-        self.links = RunningSums(self.n, self.width)
+class ConsensusBank:
+    """Every MAP's consensus on the k centres (the module docstring), vectorised over MAPs.
 
-    def push(self, out_degree: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
-        """Each (alive) node keeps 1 / (d + 1) of its mass and adds the same share to its
-        running total; returns the totals to broadcast (n, width)."""
-        share = self.mass / (np.asarray(out_degree, dtype=np.float64) + 1.0)[:, None]
-        if alive is not None:  # a failed node neither sends nor keeps anything
-            share = np.where(alive[:, None], share, 0.0)
-            self.mass = np.where(alive[:, None], share, 0.0)
-        else:
-            self.mass = share
-        self.sent += share
-        return self.sent
+    A MAP pushes in `round` — once per beacon, the totals to carry — and accepts what it
+    heard in `receive` (applied at its next round, in link order, so the sums do not
+    depend on the order of delivery). Epochs follow one shared clock (t // epoch_us): at
+    a MAP's first round of a new epoch its estimates become its ratios and its mass
+    restarts from fresh local statistics. The out-degree is the number of MAPs it heard
+    within `window_us` (a symmetric-link estimate of who hears it; a MAP that heard no one
+    pushes nothing, so a silent start creates no mass)."""
 
-    def deliver(self, receivers: np.ndarray, senders: np.ndarray, totals: np.ndarray) -> None:
-        """The running totals that arrived (totals[k] from senders[k] to receivers[k];
-        each link at most once per call): each receiver adds what is new on its link."""
+    def __init__(self, n: int, k: int, start: np.ndarray, epoch_us: int, window_us: int) -> None:
+        self.n, self.k, self.width = n, k, k * STATS
+        self.epoch_us, self.window_us = int(epoch_us), int(window_us)
+        self.estimates = np.broadcast_to(np.asarray(start, dtype=np.float64), (n, k, 2)).copy()
+        self.mass = np.zeros((n, self.width))
+        self.sent = np.zeros((n, self.width))
+        self.epoch = np.full(n, -1, dtype=np.int64)  # the epoch of each MAP's mass
+        self.links = Links(n, self.width)
+        self.bytes_sent = 0
+        self._inbox: list[tuple[np.ndarray, ...]] = []
+
+    def receive(self, receivers, senders, epochs, totals, sent_us) -> None:
+        """Totals that reached MAPs: copy c carries senders[c]'s running total of epoch
+        epochs[c], sent at sent_us[c], to receivers[c] (a neighbour)."""
         if len(receivers):
-            delta = self.links.exchange(receivers, senders, totals)
-            np.add.at(self.mass, receivers, delta)
+            self._inbox.append((
+                np.asarray(receivers, dtype=np.int64), np.asarray(senders, dtype=np.int64),
+                np.asarray(epochs, dtype=np.int64), np.asarray(totals, dtype=np.float64),
+                np.asarray(sent_us, dtype=np.int64),
+            ))  # fmt: skip
 
-    def expect(self, receivers: np.ndarray, senders: np.ndarray) -> None:
-        """Register links before anything got through them (their last total 0), so
-        `total` counts what is in flight on them too."""
-        self.links.exchange(receivers, senders, np.zeros((len(receivers), self.width)))
+    def settle(self) -> None:
+        """Apply what arrived: per link its latest total, if of its receiver's epoch."""
+        if not self._inbox:
+            return
+        r, s, e, tot, t = (np.concatenate(c) for c in zip(*self._inbox, strict=True))
+        self._inbox.clear()
+        keys = r * self.n + s
+        pick = _last_per_key(keys, t)
+        pos = self.links.slots(keys[pick])
+        self.links.heard_us[pos] = np.maximum(self.links.heard_us[pos], t[pick])
+        ok = e[pick] == self.epoch[r[pick]]
+        pick, pos = pick[ok], pos[ok]
+        delta = self.links.exchange(pos, e[pick], tot[pick])
+        np.add.at(self.mass, r[pick], delta)
 
-    def round(self, senders, receivers, out_degree, delivered=None, alive=None) -> None:
-        """One synchronous round on links senders → receivers (delivered: a mask of the
-        links that got through; default all; nothing reaches or leaves a failed node)."""
-        totals = self.push(out_degree, alive)
-        keep = np.ones(len(senders), dtype=bool) if delivered is None else delivered
-        if alive is not None:
-            keep = keep & alive[senders] & alive[receivers]
-        self.deliver(receivers[keep], senders[keep], totals[senders[keep]])
-
-    def total(self) -> np.ndarray:
-        """The mass held plus the mass in flight: constant between restarts (no node
-        failing)."""
-        return self.mass.sum(axis=0) + self.links.in_flight(self.sent).sum(axis=0)
-
-
-def shared_start(k: int, area_m: float, seed: int) -> np.ndarray:
-    """(k, 2) centres every MAP can compute alike — no MSD seen — so their labels agree:
-    k points drawn from the scenario's seed, uniform in the square [0, area_m]²."""
-    return np.random.default_rng([seed, 0xC0]).uniform(0.0, area_m, size=(k, 2))
-
-
-@dataclass
-class DistributedKMeans:
-    """Per MAP its estimate of the k centres, agreed by push-sum on the MAP graph.
-
-    Call `round` once per consensus round with who can hear whom; every
-    `rounds_per_epoch` rounds the estimates become the epoch's ratios and the masses
-    restart from the MAPs' fresh local statistics."""
-
-    n: int
-    k: int
-    start: np.ndarray  # (k, 2): the shared start
-    rounds_per_epoch: int
-    estimates: np.ndarray = field(init=False)  # (n, k, 2)
-    consensus: PushSum = field(init=False)
-    rounds: int = 0
-
-    def __post_init__(self) -> None:
-        self.estimates = np.broadcast_to(self.start, (self.n, self.k, 2)).copy()
-        self.consensus = PushSum(self.n, self.k * STATS)
-
-    def round(self, y, server, senders, receivers, out_degree, delivered=None, alive=None):
-        """One round: at an epoch's start, agree (estimates := ratios) and restart from
-        the local statistics of what each MAP serves; then one push-sum round (a failed
-        MAP's mass, fresh statistics included, leaves with it at its push)."""
-        if self.rounds % self.rounds_per_epoch == 0:
-            if self.rounds:
-                self.estimates = ratios(self.consensus.mass, self.estimates)
-            self.consensus.restart(local_statistics(y, server, self.estimates))
-        self.consensus.round(senders, receivers, out_degree, delivered, alive)
-        self.rounds += 1
+    def round(
+        self,
+        ids: np.ndarray,
+        t_us: int,
+        statistics: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        out_degree: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """MAPs `ids` push at t_us; returns (epoch, running totals (len(ids), 3k)) to send.
+        `statistics(rows, estimates)` gives fresh local statistics of MAPs `rows`, asked
+        only at an epoch's start; `out_degree` overrides the heard-neighbour estimate."""
+        self.settle()
+        ids = np.asarray(ids, dtype=np.int64)
+        e = int(t_us) // self.epoch_us
+        roll = ids[self.epoch[ids] != e]
+        if roll.size:
+            old = roll[self.epoch[roll] >= 0]
+            self.estimates[old] = ratios(self.mass[old], self.estimates[old])
+            self.mass[roll] = statistics(roll, self.estimates)
+            self.sent[roll] = 0.0
+            self.epoch[roll] = e
+        if out_degree is None:
+            out_degree = self.links.in_degree(int(t_us) - self.window_us)[ids]
+        d = np.asarray(out_degree, dtype=np.float64)[:, None]
+        share = self.mass[ids] / (d + 1.0)
+        push = d > 0
+        self.mass[ids] = np.where(push, share, self.mass[ids])
+        self.sent[ids] += np.where(push, share, 0.0)
+        epochs = np.full(len(ids), e, dtype=np.int64)
+        totals = self.sent[ids]
+        self.bytes_sent += consensus_bytes(epochs + 1.0, totals)
+        return epochs, totals
 
     def current(self) -> np.ndarray:
-        """(n, k, 2) each MAP's running ratio now (the estimates until the epoch ends)."""
-        return ratios(self.consensus.mass, self.estimates)
+        """(n, k, 2) each MAP's running ratio now (its estimates until the epoch ends)."""
+        return ratios(self.mass, self.estimates)
+
+    def total(self, ids: np.ndarray | None = None) -> np.ndarray:
+        """Mass held by MAPs `ids` (default all) plus what they pushed that their links'
+        receivers have not accepted yet (the conservation check; one epoch, no failure)."""
+        ids = np.arange(self.n) if ids is None else np.asarray(ids)
+        links = self.links
+        senders, receivers = links.keys % self.n, links.keys // self.n
+        mine = np.isin(senders, ids) & np.isin(receivers, ids)
+        current = links.epoch[mine] == self.epoch[senders[mine]]
+        accepted = np.where(current[:, None], links.last[mine], 0.0)
+        pending = self.sent[senders[mine]] - accepted
+        return self.mass[ids].sum(axis=0) + pending.sum(axis=0)
 
 
 def center_error_m(
@@ -228,3 +255,10 @@ def center_disagreement_m(estimates: np.ndarray, alive: np.ndarray) -> float:
         return float("nan")
     est = estimates[alive]
     return float(np.hypot(*(est - est.mean(axis=0)).transpose(2, 0, 1)).mean())
+
+
+def shared_start(k: int, box_m: tuple[float, float], seed: int) -> np.ndarray:
+    """(k, 2) centres every MAP computes alike from the scenario's seed — no MSD seen — so
+    their labels agree: k points uniform on the square box_m × box_m (the MAPs' area)."""
+    lo, hi = box_m
+    return stream(seed, "consensus").uniform(lo, hi, size=(k, 2))

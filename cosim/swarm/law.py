@@ -159,6 +159,30 @@ def control_mated(q, p, n_users, centers, i, j, mate, law_rec):
     negatives, so its term is the one `pair_term` gives; the terms are then summed in
     the pairs' order, bit for bit as one `pair_term` per directed pair."""
     law = law_rec[0]
+    u = pair_sums(q, p, n_users, i, j, mate, law)
+    for a in range(q.shape[0]):
+        hx, hy = navigation_of(q[a, 0], q[a, 1], p[a, 0], p[a, 1], centers, law)
+        u[a, 0] += hx
+        u[a, 1] += hy
+    return u
+
+
+@jit
+def control_mated_each(q, p, n_users, centers, i, j, mate, law_rec):
+    """`control_mated` where each MAP has its own centres: `centers` is L×K×2 (the
+    consensus estimates, one row per MAP of q)."""
+    law = law_rec[0]
+    u = pair_sums(q, p, n_users, i, j, mate, law)
+    for a in range(q.shape[0]):
+        hx, hy = navigation_of(q[a, 0], q[a, 1], p[a, 0], p[a, 1], centers[a], law)
+        u[a, 0] += hx
+        u[a, 1] += hy
+    return u
+
+
+@jit
+def pair_sums(q, p, n_users, i, j, mate, law):
+    """Σ over the pairs (i, j) of f + g per MAP (L×2): `control_mated` without h."""
     n = q.shape[0]
     tx = np.empty(i.shape[0])
     ty = np.empty(i.shape[0])
@@ -185,10 +209,6 @@ def control_mated(q, p, n_users, centers, i, j, mate, law_rec):
     for k in range(i.shape[0]):
         u[i[k], 0] += tx[k]
         u[i[k], 1] += ty[k]
-    for a in range(n):
-        hx, hy = navigation_of(q[a, 0], q[a, 1], p[a, 0], p[a, 1], centers, law)
-        u[a, 0] += hx
-        u[a, 1] += hy
     return u
 
 
