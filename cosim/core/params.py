@@ -307,11 +307,22 @@ class Params(BaseModel):
             return
         if CONSENSUS_FIRST + 3 * self.k > DEBUG_FLOATS:
             most = (DEBUG_FLOATS - CONSENSUS_FIRST) // 3
-            raise ValueError(_bad("k", self.k, f"at most {most} with centers = 'consensus' "
-                                  f"(a beacon carries 6 + 3k of {DEBUG_FLOATS} floats)"))
+            raise ValueError(
+                _bad(
+                    "k",
+                    self.k,
+                    f"at most {most} with centers = 'consensus' "
+                    f"(a beacon carries 6 + 3k of {DEBUG_FLOATS} floats)",
+                )
+            )
         if self.consensus_epoch_s < self.beacon_period_s:
-            raise ValueError(_bad("consensus_epoch_s", self.consensus_epoch_s,
-                                  f"must be ≥ beacon_period_s = {self.beacon_period_s:g}"))
+            raise ValueError(
+                _bad(
+                    "consensus_epoch_s",
+                    self.consensus_epoch_s,
+                    f"must be ≥ beacon_period_s = {self.beacon_period_s:g}",
+                )
+            )
 
     def _times_fit_the_clock(self) -> None:
         """Every time ≤ MAX_TIME_S, and a frame's airtime too (the clock counts int64 µs)."""

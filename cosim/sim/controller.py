@@ -31,6 +31,7 @@ from cosim.mavlink.messages import (
     SETPOINT_AT,
     sysid_of,
 )
+from cosim.sim.agreement import within_range
 from cosim.sim.beacons import (
     BEACON_CONTENT,
     BEACON_INVALID,
@@ -68,7 +69,6 @@ from cosim.sim.vehicle_link import (
     setpoint_time_ms,
     store_state_rows,
 )
-from cosim.sim.agreement import within_range
 from cosim.swarm.consensus import ConsensusBank
 from cosim.swarm.law import control_heard
 from cosim.vehicles.transport import count_reasons
