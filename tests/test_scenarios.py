@@ -21,6 +21,9 @@ REQUIRED = {
     "static",
     "group-mobility",
     "paper-targeted-20",
+    "paper-consensus",
+    "paper-ground-outage",
+    "paper-consensus-failure-20",
 }
 
 

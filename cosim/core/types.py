@@ -77,6 +77,10 @@ class Snapshot:
     aspirations: Callable[[], np.ndarray] | None = None
     #: `cosim serve` only: which MAPs (all L) a MAVLink client flies at this instant
     taken_over: Callable[[], np.ndarray] | None = None
+    #: the centres each MAP flies to now, (L, k, 2) over all MAPs, NaN where a MAP holds
+    #: none (its consensus estimates, or the ground's last centres); the truth is
+    #: `world.centers`
+    centers_held: Callable[[], np.ndarray] | None = None
 
     def assignment(self, params: Any = None) -> np.ndarray:
         """MAP index (into all MAPs) serving each MSD, or −1 (`params`: unused, kept for

@@ -420,7 +420,7 @@ class CoSimulation:
             if hook is not None:
                 snap = Snapshot(s.t_s, w, idx, n_users, s, local_assignment(candidates, prm),
                                 self._window_stats(), tuple(self.events), self._link_counts,
-                                self._aspirations, self.taken_over)  # fmt: skip
+                                self._aspirations, self.taken_over, self._centers_all)  # fmt: skip
                 hook(snap)
             if progress is not None:
                 progress(self.t_s / prm.duration_s)
@@ -440,6 +440,13 @@ class CoSimulation:
         return center_columns(
             self.centers_held(idx), self.world.centers, sent, self.params.sample_period_s
         )
+
+    def _centers_all(self) -> np.ndarray:
+        """(L, k, 2) every MAP's centres now, NaN where it holds none (`Snapshot`)."""
+        c = self.controllers
+        out = c.centers.view(np.float64).reshape(self.params.L, -1, 2).copy()
+        out[~c.has_centers] = np.nan
+        return out
 
     def centers_held(self, ids: np.ndarray | None = None) -> np.ndarray:
         """(n, k, 2) the centres MAPs ids (default: every MAP) fly to now, of those that

@@ -214,6 +214,7 @@ class Kernel:
                     local_assignment(candidates, prm),
                     events=events,
                     aspirations=self._aspirations,
+                    centers_held=self.centers_held,
                 )
             )
         return s
