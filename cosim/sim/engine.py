@@ -444,7 +444,7 @@ class CoSimulation:
     def _centers_all(self) -> np.ndarray:
         """(L, k, 2) every MAP's centres now, NaN where it holds none (`Snapshot`)."""
         c = self.controllers
-        out = c.centers.view(np.float64).reshape(self.params.L, -1, 2).copy()
+        out = c.centers.view(np.float64).reshape(self.params.L, self.params.k, 2).copy()
         out[~c.has_centers] = np.nan
         return out
 
@@ -454,7 +454,7 @@ class CoSimulation:
         c = self.controllers
         ids = np.arange(self.params.L) if ids is None else ids
         ids = ids[c.has_centers[ids]]
-        return c.centers[ids].view(np.float64).reshape(len(ids), -1, 2)
+        return c.centers[ids].view(np.float64).reshape(len(ids), self.params.k, 2)
 
     def _link_counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(sorted keys sender · L + receiver, sent, delivered) of every link used."""
