@@ -224,7 +224,7 @@ class Params(BaseModel):
         "last centres they heard (no effect with centers = consensus) [s]",
     )
     consensus_epoch_s: float = Field(
-        1.0,
+        5.0,
         gt=0.0,
         description="consensus: the MAPs agree on new centres and restart their statistics "
         "from what they serve now this often (a shared clock) [s]",

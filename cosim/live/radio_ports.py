@@ -21,10 +21,27 @@ frame per sender and round, so the frames that arrived at one instant go out as 
 What arrives is checked before it is put on the air: a datagram that is not whole
 MAVLink 2 frames, or a frame that fails `AnyFrameCodec` (bad CRC, unknown message id,
 …) is dropped and counted per port (`stats.radio_ports`); so are frames from a failed
-MAP. Every MAP's radio-port payload also reports its own user count once per beacon
-period to its companion (DEBUG_FLOAT_ARRAY `USERS`, array_id = MAP id, data[0] = N_u),
-as the access point on board would: what the built-in controller reads from the
-matching.
+MAP.
+
+The access point on board (system id = the MAP's, component `PAYLOAD_COMPID` = 25,
+MAV_COMP_ID_USER1) also reports to each learned companion of an alive MAP what it knows,
+at every beacon instant t = n · beacon_period_s, in phase RADIO_TX before any beacon of
+that instant goes on the air, all stamped time_usec = t (simulated µs):
+
+- `USERS` (DEBUG_FLOAT_ARRAY, array_id = MAP id, data[0] = N_u): its user count, what the
+  built-in controller reads from the matching (the count of the last matching before t:
+  the beacons of t refresh it afterwards);
+- with centers = "consensus" only, right after `USERS`: `MSDS` (DEBUG_FLOAT_ARRAY,
+  array_id = MAP id, data[0] = chunk index c, data[1] = chunk count C ≥ 1, data[2 + 2p],
+  data[3 + 2p] = x, y [m, swarm frame, float32] of up to `MSDS_PAIRS` = 28 MSDs, unused
+  pairs NaN): the positions of the MSDs the MAP serves at t, by the matching at t — the
+  one a built-in MAP's consensus round at t reads (`served_by`). C = ⌈n / 28⌉ frames
+  (one, all NaN, when it serves none), c = 0 … C − 1 in order, MSDs by index. A companion
+  that, once it holds all C chunks of a stamp, runs its round with t_us = that stamp and
+  these positions (`cosim.swarm.consensus.local_statistics`) gets the statistics a
+  built-in MAP beaconing at t computes (up to float32 positions), and the beacons of t
+  reach its port only after (they leave latency + airtime later), so it settles them in
+  the next round as a built-in MAP does. examples/paper_companion.py does this.
 """
 
 from __future__ import annotations

@@ -37,15 +37,36 @@ SERIES = {
         Series("alive_maps", "alive MAPs", palette.SERIES["alive_maps"]),
         Series("components", "connected components", palette.SERIES["components"]),
         Series("beacons_per_s", "beacons sent per second", palette.SERIES["beacons_per_s"]),
+        Series("center_error_m", "mean centre error [m]", palette.SERIES["center_error_m"]),
+        Series(
+            "center_error_max_m", "worst centre error [m]", palette.SERIES["center_error_max_m"]
+        ),
+        Series(
+            "center_disagreement_m",
+            "centre disagreement [m]",
+            palette.SERIES["center_disagreement_m"],
+        ),
+        Series(
+            "consensus_bytes_per_s",
+            "consensus bytes sent per second",
+            palette.SERIES["consensus_bytes_per_s"],
+        ),
     )
 }
-#: which series share a plot: (plot name, series keys, height share)
-PLOTS = (
-    ("Coverage · information · delivery", ("coverage", "info_penetration", "radio_pdr"), 2.0),
+#: which series share a plot: (plot name, series keys, height share); no name: the names
+#: of the series it holds (which of them a recording has varies)
+PLOTS: tuple[tuple[str | None, tuple[str, ...], float], ...] = (
+    (None, ("coverage", "info_penetration", "radio_pdr"), 2.0),
     ("Fiedler value λ2", ("fiedler",), 1.5),
     ("Alive MAPs", ("alive_maps",), 1.0),
     ("Connected components of the MAP graph", ("components",), 1.0),
     ("Beacons", ("beacons_per_s",), 1.0),
+    (
+        "Centres the MAPs hold vs the true ones [m]",
+        ("center_error_m", "center_error_max_m", "center_disagreement_m"),
+        1.5,
+    ),
+    ("Consensus traffic", ("consensus_bytes_per_s",), 1.0),
 )
 
 
@@ -102,7 +123,7 @@ def _plots(series: tuple[str, ...]) -> tuple[list[rrb.TimeSeriesView], list[floa
         if not present:
             continue
         axis = rrb.ScalarAxis(range=(0.0, 1.05)) if keys[0] == "coverage" else None
-        title = " · ".join(SERIES[k].name for k in present) if len(keys) > 1 else name
+        title = name or " · ".join(SERIES[k].name for k in present)
         shares.append(share)
         plots.append(
             rrb.TimeSeriesView(

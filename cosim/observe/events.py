@@ -1,6 +1,6 @@
 """The event log of a live recording: run events as one line each, when their time comes.
 
-`event_text` words one run event (failure, jamming, takeover, refusal, …); `EventLog`
+`event_text` words one run event (failure, jamming, ground outage, takeover, refusal, …); `EventLog`
 hands out, at each sample, the events due by then (refusals summed per sample, as a
 swarm may refuse a setpoint per vehicle per tick) and the partitions and merges of the
 MAP graph since the previous sample.
@@ -46,6 +46,11 @@ def event_text(e: dict) -> tuple[str, str]:
     if kind == "jamming_end":
         x, y = e.get("center_m", (0, 0))
         return "INFO", f"jamming ends: disk at ({x:g}, {y:g}) m"
+    if kind == "ground_outage":
+        return "WARN", (
+            "ground station lost: no more cluster centres from the ground; the MAPs keep "
+            "the last ones they heard"
+        )
     maps = ", ".join(str(m) for m in e.get("maps", []))
     if kind == "takeover":
         by = "its mission" if e.get("by") == "mission" else "a MAVLink client"

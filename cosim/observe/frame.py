@@ -36,3 +36,8 @@ class Frame:
     msds_xy: np.ndarray | None = None  # M×2
     msd_served: np.ndarray | None = None  # M bool
     maps_z: np.ndarray | None = None  # n altitudes; None: params.h for every MAP
+    #: the centres the alive MAPs hold, where they differ from the truth (`held_centers`):
+    #: n×2 positions, their cluster label and the MAP holding each; None: not recorded
+    held_xy: np.ndarray | None = None
+    held_label: np.ndarray | None = None
+    held_map: np.ndarray | None = None

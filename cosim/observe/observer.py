@@ -24,7 +24,12 @@ from cosim.observe.delivery import DeliveryWindow
 from cosim.observe.events import EventLog
 from cosim.observe.frame import MAP_ALIVE, MAP_FAILED, MAP_OVER_CAPACITY, MAP_TAKEN_OVER, Frame
 from cosim.observe.recorder import TopologyRecorder
-from cosim.observe.views import MSD_DISPLAY_MAX, link_pairs, served_mask
+from cosim.observe.views import MSD_DISPLAY_MAX, held_centers, link_pairs, served_mask
+
+#: the centre columns of a sample (`Sample`), plotted when the MAPs may hold centres
+#: other than the true ones (`centre_series`)
+CENTER_SERIES = ("center_error_m", "center_error_max_m", "center_disagreement_m")
+CONSENSUS_SERIES = ("consensus_bytes_per_s",)
 
 #: swarms from which frames are built on a recording thread (measured: +57 % → +12 %
 #: at 1 000 MAPs with two cores; for the paper's 80 the handover cost more, +19 % → +51 %)
@@ -46,6 +51,7 @@ class _Taken:
     counts: tuple[np.ndarray, ...] | None  # the medium's link counts (sparse, copied)
     msd_xy: np.ndarray | None
     served: Any  # the served mask of the drawn MSDs, or the inputs to decide it
+    held: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # `held_centers`, or None
 
 
 class RerunObserver:
@@ -80,6 +86,7 @@ class RerunObserver:
         series = ["coverage", "info_penetration", "fiedler", "alive_maps", "components"]
         if cosim:
             series.insert(2, "radio_pdr")
+        series += centre_series(params)
         self.recorder = TopologyRecorder(
             params,
             path,
@@ -122,6 +129,7 @@ class RerunObserver:
             counts=None if snap.link_counts is None else snap.link_counts(),
             msd_xy=self._msd_xy(w.y),
             served=self._served_inputs(snap),
+            held=_held(snap),
         )
         self._submit(taken)
 
@@ -153,6 +161,7 @@ class RerunObserver:
         i, j, a = link_pairs(t.q, t.alive, self.params)
         delivery = None if t.counts is None else self.window.ratio(t.counts, i, j)
         served = t.served
+        held_xy, held_label, held_map = (None, None, None) if t.held is None else t.held
         if served is not None and not isinstance(served, np.ndarray):
             served = served_mask(served, self.params)
         if served is not None and len(served) != len(self._msds):
@@ -173,6 +182,9 @@ class RerunObserver:
                 delivery=delivery,
                 msds_xy=t.msd_xy,
                 msd_served=served,
+                held_xy=held_xy,
+                held_label=held_label,
+                held_map=held_map,
             )
         )
 
@@ -209,6 +221,25 @@ class RerunObserver:
             self.recorder.close()
 
 
+def centre_series(params: Params) -> list[str]:
+    """The centre series worth plotting: with consensus, a ground outage or a lossy ground
+    link the MAPs' centres may differ from the truth; with the ideal ground station they
+    equal it (to float32 rounding), and four flat lines at 0 would only take room."""
+    if params.centers == "consensus":
+        return [*CENTER_SERIES, *CONSENSUS_SERIES]
+    if params.ground_outage is not None or params.ground_link == "lossy":
+        return list(CENTER_SERIES)
+    return []
+
+
+def _held(snap: Snapshot) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The centres the alive MAPs hold where they differ from the truth (`held_centers`);
+    None if the simulator does not say."""
+    if snap.centers_held is None:
+        return None
+    return held_centers(snap.centers_held(), snap.world.alive, snap.world.centers)
+
+
 def _metrics(snap: Snapshot) -> dict[str, float]:
     """The sample's metric series (the radio's delivery ratio in a co-simulation)."""
     s = snap.sample
@@ -218,6 +249,7 @@ def _metrics(snap: Snapshot) -> dict[str, float]:
         "fiedler": s.fiedler,
         "alive_maps": s.alive_maps,
         "components": s.components,
+        **{key: getattr(s, key) for key in (*CENTER_SERIES, *CONSENSUS_SERIES)},
     }
     if snap.extra is not None:
         metrics["radio_pdr"] = snap.extra.get("pdr", math.nan)

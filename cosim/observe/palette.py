@@ -25,6 +25,7 @@ MAP_OVER_CAPACITY: RGB = (255, 200, 40)
 MAP_FAILED: RGB = (140, 140, 140)
 MAP_TAKEN_OVER: RGB = (80, 140, 255)  # flown by a MAVLink client or a mission (`cosim serve`)
 CENTER: RGB = (230, 60, 230)
+HELD_CENTER: RGBA = (230, 60, 230, 70)  # a MAP's own centres: the true centres' magenta, faint
 COVERAGE_RING: RGB = (40, 105, 60)
 FIGURE_LINK: RGB = (48, 48, 48)  # the figures' links (their width shows a_ij)
 EVENT_MARK: RGB = (214, 39, 40)  # failure lines and jamming spans in the figures
@@ -50,6 +51,10 @@ SERIES: dict[str, RGB] = {
     "alive_maps": (140, 140, 140),
     "components": (214, 39, 40),
     "beacons_per_s": (23, 190, 207),
+    "center_error_m": (230, 60, 230),  # the centres' magenta
+    "center_error_max_m": (150, 40, 150),
+    "center_disagreement_m": (188, 189, 34),
+    "consensus_bytes_per_s": (23, 190, 207),  # the beacons' colour: it rides on them
 }
 
 # ---------------------------------------------------------------- the reproduction's figures

@@ -9,6 +9,9 @@ The entity layout (the live run and the tlog replay share it):
     /world/links/delivery   (co-simulation) the same strips coloured by the measured
                             delivery ratio of the link over the last `delivery_window_s`
     /world/centers          Points3D at z = 0: cluster centres
+    /world/centers/held     LineStrips3D: faint crosses, the centres each alive MAP holds
+                            (consensus estimates, or the last a lost ground station
+                            sent), class = cluster label; none where they are the truth
     /world/coverage         (optional) LineStrips3D: ground ring of radius r per alive MAP
     /metrics/<name>         Scalars with static names and colours
     /events                 TextLog: failures, jamming, partitions / merges, refusals
@@ -74,14 +77,18 @@ LABELS_MAX = 200  # MAPs up to which their id labels are drawn (always on hover)
 LIVE_FLUSH_S = 3.0  # a viewer that does not take the data within this is given up
 MSD_RADIUS, MAP_RADIUS, CENTER_RADIUS = -1.5, -5.0, -9.0  # negative: UI points
 CENTER_LIFT_M = 0.3  # centres drawn just above the MSDs they sit among
+HELD_RADIUS = -0.6  # the held centres' cross strokes (UI points: thin at any zoom)
+HELD_ARM_R = 0.08  # half a cross's width, as a fraction of the range r
 LINK_RADIUS, RING_RADIUS = -0.75, -0.5
 RING_SEGMENTS = 32
 
 LEGEND = """\
 **MSDs** (ground): blue served · red unserved. **MAPs** (altitude h, id labels): green alive ·
 yellow over capacity (> N_max users) · grey failed, left where it failed · blue flown by a
-MAVLink client or its mission (`cosim serve`). **Magenta** c0…:
-cluster centres. **Links**: MAP pairs with a_ij > 0, dim = weak … bright cyan = 1.
+MAVLink client or its mission (`cosim serve`). **Magenta** c0…: cluster centres; **faint
+magenta crosses**: the centres each MAP holds where they are not the true ones (consensus
+estimates, or the last a lost ground station sent). **Links**: MAP pairs with a_ij > 0,
+dim = weak … bright cyan = 1.
 **Radio delivery** tab: the links coloured by measured beacon delivery over the last second,
 red 0 · amber ½ · green 1 · grey nothing sent. Drag to orbit, scroll to zoom, double-click
 to reset the camera; hover a MAP for its user count.
@@ -145,6 +152,7 @@ class TopologyRecorder:
         bp = blueprint(params, series, delivery, bounds)
         self._open_sinks(path, spawn, bp)
         self._labels: list[str] = []
+        self._held_sent = False  # held centres sent yet (`_send_held`)
         self._closed = False
         self._flushed_at = time.monotonic()
         self._log_static(title, legend)
@@ -222,6 +230,23 @@ class TopologyRecorder:
                 static=True,
             )
 
+    def _log_held_static(self) -> None:
+        """The held centres' look, logged with their first crosses: thin faint-magenta
+        strokes, one class per cluster label (hover: which centre, and the MAP holding
+        it); labels never drawn (L·k of them)."""
+        classes = [
+            rr.AnnotationInfo(id=c, label=f"c{c} held by a MAP", color=palette.HELD_CENTER)
+            for c in range(self.params.k)
+        ]
+        self.rec.log("/world/centers/held", rr.AnnotationContext(classes), static=True)
+        self.rec.log(
+            "/world/centers/held",
+            rr.LineStrips3D.from_fields(
+                radii=HELD_RADIUS, colors=palette.HELD_CENTER, show_labels=False
+            ),
+            static=True,
+        )
+
     # ---------------------------------------------------------------- buffering
 
     def add(self, frame: Frame) -> None:
@@ -271,6 +296,7 @@ class TopologyRecorder:
         self._send_maps(frames, index)
         self._send_links(frames, index)
         self._send_centers(frames, index)
+        self._send_held(frames, index)
         if self.rings:
             self._send_rings(frames, index)
         for key in self.series:
@@ -311,6 +337,29 @@ class TopologyRecorder:
         labels = [f"c{k}" for f in frames for k in range(len(f.centers_xy))]
         centers = rr.Points3D.columns(positions=_lift(xy, CENTER_LIFT_M), labels=labels)
         self.rec.send_columns("/world/centers", index, centers.partition(lengths))
+
+    def _send_held(self, frames: list[Frame], index: list) -> None:
+        """The centres the MAPs hold, as faint crosses (two strokes each) at the true
+        centres' height; a frame without any clears the previous ones. Nothing is sent
+        until a frame has some (a run whose MAPs always hold the truth, or a replay, has
+        no such entity)."""
+        if all(f.held_xy is None for f in frames):
+            return
+        held = [_held_of(f) for f in frames]
+        lengths = [2 * len(h[0]) for h in held]
+        if not self._held_sent:
+            if not any(lengths):
+                return
+            self._log_held_static()
+            self._held_sent = True
+        xy, label, maps = (np.concatenate(part) for part in zip(*held, strict=True))
+        strips = strips_arrow(cross_strokes(xy, HELD_ARM_R * self.params.r, CENTER_LIFT_M))
+        label = np.repeat(label, 2).astype(np.uint16)
+        crosses = rr.LineStrips3D.columns(strips=strips, class_ids=label)
+        self.rec.send_columns("/world/centers/held", index, crosses.partition(lengths))
+        maps = np.repeat(maps, 2).astype(np.int64)
+        hover = rr.AnyValues.columns(map=pa.array(maps)).partition(lengths)
+        self.rec.send_columns("/world/centers/held", index, hover)
 
     def _map_xyz(self, f: Frame) -> np.ndarray:
         """n×3 float32 MAP positions (altitude h unless the frame has its own)."""
@@ -395,6 +444,23 @@ def strips_arrow(segments: np.ndarray) -> pa.Array:
     return pa.ListArray.from_arrays(
         offsets, inner.as_arrow_array(), type=LineStrip3DBatch._ARROW_DATATYPE
     )
+
+
+def _held_of(f: Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(positions, labels, MAP ids) of a frame's held centres; empty if it has none."""
+    if f.held_xy is None or f.held_label is None or f.held_map is None:
+        return np.empty((0, 2)), np.empty(0, np.intp), np.empty(0, np.intp)
+    return f.held_xy, f.held_label, f.held_map
+
+
+def cross_strokes(xy: np.ndarray, arm: float, z: float) -> np.ndarray:
+    """(2n)×2×3 float32 strokes of an × of half-width `arm` around each of n points at
+    height z: for point p, the strokes p−(a, a) → p+(a, a), then p−(a, −a) → p+(a, −a)."""
+    diag = np.array([[[-arm, -arm], [arm, arm]], [[-arm, arm], [arm, -arm]]])  # (2, 2, 2)
+    out = np.empty((len(xy), 2, 2, 3), dtype=np.float32)
+    out[..., :2] = xy[:, None, None, :] + diag[None]
+    out[..., 2] = z
+    return out.reshape(-1, 2, 3)
 
 
 def _lift(xy: np.ndarray, z: float) -> np.ndarray:

@@ -8,6 +8,10 @@ Only the tlog is read, so it works for a simulator run and for real vehicles ali
 * What the log says at each sample time — positions, silent MAPs, beacons, RXCOUNT
   delivery, centres — is `cosim.observe.timeline`'s; a tlog without RXCOUNT reports
   (real vehicles) shows the beacons each MAP sent per second instead of delivery.
+* Centres: the ground station's CENTERS frames. A run whose MAPs agree on the centres
+  by consensus sends none (its beacons' running totals are not the MAPs' estimates), so
+  its replay shows no centres and says so; a ground station that falls silent (a ground
+  outage) is an event, and its last centres stay shown.
 * Links: a_ij from the distance between the MAPs (`cosim.swarm.law.pair_strength` with
   the Table I parameters, or `--set r=…`), as in the run; the graph metrics likewise.
 
@@ -30,7 +34,13 @@ from cosim.mavlink.tlog_networks import Records, TlogError, scan_networks
 from cosim.observe.blueprint import Bounds
 from cosim.observe.frame import MAP_ALIVE, MAP_FAILED, MAP_OVER_CAPACITY, Frame
 from cosim.observe.recorder import TopologyRecorder
-from cosim.observe.timeline import ReplayError, Timeline, telemetry_timeline
+from cosim.observe.timeline import (
+    LOST_MIN_S,
+    LOST_PERIODS,
+    ReplayError,
+    Timeline,
+    telemetry_timeline,
+)
 from cosim.observe.views import link_pairs
 from cosim.swarm.metrics import graph_metrics, information_penetration, sparse_adjacency
 
@@ -38,7 +48,8 @@ LEGEND = """\
 **MAPs** from their LOCAL_POSITION_NED telemetry (id = 254 · network + sysid − 1, altitude
 −z): green alive · yellow over capacity (user count in its beacons > N_max) · grey silent
 (failed or lost), left where it was last heard. **Links**: pairs with a_ij > 0 from the
-distance between MAPs. **Magenta** c0…: the ground station's cluster centres. A tlog has no
+distance between MAPs. **Magenta** c0…: the ground station's cluster centres (none with
+consensus: the MAPs' own estimates are not in the tlog). A tlog has no
 MSDs and no receiver-side radio records: hover a MAP for its users and the beacons it sent
 per second.
 """
@@ -143,6 +154,29 @@ def _mark_damage(
         fr[s].events.append((fr[s].t_s, "WARN", text))
 
 
+def _mark_centers(fr: list[Frame], tl: Timeline) -> None:
+    """Events about the centres: none in the tlog (at the start), or the ground station
+    silent for `LOST_PERIODS` of its CENTERS period (at the first sample past that)."""
+    t = np.unique(tl.centers_t_s)
+    if len(t) == 0:
+        text = (
+            "no CENTERS frames in this tlog (no ground station: the MAPs agree on the "
+            "centres by consensus, and their estimates are not logged): no centres shown"
+        )
+        fr[0].events.append((fr[0].t_s, "INFO", text))
+        return
+    period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    silent_s = float(t[-1]) + max(LOST_PERIODS * period, LOST_MIN_S)
+    at = np.searchsorted(tl.times_s, silent_s - 1e-9)
+    if at >= len(fr):
+        return
+    text = (
+        f"ground station silent: no CENTERS frame since t = {t[-1]:.2f} s; the centres "
+        "shown stay its last ones (the MAPs keep them)"
+    )
+    fr[at].events.append((fr[at].t_s, "WARN", text))
+
+
 def replay_params(overrides: list[str]) -> Params:
     """Table I parameters with `--set` overrides (scenario errors are one line)."""
     from cosim.scenarios import load  # the scenario loader sits beside the package
@@ -190,6 +224,7 @@ def replay(
     tl = telemetry_timeline(rec, sample_period_s)
     fr = frames(tl, params)
     fr[0].events.insert(0, (0.0, "INFO", _intro(paths[0].name, tl, rec, files)))
+    _mark_centers(fr, tl)
     shift_us = first_us - int(rec.t_us.min())  # as telemetry_timeline shifted the stamps
     for path, damage in scans.values():
         _mark_damage(fr, path.name, damage, shift_us, sample_period_s)

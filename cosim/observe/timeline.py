@@ -8,7 +8,8 @@
   if it speaks again.
 * Beacons: the user count the latest one carries, and how many each MAP sent per second.
 * Delivery per link from the receivers' RXCOUNT reports (`LinkDelivery`), if any.
-* Cluster centres: the ground station's latest CENTERS frame.
+* Cluster centres: the ground station's latest CENTERS frame (none in a run whose MAPs
+  agree on them by consensus; frozen after a ground outage), and when those came.
 
 Timestamps are the tlog's own (simulated time for our runs); a log stamped in Unix
 time is shifted to start at 0.
@@ -17,7 +18,7 @@ time is shifted to start at 0.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -58,6 +59,8 @@ class Timeline:
     beacons_per_s: np.ndarray  # n×S over the last sample period
     centers: list[np.ndarray]  # per sample, K×2
     delivery: LinkDelivery | None = None  # from RXCOUNT reports, when the tlog has them
+    #: times [s] of the ground station's CENTERS frames, on the timeline's clock
+    centers_t_s: np.ndarray = field(default_factory=lambda: np.empty(0))
 
     @property
     def sysids(self) -> np.ndarray:
@@ -86,9 +89,11 @@ def telemetry_timeline(rec: Records, sample_period_s: float) -> Timeline:
     xy, z, seen, lost = _positions(tel, np.searchsorted(maps, map_of), len(maps), grid_us)
     dbg = message_fields(rec, msgid, DEBUG_ARRAY, ("name", "array_id", "data"))
     users, rate = _beacons(dbg, maps, grid_us, sample_period_s)
-    centers = _centers(dbg, grid_us)
+    centers, centers_us = _centers(dbg, grid_us)
     delivery = LinkDelivery.from_reports(dbg, maps, grid_us)
-    return Timeline(times, maps, xy, z, seen, lost, users, rate, centers, delivery)
+    return Timeline(
+        times, maps, xy, z, seen, lost, users, rate, centers, delivery, centers_us / 1e6
+    )
 
 
 def _telemetry(rec: Records, msgid: np.ndarray) -> dict[str, np.ndarray]:
@@ -167,10 +172,13 @@ def _beacons(
     return users, rate
 
 
-def _centers(dbg: dict[str, np.ndarray], grid_us: np.ndarray) -> list[np.ndarray]:
-    """Cluster centres of the latest CENTERS frame at each sample (empty before any)."""
+def _centers(
+    dbg: dict[str, np.ndarray], grid_us: np.ndarray
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """(cluster centres of the latest CENTERS frame at each sample (empty before any and
+    in a tlog without any), the CENTERS frames' times [µs])."""
     if len(dbg["t_us"]) == 0:
-        return [np.empty((0, 2))] * len(grid_us)
+        return [np.empty((0, 2))] * len(grid_us), np.empty(0)
     is_c = np.asarray(dbg["name"]).astype(bytes) == CENTERS_NAME
     t, k, data = dbg["t_us"][is_c], dbg["array_id"][is_c], np.asarray(dbg["data"])[is_c]
     at = np.searchsorted(t, grid_us, side="right") - 1
@@ -181,4 +189,4 @@ def _centers(dbg: dict[str, np.ndarray], grid_us: np.ndarray) -> list[np.ndarray
             continue
         kk = min(int(k[a]), data.shape[1] // 2)
         out.append(data[a, : 2 * kk].astype(np.float64).reshape(kk, 2))
-    return out
+    return out, t.astype(np.float64)

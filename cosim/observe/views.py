@@ -19,6 +19,9 @@ from cosim.swarm.metrics import DENSE_EIG_MAX
 
 #: MSDs a recording draws at most (a fixed 1-in-k subset; the metrics count them all)
 MSD_DISPLAY_MAX = 20_000
+#: held centres this close to the true ones [m] are the truth (the wire's float32
+#: rounding of a ground broadcast is ~1e-6 m): not drawn again over it
+HELD_SAME_M = 1e-3
 
 
 def link_pairs(
@@ -40,6 +43,28 @@ def link_pairs(
     pos = a > 0
     order = np.lexsort((j[pos], i[pos]))
     return i[pos][order], j[pos][order], a[pos][order]
+
+
+def held_centers(
+    held: np.ndarray, alive: np.ndarray, truth: np.ndarray, same_m: float = HELD_SAME_M
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(n×2 positions, cluster label, MAP id) of the centres the alive MAPs hold.
+
+    `held` is (L, k, 2) with NaN where a MAP holds none; those and the failed MAPs are
+    left out. If every centre left lies within `same_m` of the true one of its label
+    (the ground station's centres, as the MAPs heard them), none is returned: L crosses
+    stacked under each true centre would say nothing it does not, at L·k strokes a
+    sample. Otherwise all are (also those on the truth: the spread is the point).
+    """
+    keep = alive[:, None] & np.isfinite(held).all(axis=2)  # (L, k)
+    maps, label = np.nonzero(keep)
+    xy = held[maps, label]
+    truth = np.asarray(truth, dtype=float)
+    if truth.shape == held.shape[1:]:
+        off = xy - truth[label]
+        if np.all(off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1] <= same_m * same_m):
+            maps, label, xy = maps[:0], label[:0], xy[:0]
+    return xy, label, maps
 
 
 BRUTE_MAX_SITES = 256  # up to this many alive MAPs one M×L product beats a KD-tree

@@ -120,8 +120,8 @@ class ControllerBank:
         self.has_centers[:] = True
 
     def hold_estimates(self, ids: np.ndarray) -> None:
-        """MAPs ids take their consensus estimates as the centres they fly to."""
-        est = self.consensus.estimates[ids]
+        """MAPs ids take their consensus targets as the centres they fly to."""
+        est = self.consensus.targets[ids]
         self.centers[ids] = est[:, :, 0] + 1j * est[:, :, 1]
 
     # ------------------------------------------------------------------ inputs

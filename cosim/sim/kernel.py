@@ -88,7 +88,7 @@ class Kernel:
         i, j = self.pair_tracker.candidates(q)
         mate = self.pair_tracker.mates(len(q))
         if self.consensus is not None:  # each MAP its own estimates (not sent: no rounding)
-            centers = self.consensus.estimates[idx]
+            centers = self.consensus.targets[idx]
             u = control_mated_each(q, p, n_users, centers, i, j, mate, prm.law_record)
         else:
             centers = self._held_centers()
@@ -176,7 +176,7 @@ class Kernel:
         """The sample's centre columns (`center_columns`) for the alive MAPs."""
         bank = self.consensus
         if bank is not None:
-            held = bank.estimates[idx]
+            held = bank.targets[idx]
             sent, self._bytes_at_sample = bank.bytes_sent - self._bytes_at_sample, bank.bytes_sent
         else:
             held, sent = np.broadcast_to(self._held_centers(), (len(idx), self.params.k, 2)), 0
@@ -185,7 +185,7 @@ class Kernel:
     def centers_held(self) -> np.ndarray:
         """(L, k, 2) the centres each MAP holds now (its consensus estimates, or the ground's)."""
         if self.consensus is not None:
-            return self.consensus.estimates.copy()
+            return self.consensus.targets.copy()
         return np.broadcast_to(self._held_centers(), (self.params.L, self.params.k, 2)).copy()
 
     def _sample(

@@ -158,6 +158,10 @@ class ConsensusBank:
         self.mass = np.zeros((n, self.width))
         self.sent = np.zeros((n, self.width))
         self.epoch = np.full(n, -1, dtype=np.int64)  # the epoch of each MAP's mass
+        #: the centres each MAP flies to (`round`): its estimates once it has agreed on
+        #: some; until then (its first epoch, from an arbitrary start) its running ratio
+        self.targets = self.estimates.copy()
+        self.agreed = np.zeros(n, dtype=bool)
         self.links = Links(n, self.width)
         self.bytes_sent = 0
         self._inbox: list[tuple[np.ndarray, ...]] = []
@@ -204,6 +208,7 @@ class ConsensusBank:
         if roll.size:
             old = roll[self.epoch[roll] >= 0]
             self.estimates[old] = ratios(self.mass[old], self.estimates[old])
+            self.agreed[old] = True
             self.mass[roll] = statistics(roll, self.estimates)
             self.sent[roll] = 0.0
             self.epoch[roll] = e
@@ -214,6 +219,8 @@ class ConsensusBank:
         push = d > 0
         self.mass[ids] = np.where(push, share, self.mass[ids])
         self.sent[ids] += np.where(push, share, 0.0)
+        running = ratios(self.mass[ids], self.estimates[ids])
+        self.targets[ids] = np.where(self.agreed[ids, None, None], self.estimates[ids], running)
         epochs = np.full(len(ids), e, dtype=np.int64)
         totals = self.sent[ids]
         self.bytes_sent += consensus_bytes(epochs + 1.0, totals)

@@ -3,10 +3,11 @@
     cosim reproduce [--out DIR] [--seeds N] [--quick] [--workers N]
                     [--scheduler ADDRESS | --local-cluster]
 
-Everything is done for three variants of the proposed method (`VARIANTS`): the kernel
-under each `pair_force` reading (repulsive, the default, and lattice) and the method
-co-simulated with the bump radio and autopilot vehicles. Writes into DIR (default
-out/reproduce):
+Everything is done for four variants of the proposed method (`VARIANTS`): the kernel
+under each `pair_force` reading (repulsive, the default, and lattice), the method
+co-simulated with the bump radio and autopilot vehicles, and the same co-simulation with
+the cluster centres agreed by the MAPs themselves (`centers = "consensus"`, no ground
+station). Writes into DIR (default out/reproduce):
 
 * resilience: `resilience-{coverage,info_penetration,fiedler}.png` — each metric against
   time for 0/10/20/30/40 % random MAP failure (and 20 % targeted, dashed) at t = 10 s,
@@ -19,19 +20,26 @@ out/reproduce):
   packing (deterministic, seed 0's MSDs), via `cosim.app.place.place` + `evaluate`
   (`DIR/baselines.json`); and `configurations-L80.png`, the three methods' final
   placements side by side at L = 80;
+* the ground outage (`outage`): co-simulated, MSD groups drifting, the ground station
+  dying at t = 10 s against centres by consensus, each with and without 20 % MAP
+  failure, 20 seeds (`DIR/outage-SETTING/`); `outage-{center-error,coverage}.png` and a
+  table of coverage, penetration, λ₂, connected seeds, centre error, centre spread, time
+  to agree and consensus traffic;
 * `claims.json` and `REPRODUCTION.md`: the figures and the claims table, each verdict
   computed by a rule function of `verdicts` (the Markdown states each rule), for every
-  variant; and our additions (targeted against random failure).
+  variant; our additions (targeted against random failure); the ground-outage table.
 
 Sweeps and baselines run on a local process pool, or on dask.distributed with
 `--scheduler`/`--local-cluster` (one LocalCluster for the whole reproduction). Finished
 sweep runs are kept (DIR/*/runs/), so a rerun only redoes the baselines.
 
 The modules, one subject each: `verdicts` (the rules and their thresholds), `stats`
-(bands over seeds, recovery ratios), `experiments` (the variants, the configuration, the
-sweeps and baselines run), `claimtable` (the claims table and our additions), `plots`
-(the figures), `report` (claims.json, REPRODUCTION.md) and `pipeline` (`reproduce`, all
-of it in order). Every name is importable from the package itself.
+(bands over seeds, recovery ratios, last-window means, settling times), `experiments`
+(the variants, the configuration, the sweeps and baselines run), `claimtable` (the
+claims table and our additions), `outage` (the ground-outage experiment: its arms, its
+sweeps, its table), `plots` (the figures), `report` (claims.json, REPRODUCTION.md) and
+`pipeline` (`reproduce`, all of it in order). Every name is importable from the package
+itself.
 """
 
 from __future__ import annotations
@@ -53,17 +61,36 @@ from cosim.app.reproduce.experiments import (
     run_baselines,
     run_variant,
 )
+from cosim.app.reproduce.outage import (
+    AGREE_M,
+    FAILURE_FRACTION,
+    SETTINGS,
+    Arm,
+    Setting,
+    arms,
+    outage_data,
+    outage_rows,
+    run_outage,
+)
 from cosim.app.reproduce.pipeline import reproduce
 from cosim.app.reproduce.plots import (
     LABELS,
     METHOD_COLORS,
+    SETTING_COLORS,
     VARIANT_STYLES,
     plot_comparison,
     plot_configurations,
+    plot_outage,
     plot_resilience,
 )
 from cosim.app.reproduce.report import write_claims_json, write_markdown
-from cosim.app.reproduce.stats import ci_text, mean_ci, recovery_ratios
+from cosim.app.reproduce.stats import (
+    ci_text,
+    last_window_means,
+    mean_ci,
+    recovery_ratios,
+    settle_times_s,
+)
 from cosim.app.reproduce.verdicts import (
     CONNECTED_NOT,
     CONNECTED_OK,
@@ -87,9 +114,11 @@ from cosim.app.reproduce.verdicts import (
 )
 
 __all__ = [
+    "AGREE_M",
     "CONFIG_L",
     "CONNECTED_NOT",
     "CONNECTED_OK",
+    "FAILURE_FRACTION",
     "FULL_COVERAGE",
     "HIGH_PENETRATION",
     "LABELS",
@@ -98,30 +127,41 @@ __all__ = [
     "PENETRATION_OK",
     "RANDOM_FRACTIONS",
     "RESTORED",
+    "SETTINGS",
+    "SETTING_COLORS",
     "SPIKE_OK",
     "SPIKE_PARTLY",
     "SPIKE_T",
     "VARIANTS",
     "VARIANT_STYLES",
+    "Arm",
     "Config",
     "ReproduceError",
+    "Setting",
     "Variant",
     "_run_sweep_file",
     "_sweep_toml",
     "additions",
+    "arms",
     "ci_text",
     "claims",
     "comparison_data",
     "configurations",
+    "last_window_means",
     "mean_ci",
+    "outage_data",
+    "outage_rows",
     "plot_comparison",
     "plot_configurations",
+    "plot_outage",
     "plot_resilience",
     "recovery_ratios",
     "reproduce",
     "resilience_data",
     "run_baselines",
+    "run_outage",
     "run_variant",
+    "settle_times_s",
     "smallest_l_connected_from",
     "smallest_l_reaching",
     "verdict_above",

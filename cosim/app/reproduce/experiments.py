@@ -47,12 +47,17 @@ VARIANTS = (
     Variant("cosim", "co-simulated · bump radio · autopilot vehicles", "cosim",
             (("pair_force", "repulsive"), ("radio_model", "bump"),
              ("vehicle_model", "autopilot"))),
+    Variant("consensus", "co-simulated · consensus centres (no ground station)", "cosim",
+            (("pair_force", "repulsive"), ("radio_model", "bump"),
+             ("vehicle_model", "autopilot"), ("centers", "consensus"))),
 )  # fmt: skip
 
 
 @dataclass(frozen=True)
 class Config:
-    """What to run: seeds, the L grid, the failure time, the recovery window, the variants."""
+    """What to run: seeds, the L grid, the failure time, the recovery window, the variants,
+    and the ground-outage experiment (`outage`: its own seed count, 20 by default; it has
+    its outage and failures at `t_fail_s`)."""
 
     seeds: int = 10
     Ls: tuple[int, ...] = tuple(range(10, 141, 10))
@@ -62,12 +67,15 @@ class Config:
     targeted: float = 0.2
     fractions: tuple[float, ...] = field(default=RANDOM_FRACTIONS)
     variants: tuple[str, ...] = tuple(v.name for v in VARIANTS)
+    outage: bool = True
+    outage_seeds: int = 20
 
     @classmethod
     def quick(cls, seeds: int | None = None) -> Config:
-        """The test-sized configuration (`--quick`): 2 seeds, L = 10, 40, 80, 12 s runs."""
+        """The test-sized configuration (`--quick`): 2 seeds (the outage experiment too),
+        L = 10, 40, 80, 12 s runs."""
         return cls(seeds=seeds or 2, Ls=(10, 40, 80), duration_s=12.0, t_fail_s=6.0,
-                   window_s=3.0)  # fmt: skip
+                   window_s=3.0, outage_seeds=seeds or 2)  # fmt: skip
 
     def chosen(self) -> list[Variant]:
         """The variants to run, in the order of `VARIANTS`."""
@@ -93,9 +101,12 @@ def _failure_values(cfg: Config) -> list[tuple[str, list[dict[str, Any]]]]:
     return out
 
 
-def _sweep_toml(grid: dict[str, list], fixed: dict[str, Any], seeds: int, mode: str) -> str:
-    """The text of a sweep file over the paper scenario: `fixed` keys set, `grid` swept."""
-    lines = ['scenario = "paper"', f'mode = "{mode}"', f'seeds = "0-{seeds - 1}"', "[set]"]
+def _sweep_toml(
+    grid: dict[str, list], fixed: dict[str, Any], seeds: int, mode: str, scenario: str = "paper"
+) -> str:
+    """The text of a sweep file over a built-in scenario (the paper's unless told): `fixed`
+    keys set, `grid` swept."""
+    lines = [f'scenario = "{scenario}"', f'mode = "{mode}"', f'seeds = "0-{seeds - 1}"', "[set]"]
     lines += [f"{k} = {toml_literal(v)}" for k, v in fixed.items()]
     lines.append("[grid]")
     lines += [f"{k} = {toml_literal(v)}" for k, v in grid.items()]

@@ -18,13 +18,20 @@ from cosim.app.reproduce.experiments import (
     run_baselines,
     run_variant,
 )
-from cosim.app.reproduce.plots import plot_comparison, plot_configurations, plot_resilience
+from cosim.app.reproduce.outage import outage_data, outage_rows, run_outage
+from cosim.app.reproduce.plots import (
+    plot_comparison,
+    plot_configurations,
+    plot_outage,
+    plot_resilience,
+)
 from cosim.app.reproduce.report import write_claims_json, write_markdown
 
 
 def _run_all(cfg: Config, out: Path, opts: dict[str, Any]) -> dict[str, Any]:
-    """Every variant's sweeps, the baselines (also written to baselines.json) and the
-    configurations: the data of the tables and figures, and each phase's time in s."""
+    """Every variant's sweeps, the baselines (also written to baselines.json), the
+    configurations and the ground-outage experiment (if `cfg.outage`): the data of the
+    tables and figures, and each phase's time in s."""
     timings: dict[str, float] = {}
     res, comp_records = {}, {}
     for v in cfg.chosen():
@@ -39,7 +46,11 @@ def _run_all(cfg: Config, out: Path, opts: dict[str, Any]) -> dict[str, Any]:
     configs = configurations(cfg)
     timings["configurations_s"] = time.perf_counter() - t
     comp = {name: comparison_data(cfg, recs, baselines) for name, recs in comp_records.items()}
-    return {"res": res, "comp": comp, "configs": configs, "timings": timings}
+    outage = None
+    if cfg.outage:
+        records, timings["outage_s"] = run_outage(cfg, out, opts)
+        outage = outage_data(records)
+    return {"res": res, "comp": comp, "configs": configs, "outage": outage, "timings": timings}
 
 
 def reproduce(out: Path, cfg: Config, workers: int = 2, scheduler: str | None = None,
@@ -58,8 +69,11 @@ def reproduce(out: Path, cfg: Config, workers: int = 2, scheduler: str | None = 
     res, comp, timings = data["res"], data["comp"], data["timings"]
     figures = [*plot_resilience(res, cfg, out), *plot_comparison(comp, cfg, out),
                plot_configurations(data["configs"], out)]  # fmt: skip
-    report = {"claims": {n: claims(cfg, res[n], comp[n]) for n in res},
-              "additions": {n: additions(cfg, res[n]) for n in res}}  # fmt: skip
+    report: dict[str, Any] = {"claims": {n: claims(cfg, res[n], comp[n]) for n in res},
+                              "additions": {n: additions(cfg, res[n]) for n in res}}  # fmt: skip
+    if data["outage"] is not None:
+        figures += plot_outage(data["outage"], cfg, out)
+        report["ground_outage"] = outage_rows(cfg, data["outage"])
     wall_s = time.perf_counter() - t0
     write_claims_json(out, cfg, report, data["configs"], timings, wall_s)
     md = write_markdown(out, report, figures, cfg, wall_s)

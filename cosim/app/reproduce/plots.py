@@ -1,5 +1,6 @@
-"""The reproduction's figures: resilience against time, the comparison against L and the
-three methods' configurations side by side, each written as a PNG.
+"""The reproduction's figures: resilience against time, the comparison against L, the
+three methods' configurations side by side and the ground-outage experiment against
+time, each written as a PNG.
 
 Bands are the 95 % Student-t intervals over seeds of `stats.mean_ci`, the same as the
 claims table's CIs.
@@ -13,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cosim.app.reproduce.experiments import CONFIG_L, METRICS, Config, Variant
+from cosim.app.reproduce.outage import FAILURE_FRACTION, Outage, arms
 from cosim.app.reproduce.stats import mean_ci
 from cosim.observe import palette
 from cosim.observe.palette import hex_color
@@ -24,8 +26,15 @@ if TYPE_CHECKING:
 LABELS = {"coverage": "coverage", "info_penetration": "information penetration",
           "fiedler": "Fiedler value λ₂"}  # fmt: skip
 METHOD_COLORS = {name: hex_color(rgb) for name, rgb in palette.METHODS.items()}
-LINE_STYLES = {"repulsive": "-", "lattice": "--", "cosim": ":"}
-VARIANT_STYLES = {k: (ls, hex_color(palette.VARIANTS[k])) for k, ls in LINE_STYLES.items()}
+LINE_STYLES = {"repulsive": "-", "lattice": "--", "cosim": ":", "consensus": "-."}
+# The consensus variant and the outage experiment's centre settings have no colour in
+# `cosim.observe.palette` yet (outside this package); a colour written there wins.
+CONSENSUS_RGB = (1, 133, 113)  # teal: the proposed method's family, apart from the greens
+_VARIANT_RGB = {"consensus": CONSENSUS_RGB, **palette.VARIANTS}
+VARIANT_STYLES = {k: (ls, hex_color(_VARIANT_RGB[k])) for k, ls in LINE_STYLES.items()}
+SETTING_COLORS = {"ground": hex_color((33, 102, 172)), "ground-outage": hex_color((244, 109, 67)),
+                  "consensus": hex_color(CONSENSUS_RGB)}  # fmt: skip
+OUTAGE_LABELS = {"center_error_m": "centre error [m]", "coverage": "coverage"}
 
 
 def _figure(
@@ -139,3 +148,31 @@ def plot_configurations(configs: dict[str, dict[str, Any]], out: Path) -> Path:
     fig.suptitle(f"final configurations at L = {CONFIG_L}, static MSDs, seed 0", fontsize=10)
     # 6 000 MSD dots: a smaller raster keeps the file small
     return _save(fig, out / f"configurations-L{CONFIG_L}.png", dpi=80)
+
+
+# ---------------------------------------------------------------- the ground outage
+
+
+def plot_outage(data: Outage, cfg: Config, out: Path) -> list[Path]:
+    """`outage-center-error.png` and `outage-coverage.png`: the metric against time, a mean
+    line and 95 % band per arm, the outage (and failure) instant marked."""
+    paths = []
+    for metric, stem in (("center_error_m", "center-error"), ("coverage", "coverage")):
+        fig, ax = _figure(8.0, 4.6)
+        for arm in (a for a in arms(cfg) if a.name in data):
+            d, color = data[arm.name], SETTING_COLORS[arm.setting]
+            m, lo, hi = mean_ci(d[metric])
+            ax.plot(d["t"], m, color=color, ls="--" if arm.failed else "-", lw=1.3,
+                    label=arm.label)  # fmt: skip
+            ax.fill_between(d["t"], lo, hi, color=color, alpha=0.15, lw=0)
+        ax.axvline(cfg.t_fail_s, color=hex_color(palette.FAILURE_TIME), lw=0.8, ls=":")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(OUTAGE_LABELS[metric])
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        ax.set_title(f"{OUTAGE_LABELS[metric]}, MSD groups drifting; ground outage (and "
+                     f"{round(100 * FAILURE_FRACTION)} % failure, dashed) at t = "
+                     f"{cfg.t_fail_s:g} s (mean, 95 % CI, {cfg.outage_seeds} seeds)",
+                     fontsize=8)  # fmt: skip
+        paths.append(_save(fig, out / f"outage-{stem}.png"))
+    return paths

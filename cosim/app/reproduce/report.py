@@ -1,5 +1,6 @@
 """The reproduction's written results: `claims.json` (every number, for machines) and
-`REPRODUCTION.md` (the claims table, every variant's verdicts, our additions, the figures).
+`REPRODUCTION.md` (the claims table, every variant's verdicts, our additions, the ground
+outage experiment, the figures).
 """
 
 from __future__ import annotations
@@ -10,10 +11,17 @@ from pathlib import Path
 from typing import Any
 
 from cosim.app.reproduce.experiments import METRICS, Config, Variant
+from cosim.app.reproduce.outage import AGREE_M, FAILURE_FRACTION, SCENARIO, SETTINGS
 
 CLAIM_KEYS = ("claim", "measured", "ci", "verdict", "rule")
 ADDITION_KEYS = ("failure", "coverage_ratio", "info_penetration_ratio", "connected_at_end",
                  "fiedler_at_end")  # fmt: skip
+OUTAGE_COLUMNS = (("coverage", "coverage"), ("info_penetration", "information penetration"),
+                  ("fiedler", "λ₂"), ("connected_seeds", "connected seeds (end)"),
+                  ("center_error_m", "centre error [m]"),
+                  ("center_disagreement_m", "centre spread [m]"),
+                  ("time_to_agree_s", "time to agree [s]"),
+                  ("consensus_bytes_per_s", "consensus traffic [B/s]"))  # fmt: skip
 
 
 def _table(head: list[str], rows: list[list[str]]) -> list[str]:
@@ -61,6 +69,31 @@ def _additions_section(additions: dict[str, list[dict]], variants: list[Variant]
                            for v in variants for r in additions[v.name]])  # fmt: skip
 
 
+def _outage_section(rows: list[dict[str, Any]], cfg: Config) -> list[str]:
+    """The ground-outage experiment: what its arms are, how each cell is computed, the
+    table (a row per arm)."""
+    pct = round(100 * FAILURE_FRACTION)
+    lines = ["", f"## Ground outage at t = {cfg.t_fail_s:g} s: ground against consensus "
+             "centres", "",
+             f"Co-simulated (bump radio, autopilot vehicles), MSD groups drifting (scenario "
+             f"{SCENARIO}), seeds 0..{cfg.outage_seeds - 1}. Settings: "
+             + "; ".join(f"**{s.name}** = {s.label}" for s in SETTINGS)
+             + f" (the station and its link die at t = {cfg.t_fail_s:g} s; the MAPs keep "
+             "the last centres they heard; consensus: the MAPs agree by push-sum over the "
+             f"beacons). Each also with {pct} % of the MAPs failing at random at "
+             f"t = {cfg.t_fail_s:g} s. Cells: mean [95 % Student-t CI] over seeds of the "
+             f"metric's mean over the last {cfg.window_s:g} s of each run; connected "
+             "seeds: components == 1 at the end; centre error: distance of the centres a "
+             "MAP holds to the centralised Lloyd centres of all MSDs (mean over alive "
+             "MAPs); centre spread: center_disagreement_m; time to agree: the first sample "
+             f"time from which the spread stays ≤ {AGREE_M:g} m to the end of the run, over "
+             "the seeds where it does (a count when not all; \"never\" when none); "
+             "consensus traffic: consensus_bytes_per_s, mean over the run.", ""]  # fmt: skip
+    return lines + _table(["arm", *(h for _, h in OUTAGE_COLUMNS)],
+                          [[r["arm"], *(r[k] for k, _ in OUTAGE_COLUMNS)]
+                           for r in rows])  # fmt: skip
+
+
 def _figures_section(figures: list[Path]) -> list[str]:
     """Each figure under its own heading, linked by its file name."""
     lines = ["", "## Figures", ""]
@@ -72,10 +105,12 @@ def _figures_section(figures: list[Path]) -> list[str]:
 def write_markdown(out: Path, report: dict[str, Any], figures: list[Path], cfg: Config,
                    wall_s: float) -> Path:  # fmt: skip
     """REPRODUCTION.md: the claims table of the default variant, every variant's verdicts,
-    our additions, the figures."""
+    our additions, the ground outage (when run), the figures."""
     variants = [v for v in cfg.chosen() if v.name in report["claims"]]
+    outage = report.get("ground_outage")
     lines = [*_intro(cfg, variants, wall_s), *_claims_section(report["claims"], variants),
              *_additions_section(report["additions"], variants, cfg),
+             *(_outage_section(outage, cfg) if outage else []),
              *_figures_section(figures)]  # fmt: skip
     path = out / "REPRODUCTION.md"
     path.write_text("\n".join(lines), encoding="utf-8")
@@ -86,12 +121,14 @@ def write_claims_json(out: Path, cfg: Config, report: dict[str, Any],
                       configs: dict[str, dict[str, Any]], timings: dict[str, float],
                       wall_s: float) -> Path:  # fmt: skip
     """claims.json: the configuration, the default variant's claims, every variant's claims
-    and additions, the placements' metrics at L = CONFIG_L, the timings in s."""
+    and additions, the ground outage's rows (text cells and their [mean, low, high]), the
+    placements' metrics at L = CONFIG_L, the timings in s."""
     main = report["claims"][cfg.chosen()[0].name]
     placed = {m: {k: c[k] for k in (*METRICS, "components")} for m, c in configs.items()}
     path = out / "claims.json"
     path.write_text(json.dumps(
         {"config": asdict(cfg), "claims": main, "variants": report["claims"],
-         "additions": report["additions"], "configurations": placed, "timings": timings,
-         "wall_s": wall_s}, indent=1) + "\n", encoding="utf-8")  # fmt: skip
+         "additions": report["additions"], "ground_outage": report.get("ground_outage"),
+         "configurations": placed, "timings": timings, "wall_s": wall_s},
+        indent=1) + "\n", encoding="utf-8")  # fmt: skip
     return path

@@ -1,4 +1,5 @@
-"""Statistics over seeds: Student-t bands, recovery ratios and how both are written.
+"""Statistics over seeds: Student-t bands, recovery ratios, last-window means, settling
+times, and how they are written.
 
 The claims table and the figures share these, so a band in a figure and a CI in the
 table are the same numbers.
@@ -33,13 +34,40 @@ def mean_ci(
     return mean, mean - half, mean + half
 
 
+def _last_window(t_s: np.ndarray, window_s: float) -> np.ndarray:
+    """The samples of the run's last `window_s` (its final instant minus window_s excluded)."""
+    return t_s >= t_s[-1] - window_s + 1e-9
+
+
 def recovery_ratios(t_s: np.ndarray, v: np.ndarray, t_fail_s: float, window_s: float) -> np.ndarray:
     """Per seed (rows of v): mean over the last window / mean over the window before the
     failure (docs/method.md §10.4)."""
     before = (t_s >= t_fail_s - window_s) & (t_s < t_fail_s)
-    last = t_s >= t_s[-1] - window_s + 1e-9
     with np.errstate(invalid="ignore", divide="ignore"):
-        return v[:, last].mean(axis=1) / v[:, before].mean(axis=1)
+        return v[:, _last_window(t_s, window_s)].mean(axis=1) / v[:, before].mean(axis=1)
+
+
+def last_window_means(t_s: np.ndarray, v: np.ndarray, window_s: float) -> np.ndarray:
+    """Per seed (rows of v): the mean over the run's last `window_s`, the same window as
+    the recovery ratios' numerator (NaN samples skipped)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a seed with only NaN: NaN
+        return np.nanmean(v[:, _last_window(t_s, window_s)], axis=1)
+
+
+def settle_times_s(t_s: np.ndarray, v: np.ndarray, tol: float) -> np.ndarray:
+    """Per seed (rows of v): the first sample time from which v stays ≤ tol up to the end
+    of the run; NaN for a seed whose last sample is above tol (or NaN). A series that dips
+    below tol and leaves again has not settled, so an early agreement by construction
+    (every MAP holding the same start) does not count."""
+    bad = ~(v <= tol)  # NaN counts as not settled
+    n = v.shape[1]
+    last_bad = np.where(bad.any(axis=1), n - 1 - np.argmax(bad[:, ::-1], axis=1), -1)
+    first_ok = last_bad + 1
+    out = np.full(v.shape[0], np.nan)
+    settled = first_ok < n
+    out[settled] = t_s[first_ok[settled]]
+    return out
 
 
 def fmt_number(x: float | None, nd: int = 3) -> str:
