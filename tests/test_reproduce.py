@@ -1,5 +1,6 @@
-"""`cosim reproduce`: the quick run writes every figure and the claims table; the
-confidence bands and the verdict rules behave as stated."""
+"""`cosim reproduce`: the quick run writes every figure and the claims table, runs the
+consensus variant and the ground-outage experiment; the confidence bands, the verdict
+rules and the outage table's statistics behave as stated."""
 
 from __future__ import annotations
 
@@ -16,6 +17,8 @@ FIGURES = [
     *(f"resilience-{m}.png" for m in ("coverage", "info_penetration", "fiedler")),
     *(f"comparison-{m}.png" for m in ("coverage", "fiedler", "info_penetration")),
     "configurations-L80.png",
+    "outage-center-error.png",
+    "outage-coverage.png",
 ]
 
 
@@ -61,6 +64,7 @@ def test_every_variant_has_the_claims_and_our_additions(quick):
     # the variants are different runs: their measured values are not all the same
     measured = {n: [r["measured"] for r in rows] for n, rows in data["variants"].items()}
     assert measured["repulsive"] != measured["lattice"] != measured["cosim"]
+    assert measured["consensus"] != measured["cosim"]
     for name, rows in data["additions"].items():
         assert [r["failure"] for r in rows] == ["20 %", "20 % targeted"], name
     md = (quick / "REPRODUCTION.md").read_text(encoding="utf-8")
@@ -68,6 +72,116 @@ def test_every_variant_has_the_claims_and_our_additions(quick):
     conf = data["configurations"]
     assert set(conf) == {"proposed", "p-median", "circle-packing"}
     assert all(0 < c["coverage"] <= 1 for c in conf.values())
+
+
+def _runs(out, name):
+    """The run records of the sweep directory DIR/NAME."""
+    return [json.loads(p.read_text()) for p in (out / name / "runs").glob("*.json")]
+
+
+def test_quick_run_has_the_consensus_variant(quick):
+    """The fourth variant: co-simulated runs with consensus centres (no ground station),
+    through both sweeps, with consensus traffic on the air; its claims in claims.json."""
+    for kind in ("resilience", "comparison"):
+        runs = _runs(quick, f"{kind}-consensus")
+        assert runs and {r["mode"] for r in runs} == {"cosim"}
+        assert {r["params"]["centers"] for r in runs} == {"consensus"}
+        assert {r["params"]["radio_model"] for r in runs} == {"bump"}
+        assert all(r["final"]["consensus_bytes_per_s"] > 0 for r in runs)
+    data = json.loads((quick / "claims.json").read_text())
+    rows = data["variants"]["consensus"]
+    assert len(rows) == 12 and all(r["verdict"] in ("reproduced", "partly", "not") for r in rows)
+    assert [r["failure"] for r in data["additions"]["consensus"]] == ["20 %", "20 % targeted"]
+    md = (quick / "REPRODUCTION.md").read_text(encoding="utf-8")
+    assert "| claim | repulsive | lattice | cosim | consensus |" in md
+    assert "**consensus** = co-simulated · consensus centres" in md
+
+
+def test_quick_run_has_the_ground_outage_experiment(quick):
+    """Six arms (ground, ground-outage, consensus; each with 20 % failure too) in
+    claims.json and REPRODUCTION.md, from runs with the right keys."""
+    cfg = rp.Config.quick()
+    data = json.loads((quick / "claims.json").read_text())
+    rows = {r["arm"]: r for r in data["ground_outage"]}
+    assert list(rows) == [a.name for a in rp.arms(cfg)] == [
+        "ground", "ground-outage", "consensus",
+        "ground-failure-20", "ground-outage-failure-20", "consensus-failure-20",
+    ]  # fmt: skip
+    for r in rows.values():
+        assert r["seeds"] == 2 and r["connected_seeds"].endswith("/2")
+        assert 0.5 < r["numbers"]["coverage"][0] <= 1
+    # the ground's MAPs all hold the broadcast centres: they agree from the start
+    assert rows["ground"]["time_to_agree_s"] == "0 [0, 0]"
+    assert rows["ground"]["numbers"]["center_error_m"][0] < 1e-3
+    assert rows["ground"]["numbers"]["consensus_bytes_per_s"] == [0.0, 0.0, 0.0]
+    # stale centres after the outage, while the MSD groups drift
+    assert rows["ground-outage"]["numbers"]["center_error_m"][0] > 1.0
+    assert rows["consensus"]["numbers"]["consensus_bytes_per_s"][0] > 0
+    outage = _runs(quick, "outage-ground-outage")
+    assert len(outage) == 4 and {r["params"]["ground_outage"] for r in outage} == {6.0}
+    assert {r["params"]["mobility"] for r in outage} == {"group-drift"}
+    consensus = _runs(quick, "outage-consensus")
+    assert {(r["params"]["centers"], r["params"]["ground_outage"]) for r in consensus} == {
+        ("consensus", None)
+    }
+    assert sorted(len(r["params"]["failures"]) for r in consensus) == [0, 0, 1, 1]
+    md = (quick / "REPRODUCTION.md").read_text(encoding="utf-8")
+    assert "## Ground outage at t = 6 s: ground against consensus centres" in md
+    for name in rows:
+        assert f"| {name} | {rows[name]['coverage']} |" in md
+
+
+def test_outage_table_on_hand_made_numbers():
+    """The outage table's cells: last-window means, connected seeds at the end, time to
+    agree over the seeds that agree ("never" when none), traffic over the whole run."""
+    cfg = rp.Config(seeds=2, duration_s=4.0, t_fail_s=2.0, window_s=1.0, outage_seeds=2)
+    t = np.round(np.arange(0, 4.01, 0.5), 9)  # 9 samples; the last window: 3.5, 4.0
+
+    def arm(cov, spread, comps_end, traffic):
+        comps = np.ones((2, len(t)))
+        comps[:, -1] = comps_end
+        return {"t": t, "seeds": [0, 1], "coverage": np.array(cov, dtype=float),
+                "info_penetration": np.full((2, len(t)), 0.8),
+                "fiedler": np.full((2, len(t)), 0.01), "components": comps,
+                "center_error_m": np.array(spread, dtype=float) * 2,
+                "center_disagreement_m": np.array(spread, dtype=float),
+                "consensus_bytes_per_s": np.full((2, len(t)), traffic)}  # fmt: skip
+
+    flat = [[0.9] * 9, [0.9] * 7 + [1.0, 0.8]]
+    data = {
+        "ground": arm(flat, np.zeros((2, 9)), [1, 3], 0.0),
+        "consensus": arm(flat, [[0, 0, 5, 5, 5, 0.5, 0.5, 0.5, 0.5],
+                                [0, 0, 5, 5, 5, 5, 5, 0.5, 0.5]], [1, 1], 100.0),
+        "consensus-failure-20": arm(flat, np.full((2, 9), 9.0), [2, 2], 80.0),
+    }  # fmt: skip
+    rows = {r["arm"]: r for r in rp.outage_rows(cfg, data)}
+    assert list(rows) == ["ground", "consensus", "consensus-failure-20"]  # the arms' order
+    assert rows["ground"]["coverage"] == rp.ci_text([0.9, 0.9])
+    assert rows["ground"]["numbers"]["coverage"][0] == pytest.approx(0.9)
+    assert rows["ground"]["connected_seeds"] == "1/2"
+    assert rows["ground"]["time_to_agree_s"] == "0 [0, 0]"
+    assert rows["consensus"]["time_to_agree_s"] == rp.ci_text([2.5, 3.5])
+    assert rows["consensus"]["numbers"]["center_error_m"][0] == pytest.approx(1.0)
+    assert rows["consensus"]["numbers"]["consensus_bytes_per_s"][0] == pytest.approx(100.0)
+    assert rows["consensus-failure-20"]["time_to_agree_s"] == "never (0/2 seeds)"
+    assert rows["consensus-failure-20"]["numbers"]["time_to_agree_s"] == [None, None, None]
+    assert rows["consensus-failure-20"]["numbers"]["agreed_seeds"] == 0
+    json.dumps(rows, allow_nan=False)  # claims.json stays standard JSON
+
+
+def test_settle_time_is_where_the_series_stays_within_tolerance():
+    t = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    v = np.array([
+        [0.0, 0.0, 0.0, 0.0, 0.0],  # within from the start
+        [0.0, 3.0, 0.5, 0.2, 0.1],  # agreed at first by construction, then left: settles at 2
+        [5.0, 4.0, 3.0, 2.0, 1.5],  # never
+        [0.0, 0.0, 0.0, np.nan, 0.0],  # a NaN sample counts as not settled
+        [5.0, 5.0, 5.0, 5.0, 1.0],  # settles at the last sample
+    ])  # fmt: skip
+    got = rp.settle_times_s(t, v, 1.0)
+    assert got[[0, 1, 3, 4]].tolist() == [0.0, 2.0, 4.0, 4.0] and np.isnan(got[2])
+    # the last 1.5 s: t = 3 and 4 (the window excludes its start, as the recovery ratios)
+    assert rp.last_window_means(t, v[:3], 1.5) == pytest.approx([0.0, 0.15, 1.75])
 
 
 def failing_task(scenario, overrides, mode, seed):

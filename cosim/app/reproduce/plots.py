@@ -38,16 +38,17 @@ OUTAGE_LABELS = {"center_error_m": "centre error [m]", "coverage": "coverage"}
 
 
 def _figure(
-    width: float = 7.0, height: float = 4.2, cols: int = 1, sharey: bool = True
+    width: float = 7.0, height: float = 4.2, cols: int = 1, sharey: bool = True, rows: int = 1
 ) -> tuple[Figure, Any]:
-    """A matplotlib figure on the Agg canvas (no display) and its axes (an array if cols > 1)."""
+    """A matplotlib figure on the Agg canvas (no display) and its axes (a flat array, row by
+    row, if there is more than one)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(width, height), dpi=110)
     FigureCanvasAgg(fig)
-    axes = fig.subplots(1, cols, sharey=sharey, squeeze=False)[0]
-    return fig, axes if cols > 1 else axes[0]
+    axes = fig.subplots(rows, cols, sharey=sharey, squeeze=False).ravel()
+    return fig, axes if len(axes) > 1 else axes[0]
 
 
 def _save(fig: Figure, path: Path, dpi: float | None = None) -> Path:
@@ -88,12 +89,15 @@ def plot_resilience(res: dict[str, dict], cfg: Config, out: Path) -> list[Path]:
     """A figure per metric, a panel per variant: the metric's mean and 95 % band against
     time for each failure fraction."""
     variants = [v for v in cfg.chosen() if v.name in res]
+    cols = 2 if len(variants) > 3 else max(2, len(variants))  # four panels: two rows of two
+    rows = -(-len(variants) // cols)
     paths = []
     for metric in METRICS:
-        fig, axes = _figure(5.2 * len(variants), 4.4, cols=max(2, len(variants)))
+        fig, axes = _figure(5.2 * cols, 0.4 + 4.0 * rows, cols=cols, rows=rows)
         for ax, v in zip(axes, variants, strict=False):
             _resilience_panel(ax, res[v.name], metric, cfg, v)
-        axes[0].set_ylabel(LABELS[metric])
+        for ax in axes[::cols]:
+            ax.set_ylabel(LABELS[metric])
         axes[0].legend(fontsize=7)
         fig.suptitle(f"{LABELS[metric]} after MAP failure at t = {cfg.t_fail_s:g} s "
                      f"(mean, 95 % CI, {cfg.seeds} seeds)", fontsize=10)  # fmt: skip
