@@ -241,6 +241,20 @@ MUTANTS: tuple[Mutant, ...] = (
     m("replay-positions", "cosim/observe/timeline.py",
       '    xy = np.stack([tel["x"][src], tel["y"][src]], axis=-1)',
       '    xy = np.stack([tel["y"][src], tel["x"][src]], axis=-1)', "test_replay"),
+    # --- consensus centres (docs/consensus.md)
+    m("consensus-no-running-sums", "cosim/swarm/consensus.py",
+      "        delta = totals - np.where(same, self.last[pos], 0.0)",
+      "        delta = totals - np.where(same, 0.0 * self.last[pos], 0.0)", "test_consensus"),
+    m("consensus-stale-epoch", "cosim/swarm/consensus.py",
+      "        ok = e[pick] == self.epoch[r[pick]]", "        ok = e[pick] <= self.epoch[r[pick]]",
+      "test_consensus"),
+    m("consensus-keep-share", "cosim/swarm/consensus.py",
+      "        share = self.mass[ids] / (d + 1.0)", "        share = self.mass[ids] / d.clip(1.0)",
+      "test_consensus"),
+    m("consensus-range", "cosim/sim/agreement.py", "    return dx * dx + dy * dy <= r_m * r_m",
+      "    return dx * dx + dy * dy <= 4.0 * r_m * r_m", "test_consensus_run"),
+    m("outage-still-sends", "cosim/sim/engine.py", "        if self.ground_dead:\n            return",
+      "        if False:\n            return", "test_consensus_run"),
 )  # fmt: skip
 
 

@@ -144,3 +144,12 @@ def test_bad_consensus_keys_get_one_line(overrides, needle):
     assert r.returncode == 2, r.stderr
     assert needle in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_map_takes_totals_only_from_neighbours_within_r():
+    """The neighbour rule of the consensus: ‖q_j − q_i‖ ≤ r, as the control law's graph."""
+    from cosim.sim.agreement import within_range
+
+    me = np.zeros((3, 2))
+    them = np.array([[24.0, 0.0], [24.0 + 1e-9, 0.0], [3.0, 4.0]])
+    np.testing.assert_array_equal(within_range(me, them, 24.0), [True, False, True])
