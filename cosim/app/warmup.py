@@ -91,6 +91,9 @@ def _exercise() -> None:
     Kernel(TINY.model_copy(update={"jamming": ()}), 0).run()  # the kernel has no radio
     CoSimulation(TINY, 0, taps=[lambda *_: None]).run()
     CoSimulation(TINY.model_copy(update={"radio_model": "gilbert-elliott"}), 0).run()
+    consensus = TINY.model_copy(update={"jamming": (), "centers": "consensus"})
+    Kernel(consensus, 0).run()  # per-MAP centres in the kernel's law
+    CoSimulation(consensus, 0).run()  # the consensus fields of the beacons
     _public_law()
     _codec()
     _tlog()
