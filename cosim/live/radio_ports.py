@@ -73,12 +73,15 @@ from cosim.mavlink.codec import BatchCodec, FrameBatch, ParsedBatch
 from cosim.mavlink.messages import DEBUG_ARRAY, DEBUG_FLOATS, sysid_of
 from cosim.sim.edges import Edge, Periodic
 from cosim.sim.engine import CoSimulation
+from cosim.sim.kernel import local_assignment
 from cosim.sim.phases import Phase, wake
 
 log = logging.getLogger(__name__)
 
 USERS_NAME = b"USERS"  # DEBUG_FLOAT_ARRAY from a MAP's payload: array_id = MAP, data[0] = N_u
-PAYLOAD_COMPID = mav.MAV_COMP_ID_USER1  # the access point on board that reports it
+MSDS_NAME = b"MSDS"  # DEBUG_FLOAT_ARRAY from a MAP's payload: the MSDs it serves (module doc)
+MSDS_PAIRS = (DEBUG_FLOATS - 2) // 2  # (x, y) pairs per MSDS frame, after chunk index and count
+PAYLOAD_COMPID = mav.MAV_COMP_ID_USER1  # the access point on board that reports them
 _SO_TIMESTAMPNS = 35  # Linux: SO_TIMESTAMPNS == SCM_TIMESTAMPNS (not in Python's socket)
 _TIMESPEC = struct.Struct("@ll")
 
@@ -224,10 +227,15 @@ class RadioBridge(Edge):
             AnyFrameCodec(), stream(sim.seed, "radio", 1), classify=frame_reasons
         )
         self.sysids = sysid_of(np.arange(sim.params.L)).astype(np.uint8)
-        self.users_seq = np.zeros(sim.params.L, dtype=np.int64)
+        self.payload_seq = np.zeros(sim.params.L, dtype=np.int64)  # USERS and MSDS share it
 
     def periodic(self) -> list[Periodic]:
-        return [(self.sim.params.beacon_period_s, Phase.RADIO_TX, self._report_users)]
+        """The access point's reports, at the beacon instants (MSDS after USERS)."""
+        period = self.sim.params.beacon_period_s
+        out = [(period, Phase.RADIO_TX, self._report_users)]
+        if self.sim.params.centers == "consensus":
+            out.append((period, Phase.RADIO_TX, self._report_msds))
+        return out
 
     def beacons_delivered(self, parsed, senders, frame, receiver) -> None:
         self._beacons_out(parsed, senders, frame, receiver)
@@ -312,23 +320,46 @@ class RadioBridge(Edge):
         for j in receivers[self.ports.listening[receivers]].tolist():
             self.ports.send(j, frames)
 
+    def _reported(self) -> np.ndarray:
+        """The MAPs whose access point reports now: alive, with a learned companion."""
+        if not self.ports.in_use:
+            return np.zeros(0, dtype=np.intp)
+        return np.flatnonzero(self.ports.listening & self.sim.world.alive)
+
     def _report_users(self) -> None:
         """Each MAP's user count to its companion (`USERS`; module doc)."""
-        if not self.ports.in_use:
-            return
-        ids = np.flatnonzero(self.ports.listening & self.sim.world.alive)
-        if not len(ids):
-            return
-        data = np.zeros((len(ids), DEBUG_FLOATS), dtype=np.float32)
-        data[:, 0] = self.sim.n_users[ids]
-        fields = {"time_usec": int(self.sim.env.now), "name": USERS_NAME, "array_id": ids,
+        ids = self._reported()
+        if len(ids):
+            data = np.zeros((len(ids), DEBUG_FLOATS), dtype=np.float32)
+            data[:, 0] = self.sim.n_users[ids]
+            self._report(USERS_NAME, ids, data)
+
+    def _report_msds(self) -> None:
+        """The positions of the MSDs each MAP serves now, to its companion (`MSDS`; module
+        doc): what its consensus statistics are made of."""
+        ids = self._reported()
+        if len(ids):
+            owner, data = msds_rows(self.sim.world.y, served_by(self.sim), ids)
+            self._report(MSDS_NAME, owner, data)
+
+    def _report(self, name: bytes, owner: np.ndarray, data: np.ndarray) -> None:
+        """DEBUG_FLOAT_ARRAY frames `name` from the access points of MAPs `owner`
+        (ascending; row k: MAP owner[k]'s, data[k]), stamped now, out of their ports."""
+        fields = {"time_usec": int(self.sim.env.now), "name": name, "array_id": owner,
                   "data": data}  # fmt: skip
         batch = DEBUG_ARRAY.pack(
-            fields, sysid=self.sysids[ids], compid=PAYLOAD_COMPID, seq=self.users_seq[ids] & 0xFF
+            fields, sysid=self.sysids[owner], compid=PAYLOAD_COMPID, seq=self._take_seq(owner)
         )
-        self.users_seq[ids] += 1
-        for i, frame in zip(ids.tolist(), batch.frames(), strict=True):
+        for i, frame in zip(owner.tolist(), batch.frames(), strict=True):
             self.ports.send(i, [frame])
+
+    def _take_seq(self, owner: np.ndarray) -> np.ndarray:
+        """The payload sequence numbers of frames of MAPs `owner` (ascending), counted on:
+        one stream per MAP, whatever message it carries."""
+        rank = np.arange(len(owner)) - np.searchsorted(owner, owner)
+        seq = self.payload_seq[owner] + rank
+        np.add.at(self.payload_seq, owner, 1)
+        return seq & 0xFF
 
     # ------------------------------------------------------------------ stats
 
@@ -348,6 +379,35 @@ class RadioBridge(Edge):
             ],
             "link_fields": ["sender", "receiver", "sent", "delivered", "dropped", "corrupted"],
         }
+
+
+def served_by(sim: CoSimulation) -> np.ndarray:
+    """Each MSD's serving MAP now (MAP ids; −1: unserved): the matching over the alive MAPs
+    that a built-in MAP's consensus round reads (`CoSimulation._consensus_round`)."""
+    w, idx = sim.world, sim.alive
+    local = local_assignment(lambda: sim.tracker.candidates(w.y, w.q[idx]), sim.params)()
+    return np.where(local >= 0, idx[np.maximum(local, 0)], -1)
+
+
+def msds_rows(y: np.ndarray, server: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The `MSDS` frames of MAPs `ids` (ascending) as (owner MAP, data (rows, 58) float32):
+    per MAP max(1, ⌈n / MSDS_PAIRS⌉) rows holding chunk index, chunk count, then the x, y
+    of its n served MSDs (`server[m]`: MSD m's MAP or −1) by MSD index, NaN after them."""
+    served = np.flatnonzero(server >= 0)
+    mine = served[np.isin(server[served], ids)]
+    order = mine[np.argsort(server[mine], kind="stable")]  # by MAP, then MSD index
+    slot = np.searchsorted(ids, server[order])  # each listed MSD's MAP, as a row of ids
+    n = np.bincount(slot, minlength=len(ids))
+    chunks = np.maximum(1, -(-n // MSDS_PAIRS))
+    first = np.cumsum(chunks) - chunks  # each MAP's first row
+    owner = np.repeat(ids, chunks)
+    data = np.full((len(owner), DEBUG_FLOATS), np.nan, dtype=np.float32)
+    data[:, 0] = np.arange(len(owner)) - np.repeat(first, chunks)
+    data[:, 1] = np.repeat(chunks, chunks)
+    rank = np.arange(len(order)) - (np.cumsum(n) - n)[slot]  # within its MAP
+    row, col = first[slot] + rank // MSDS_PAIRS, 2 + 2 * (rank % MSDS_PAIRS)
+    data[row, col], data[row, col + 1] = y[order, 0], y[order, 1]
+    return owner, data
 
 
 def _rows(parsed: ParsedBatch, idx: np.ndarray) -> ParsedBatch:
