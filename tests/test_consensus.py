@@ -61,6 +61,8 @@ def run(bank, g, rounds, stats, loss=0.0, seed=0, out_degree="graph", t0=0, aliv
     n = g.number_of_nodes()
     alive = np.ones(n, dtype=bool) if alive is None else alive
     ids = np.flatnonzero(alive)
+    if out_degree == "graph":  # the graph is known: so are its links
+        bank.expect(receivers, senders, t0 - 1)
     for r in range(rounds):
         t = t0 + r * 1000
         d = None
@@ -142,6 +144,7 @@ def test_lost_mass_arrives_with_the_next_delivery():
     start = data(3, 1, seed=5)
     bank = bank_with(start)
     senders, receivers, degree = links(g)
+    bank.expect(receivers, senders, -1)
     for r in range(300):
         epochs, totals = bank.round(np.arange(3), r * 1000, fixed(start), degree)
         if r % 2 == 0:
@@ -176,6 +179,7 @@ def test_the_sums_do_not_depend_on_the_order_of_delivery():
     masses = []
     for order_seed in (0, 1):
         bank = bank_with(start)
+        bank.expect(receivers, senders, -1)
         for r in range(20):
             epochs, totals = bank.round(np.arange(30), r * 1000, fixed(start), degree)
             perm = np.random.default_rng([order_seed, r]).permutation(len(senders))
@@ -192,6 +196,7 @@ def test_a_total_of_another_epoch_is_not_mixed_in():
     counts whole (its sender restarted from zero)."""
     start = np.array([[10.0, 0.0, 1.0], [30.0, 0.0, 1.0]])
     bank = ConsensusBank(2, 1, np.zeros((1, 2)), epoch_us=1000, window_us=10**9)
+    bank.expect([0, 1], [1, 0], -1)
     bank.round(np.arange(2), 0, fixed(start), np.array([1, 1]))
     bank.receive([1], [0], [0], [[5.0, 0.0, 0.5]], [0])
     bank.round(np.arange(2), 1000, fixed(start), np.array([1, 1]))  # epoch 1: both restart
@@ -278,3 +283,28 @@ def test_center_error_and_disagreement():
     assert center_disagreement_m(est, alive) == pytest.approx((2.5 + 2.5 + 0 + 0) / 4)
     assert center_disagreement_m(est[:1], alive[:1]) == 0.0
     assert np.isnan(center_error_m(est, truth, np.zeros(3, dtype=bool))[0])
+
+
+def test_a_changing_symmetric_graph_makes_no_mass():
+    """Nodes moving on a symmetric disc graph, out-degree estimated from what they heard:
+    links come and go, a new link takes nothing of the sender's past pushes, so the mass
+    the nodes hold never exceeds what they started with (it only loses what was pushed to
+    a neighbour that left); every ratio stays a mean of the data."""
+    n, rng = 40, np.random.default_rng(0)
+    start = data(n, 1, seed=3)
+    bank = ConsensusBank(n, 1, np.zeros((1, 2)), LONG_US, window_us=300_000)
+    pos, vel = rng.uniform(0, 1, (n, 2)), rng.normal(0, 0.01, (n, 2))
+    for r in range(60):
+        t = r * 100_000
+        epochs, totals = bank.round(np.arange(n), t, fixed(start))
+        held = bank.mass.sum(axis=0)
+        assert (held <= start.sum(axis=0) * (1 + 1e-12)).all(), (r, held)
+        pos += vel
+        d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+        i, j = np.nonzero((d < 0.3) & (d > 0))  # receiver i hears sender j, and back
+        bank.receive(i, j, epochs[j], totals[j], np.full(len(i), t + 2000))
+    some = start[:, 2] > 0
+    means = start[some, :2] / start[some, 2:]
+    ratio = node_ratios(bank)[bank.mass[:, 2] > 0, 0]
+    assert len(ratio) > n // 2
+    assert ((ratio >= means.min(axis=0) - 1e-9) & (ratio <= means.max(axis=0) + 1e-9)).all()

@@ -110,14 +110,20 @@ class Links:
             self.heard_us = np.concatenate([self.heard_us, np.full(grow, NEVER_US)])[order]
         return np.searchsorted(self.keys, keys)
 
-    def exchange(self, pos: np.ndarray, epochs: np.ndarray, totals: np.ndarray) -> np.ndarray:
+    def exchange(
+        self, pos: np.ndarray, epochs: np.ndarray, totals: np.ndarray, kept: np.ndarray
+    ) -> np.ndarray:
         """Accept running totals on the links at `pos` (each at most once); return what
-        each adds to its receiver: the total minus the last one of the same epoch (a
-        total of a new epoch counts whole)."""
+        each adds to its receiver: the total minus the last one of the same epoch (a total
+        of a new epoch counts whole) on a link `kept` (one that carried a total this epoch,
+        or was heard within the window). A link new to its receiver adds nothing and only
+        records the total: what the sender pushed before was for the neighbours it
+        counted then, not for this receiver (taking it made mass — at 80 MAPs forming on
+        a lossless radio, ×900 in one epoch)."""
         same = (self.epoch[pos] == epochs)[:, None]
         delta = totals - np.where(same, self.last[pos], 0.0)
         self.last[pos], self.epoch[pos] = totals, epochs
-        return delta
+        return np.where(kept[:, None], delta, 0.0)
 
     def in_degree(self, since_us: int) -> np.ndarray:
         """Per node, the senders it heard at or after since_us."""
@@ -176,6 +182,14 @@ class ConsensusBank:
                 np.asarray(sent_us, dtype=np.int64),
             ))  # fmt: skip
 
+    def expect(self, receivers, senders, heard_us: int) -> None:
+        """Links known to work before anything was received on them (heard at heard_us,
+        nothing accepted): their first total then counts whole. For a graph given in
+        advance (the tests' fixed graphs); a radio learns its links by hearing them."""
+        keys = np.asarray(receivers, dtype=np.int64) * self.n + np.asarray(senders)
+        pos = self.links.slots(np.unique(keys))
+        self.links.heard_us[pos] = np.maximum(self.links.heard_us[pos], int(heard_us))
+
     def settle(self) -> None:
         """Apply what arrived: per link its latest total, if of its receiver's epoch."""
         if not self._inbox:
@@ -185,10 +199,15 @@ class ConsensusBank:
         keys = r * self.n + s
         pick = _last_per_key(keys, t)
         pos = self.links.slots(keys[pick])
+        # a link carries on if it already carried a total this epoch, or was heard within
+        # the window (a new epoch's first total); else it is new to its receiver
+        kept = (self.links.epoch[pos] == e[pick]) | (
+            self.links.heard_us[pos] >= t[pick] - self.window_us
+        )
         self.links.heard_us[pos] = np.maximum(self.links.heard_us[pos], t[pick])
         ok = e[pick] == self.epoch[r[pick]]
-        pick, pos = pick[ok], pos[ok]
-        delta = self.links.exchange(pos, e[pick], tot[pick])
+        pick, pos, kept = pick[ok], pos[ok], kept[ok]
+        delta = self.links.exchange(pos, e[pick], tot[pick], kept)
         np.add.at(self.mass, r[pick], delta)
 
     def round(
