@@ -256,8 +256,9 @@ MUTANTS: tuple[Mutant, ...] = (
       "test_consensus"),
     m("consensus-range", "cosim/sim/agreement.py", "    return dx * dx + dy * dy <= r_m * r_m",
       "    return dx * dx + dy * dy <= 4.0 * r_m * r_m", "test_consensus_run"),
-    m("outage-still-sends", "cosim/sim/engine.py", "        if self.ground_dead:\n            return",
-      "        if False:\n            return", "test_consensus_run"),
+    m("outage-still-sends", "cosim/sim/engine.py",
+      "        if self.ground_dead:\n            return", "        if False:\n            return",
+      "test_consensus_run"),
 )  # fmt: skip
 
 
