@@ -50,9 +50,10 @@ def test_jamming_silences_every_map_during_its_interval(tmp_path):
 
 def test_kernel_runs_kmeans_iters_lloyd_iterations_per_step():
     """kmeans_iters = 3, a sample every step: the centres seen at sample k+1 are
-    exactly three Lloyd iterations (numpy reference) on the MSDs and centres seen at
-    sample k (step order: sample → centres → … → MSDs move). Eight centres and 5 m
-    MSD steps keep the labels changing, so one iteration would give other centres."""
+    exactly three Lloyd iterations (numpy reference) from the centres seen at sample k
+    on the MSDs seen at sample k+1 (step order: centres → sample → … → MSDs move, as
+    the co-simulation's). Eight centres and 5 m MSD steps keep the labels changing, so
+    one iteration would give other centres."""
     overrides = ["duration_s=0.3", "M=400", "L=20", "k=8", "s=5.0", "kmeans_iters=3"]
     params = scenarios.load("paper", [*overrides, "sample_period_s=0.01"]).params
     seen: list[tuple[np.ndarray, np.ndarray]] = []
@@ -61,7 +62,7 @@ def test_kernel_runs_kmeans_iters_lloyd_iterations_per_step():
     )
     assert len(seen) == 31
     differs_from_one = 0
-    for (y, c), (_, c_next) in pairwise(seen):
-        np.testing.assert_array_equal(c_next, lloyd(y, c, 3))
-        differs_from_one += not np.array_equal(c_next, lloyd(y, c, 1))
+    for (_, c), (y_next, c_next) in pairwise(seen):
+        np.testing.assert_array_equal(c_next, lloyd(y_next, c, 3))
+        differs_from_one += not np.array_equal(c_next, lloyd(y_next, c, 1))
     assert differs_from_one >= 10  # the test has power against a single iteration
