@@ -14,9 +14,13 @@ Timing: a datagram is put on the air at the simulated instant of its arrival (th
 kernel's receive timestamp, mapped through the paced clock), and the serve loop runs
 the simulation to each delivery's own instant while ports are in use (`run_paced` stops
 at `CoSimulation.next_radio_us`), so a frame leaves the receiving port latency + airtime
-after it entered the sending one, not at the next slice. Rounds: the medium takes at most one
-frame per sender and round, so the frames that arrived at one instant go out as round
-0 (each sender's first frame), round 1 (each sender's second), … at that instant.
+after it entered the sending one, not at the next slice. Behind the wall clock (the
+serve loop then runs as fast as the CPU allows) an arrival maps ahead of the
+simulation by as much as it lags; such a frame goes on the air at most one step (ts)
+after the simulation's own instant, so the lag does not delay outside frames by as much
+again (by seconds: beacons epochs late for the consensus). Rounds: the medium takes at
+most one frame per sender and round, so the frames that arrived at one instant go out as
+round 0 (each sender's first frame), round 1 (each sender's second), … at that instant.
 
 What arrives is checked before it is put on the air: a datagram that is not whole
 MAVLink 2 frames, or a frame that fails `AnyFrameCodec` (bad CRC, unknown message id,
@@ -59,6 +63,7 @@ from functools import partial
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
+from cosim.core.clock import US
 from cosim.core.rng import stream
 from cosim.live.udp import MAX_DATAGRAM, MAX_PEERS, MAX_PER_POLL, close_udp, open_all, open_udp
 from cosim.mavlink.anyframe import (
@@ -246,11 +251,13 @@ class RadioBridge(Edge):
     # ------------------------------------------------------------------ in
 
     def poll(self) -> None:
-        """Datagrams that arrived: put on the air at their arrival instants."""
+        """Datagrams that arrived: put on the air at their arrival instants, from now to
+        one step ahead at most (module doc: behind the wall clock)."""
         env = self.sim.env
+        now, step = int(env.now), max(1, round(self.sim.params.ts * US))
         by_time: dict[int, list[tuple[int, list[bytes]]]] = {}
         for i, t_mono, frames in self.ports.poll():
-            t_us = max(int(env.now), self.clock_us(t_mono))
+            t_us = min(max(now, self.clock_us(t_mono)), now + step)
             by_time.setdefault(t_us, []).append((i, frames))
         for t_us, arrived in sorted(by_time.items()):
             self.sim.note_radio_due(t_us)
