@@ -19,6 +19,25 @@ period later, as the built-in controller does; every beacon period it beacons it
 state. When its vehicle is not in OFFBOARD (at the start, or after a pause) it asks for
 it (DO_SET_MODE), once a second until the vehicle is.
 
+With `--centers consensus` (the default when the scenario has centers = "consensus",
+`cosim serve paper-consensus`) there is no ground station: the MAPs agree on the centres
+by push-sum over the beacons, with the project's own bank (`cosim.sim.agreement.
+consensus_bank`, `cosim.swarm.consensus.ConsensusBank`: one for the MAPs this process
+flies, their rows only). Its access point tells each MAP the positions of the MSDs it
+serves (`MSDS`, at every beacon instant t, stamped t; `cosim.live.radio_ports`); once a
+MAP holds all chunks of a stamp it runs its round at t_us = that stamp (a new epoch:
+its estimates become its ratios and its statistics restart from those MSDs,
+`local_statistics`) and beacons at once, stamped t: data[6] = epoch + 1 and data[7 :
+7 + 3k] = its running totals (`CONSENSUS_FIRST` = 6, as the built-in beacons; data[5]
+stays 0). So it beacons once per simulated beacon period, whatever --speed, and rounds
+before the beacons of the same instant reach it, as a built-in MAP does. It takes
+the totals of every beacon it hears from a MAP within r (`within_range`: the position the
+beacon carries against its own), and flies to its targets (`bank.targets[i]`, as a
+built-in MAP: the shared start, its running ratio until its first agreement, then the
+agreed estimates). The shared start comes from the seed: `--seed` must be the
+server's (default, as the server's: the scenario's seed, else 0). Until its first
+`MSDS` a MAP beacons on the wall clock, without consensus data.
+
 The scenario name and `--set` overrides must be those the server runs (the law's
 constants and periods come from them). Ctrl-C or --duration-s ends it.
 """
@@ -43,6 +62,8 @@ from pymavlink.dialects.v20 import common as mav
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout too
 import contextlib
 
+from cosim.core.params import CONSENSUS_FIRST, Params
+from cosim.live.radio_ports import MSDS_NAME, MSDS_PAIRS, PAYLOAD_COMPID, USERS_NAME
 from cosim.mavlink.messages import (
     BEACON_NAME,
     CENTERS_NAME,
@@ -53,12 +74,13 @@ from cosim.mavlink.messages import (
 from cosim.mavlink.px4modes import MAIN_OFFBOARD as OFFBOARD_MAIN
 from cosim.mavlink.px4modes import SETPOINT_TYPE_MASK, main_mode
 from cosim.scenarios import load
+from cosim.sim.agreement import consensus_bank, statistics_of, within_range
 from cosim.swarm.law import control_pairs
 
 log = logging.getLogger("paper_companion")
 
 MODE_RETRY_S = 1.0
-USERS_NAME = "USERS"
+NO_MSDS_WARN_S = 5.0  # consensus: warn if a MAP with telemetry got no MSDS this long
 
 
 @dataclass
@@ -67,6 +89,15 @@ class Neighbour:
     p: np.ndarray  # vx, vy [m/s]
     n_users: float
     heard_s: float
+
+
+@dataclass
+class MsdChunks:
+    """The MSDS chunks of one stamp that reached a MAP so far."""
+
+    t_us: int
+    count: int
+    chunks: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass
@@ -87,6 +118,10 @@ class Map:
     offboard: bool = False
     mode_asked_s: float = -1e9
     counts: dict[str, int] = field(default_factory=dict)
+    #: consensus: the MSDS set being assembled, and whether a whole one ever came
+    msds: MsdChunks | None = None
+    msds_seen: bool = False
+    telemetry_since_s: float | None = None
 
     def count(self, key: str) -> None:
         self.counts[key] = self.counts.get(key, 0) + 1
@@ -112,14 +147,89 @@ def parse_ids(text: str) -> list[int]:
     return ids
 
 
+class Agreement:
+    """centers = consensus for the MAPs of this process (module docstring): one
+    `ConsensusBank` of the scenario's L rows, only theirs used, fed as the built-in
+    controller feeds its own (`cosim.sim.controller`, `cosim.sim.engine`)."""
+
+    def __init__(self, params: Params, seed: int) -> None:
+        self.bank = consensus_bank(params, seed)
+        self.r = params.r
+        self.width = self.bank.width
+        #: the simulated clock: the latest MSDS stamp [µs] (what heard totals are dated)
+        self.now_us = 0
+        #: totals heard since the last round: receiver, sender, epoch, receiver's x, y,
+        #: sender's x, y, heard at, totals
+        self._heard: list[tuple] = []
+
+    def hear(self, m: Map, sender: int, data: list[float]) -> None:
+        """A beacon that reached MAP m: kept for its next round if it carries totals, with
+        m's position now and the simulated clock (the neighbour test is made at the round,
+        on those)."""
+        epoch_no = data[CONSENSUS_FIRST]
+        if epoch_no < 1 or m.q is None:
+            return
+        first = CONSENSUS_FIRST + 1
+        self._heard.append((m.i, sender, int(epoch_no) - 1, m.q[0], m.q[1], data[0], data[1],
+                            self.now_us, data[first : first + self.width]))  # fmt: skip
+
+    def chunk(self, m: Map, msg) -> tuple[int, np.ndarray] | None:
+        """An MSDS frame of MAP m; (stamp, served positions (n, 2)) once every chunk of its
+        stamp is in (a chunk of a newer stamp drops an unfinished set)."""
+        data = np.asarray(msg.data, dtype=np.float64)
+        index, count = int(data[0]), int(data[1])
+        if not 0 <= index < count:
+            m.count("bad MSDS chunks")
+            return None
+        part = m.msds
+        if part is None or part.t_us != msg.time_usec or part.count != count:
+            part = m.msds = MsdChunks(int(msg.time_usec), count)
+        pairs = data[2 : 2 + 2 * MSDS_PAIRS].reshape(-1, 2)
+        part.chunks[index] = pairs[~np.isnan(pairs).any(axis=1)]
+        if len(part.chunks) < count:
+            return None
+        m.msds = None
+        self.now_us = max(self.now_us, part.t_us)
+        return part.t_us, np.concatenate([part.chunks[c] for c in range(count)])
+
+    def round(self, m: Map, t_us: int, y: np.ndarray) -> tuple[int, np.ndarray]:
+        """MAP m's round at t_us on the MSDs it serves (y): what it heard into the bank,
+        then its push; (epoch, running totals) for its beacon."""
+        self._flush()
+        before = int(self.bank.epoch[m.i])
+        server = np.full(len(y), m.i)
+        ids = np.array([m.i])
+        epochs, totals = self.bank.round(ids, t_us, statistics_of(y, lambda: server))
+        if epochs[0] != before and before >= 0:
+            est = np.array2string(self.bank.estimates[m.i].ravel(), precision=2)
+            log.info("MAP %d epoch %d at %.1f s: centres %s", m.i, epochs[0], t_us / 1e6, est)
+        return int(epochs[0]), totals[0]
+
+    def _flush(self) -> None:
+        """The totals heard from MAPs within r (of the receiver's position when heard)."""
+        if not self._heard:
+            return
+        cols = list(zip(*self._heard, strict=True))
+        self._heard.clear()
+        r, s, e = (np.array(c, dtype=np.int64) for c in cols[:3])
+        own, theirs = np.column_stack(cols[3:5]), np.column_stack(cols[5:7])
+        near = within_range(own, theirs, self.r)
+        heard_us, totals = np.array(cols[7], dtype=np.int64), np.array(cols[8], dtype=np.float64)
+        self.bank.receive(r[near], s[near], e[near], totals[near], heard_us[near])
+
+
 class Companion:
     """The companions of several MAPs in one process, on one selector."""
 
     def __init__(self, args: argparse.Namespace) -> None:
-        self.params = load(args.scenario, args.overrides).params
+        scenario = load(args.scenario, args.overrides)
+        self.params = scenario.params
         self.law = self.params.law_record
         self.period_s = 1.0 / args.control_hz
         self.timeout_s = self.params.neighbor_timeout_s
+        centers = args.centers or self.params.centers
+        seed = args.seed if args.seed is not None else (scenario.seed or 0)  # as the server
+        self.agreement = Agreement(self.params, seed) if centers == "consensus" else None
         self.selector = selectors.DefaultSelector()
         self.maps: list[Map] = []
         for i in parse_ids(args.maps):
@@ -136,6 +246,7 @@ class Companion:
             self.maps.append(m)
         self.parser = mav.MAVLink(None)
         self.parser.robust_parsing = True
+        log.info("centres: %s (seed %d)", centers, seed)
 
     @staticmethod
     def _socket() -> socket.socket:
@@ -165,7 +276,7 @@ class Companion:
                 m.send_vehicle(m.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, interval))
 
     def read(self, timeout_s: float) -> None:
-        """Everything that arrived within timeout_s."""
+        """Everything that arrived within timeout_s, each socket's frames in order."""
         for key, _ in self.selector.select(max(0.0, timeout_s)):
             m, link = key.data
             while True:
@@ -189,6 +300,8 @@ class Companion:
             return
         if kind == "LOCAL_POSITION_NED":
             m.q, m.p = np.array([msg.x, msg.y]), np.array([msg.vx, msg.vy])
+            if m.telemetry_since_s is None:
+                m.telemetry_since_s = time.monotonic()
         elif kind == "HEARTBEAT":
             m.offboard = main_mode(msg.custom_mode) == OFFBOARD_MAIN
 
@@ -204,17 +317,51 @@ class Companion:
                 np.array(data[0:2]), np.array(data[2:4]), float(data[4]), time.monotonic()
             )
             m.count("beacons heard")
+            if self.agreement is not None:
+                self.agreement.hear(m, int(msg.array_id), data)
         elif name == CENTERS_NAME.decode() and msg.get_srcSystem() == GCS_SYSID:
-            k = int(msg.array_id)
-            m.centers = np.array(data[: 2 * k], dtype=float).reshape(k, 2)
-        elif name == USERS_NAME and msg.array_id == m.i:
+            if self.agreement is None:
+                k = int(msg.array_id)
+                m.centers = np.array(data[: 2 * k], dtype=float).reshape(k, 2)
+        elif name == USERS_NAME.decode() and msg.array_id == m.i:
             m.n_users = float(data[0])
+        elif name == MSDS_NAME.decode() and msg.array_id == m.i and self._from_payload(m, msg):
+            self._on_msds(m, msg)
+
+    @staticmethod
+    def _from_payload(m: Map, msg) -> bool:
+        """Is this frame from MAP m's own access point (its system, the payload component)?"""
+        ok = msg.get_srcSystem() == m.i % 254 + 1 and msg.get_srcComponent() == PAYLOAD_COMPID
+        if not ok:
+            m.count("MSDS from the wrong system")
+        return ok
+
+    def _on_msds(self, m: Map, msg) -> None:
+        """An MSDS chunk; a whole set is a beacon instant: round, then beacon at once."""
+        if self.agreement is None:
+            return
+        whole = self.agreement.chunk(m, msg)
+        if whole is None or m.q is None:
+            return
+        t_us, y = whole
+        m.msds_seen = True
+        m.count("MSDS sets")
+        self.beacon(m, t_us, self.agreement.round(m, t_us, y))
 
     # ------------------------------------------------------------------ acting
 
+    def centers_of(self, m: Map) -> np.ndarray | None:
+        """The centres MAP m flies to: its consensus targets (`ConsensusBank.targets`, as
+        the built-in controller's: the running ratio until a first agreement, then the
+        agreed estimates), or the ground's last."""
+        if self.agreement is not None:
+            return self.agreement.bank.targets[m.i]
+        return m.centers
+
     def control(self, m: Map, now_s: float) -> None:
         """u from what MAP m knows, then the setpoint of the state one period later."""
-        if m.q is None or m.centers is None:
+        centers = self.centers_of(m)
+        if m.q is None or centers is None:
             return
         fresh = [n for n in m.neighbours.values() if now_s - n.heard_s <= self.timeout_s]
         q = np.array([m.q, *(n.q for n in fresh)], dtype=float).reshape(-1, 2)
@@ -222,7 +369,7 @@ class Companion:
         nu = np.array([m.n_users, *(n.n_users for n in fresh)], dtype=float)
         i = np.zeros(len(fresh), dtype=np.int64)
         j = np.arange(1, len(fresh) + 1, dtype=np.int64)
-        u = control_pairs(q, p, nu, np.ascontiguousarray(m.centers), i, j, self.law)[0]
+        u = control_pairs(q, p, nu, np.ascontiguousarray(centers), i, j, self.law)[0]
         T = self.period_s
         pos, vel = m.q + T * m.p + 0.5 * T * T * u, m.p + T * u
         m.send_vehicle(
@@ -252,17 +399,37 @@ class Companion:
             m.send_vehicle(m.command(mav.MAV_CMD_DO_SET_MODE, *mode))
             m.count("offboard requests")
 
-    def beacon(self, m: Map) -> None:
+    def beacon(
+        self, m: Map, t_us: int | None = None, consensus: tuple[int, np.ndarray] | None = None
+    ) -> None:
+        """MAP m's beacon: its state and user count, stamped t_us (default: the wall
+        clock); with `consensus` = (epoch, running totals), those at data[5:]."""
         if m.q is None:
             return
         data = [0.0] * DEBUG_FLOATS
         data[0:5] = [m.q[0], m.q[1], m.p[0], m.p[1], m.n_users]
-        m.send_radio(
-            mav.MAVLink_debug_float_array_message(
-                int(time.monotonic() * 1e6), BEACON_NAME, m.i, data
-            )
-        )
+        if consensus is not None:
+            epoch, totals = consensus
+            data[CONSENSUS_FIRST] = epoch + 1.0
+            data[CONSENSUS_FIRST + 1 : CONSENSUS_FIRST + 1 + len(totals)] = totals.tolist()
+        stamp = int(time.monotonic() * 1e6) if t_us is None else int(t_us)
+        m.send_radio(mav.MAVLink_debug_float_array_message(stamp, BEACON_NAME, m.i, data))
         m.count("beacons sent")
+
+    def _clocked(self, m: Map) -> bool:
+        """Does MAP m beacon on the wall clock: not once its MSDS sets clock it (consensus)."""
+        return self.agreement is None or not m.msds_seen
+
+    def _warn_no_msds(self, now_s: float) -> None:
+        """Consensus: say once per MAP that its port sends no MSDS (a server without it)."""
+        if self.agreement is None:
+            return
+        for m in self.maps:
+            since = m.telemetry_since_s
+            if not m.msds_seen and since is not None and now_s - since > NO_MSDS_WARN_S:
+                log.warning("MAP %d: no MSDS from its radio port in %.0f s; is the server "
+                            "running centers = consensus?", m.i, NO_MSDS_WARN_S)  # fmt: skip
+                m.telemetry_since_s = float("inf")  # once
 
     def run(self, duration_s: float) -> None:
         t0 = time.monotonic()
@@ -273,6 +440,7 @@ class Companion:
                 heard = all(m.q is not None for m in self.maps)
                 next_hello = now + (5.0 if heard else 0.5)
                 self.hello()
+                self._warn_no_msds(now)
             if now >= next_control:
                 next_control = max(next_control + self.period_s, now)
                 for m in self.maps:
@@ -280,7 +448,8 @@ class Companion:
             if now >= next_beacon:
                 next_beacon = max(next_beacon + self.params.beacon_period_s, now)
                 for m in self.maps:
-                    self.beacon(m)
+                    if self._clocked(m):
+                        self.beacon(m)
             self.read(min(next_control, next_beacon) - time.monotonic())
 
 
@@ -290,6 +459,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V",
                     help="the server's --set overrides (repeatable)")  # fmt: skip
     ap.add_argument("--maps", default="0", help="MAP ids to fly: 0,3,5 or 0-79 (default 0)")
+    ap.add_argument("--centers", choices=("ground", "consensus"), default=None,
+                    help="who gives the centres (default: the scenario's centers)")  # fmt: skip
+    ap.add_argument("--seed", type=int, default=None,
+                    help="the server's --seed (default: the scenario's, or 0)")  # fmt: skip
     ap.add_argument("--host", default="127.0.0.1", help="the server's address")
     ap.add_argument("--vehicle-base-port", type=int, default=15540)
     ap.add_argument("--radio-base-port", type=int, default=16540)
