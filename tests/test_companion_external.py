@@ -1,11 +1,16 @@
 """Outside companions in the swarm (issue 13): `--companion` flags and their errors,
 `cosim run` refusing outside parts, and a mixed swarm — 5 built-in MAPs and 3 flown by
 examples/paper_companion.py in a subprocess — that forms and stays connected at --speed 1.
+With centers = consensus (issue 21) a mixed swarm of 3 built-in and 3 outside MAPs agrees
+on the centres, and on the truth, with no ground station on the air.
 """
 
 from __future__ import annotations
 
+import ast
+import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -19,6 +24,23 @@ from tests.serve_client import REPO, Server
 SWARM = ("L=8", "M=200", "k=1")
 OUTSIDE = (5, 6, 7)
 DURATION_S = 33.0  # one component from 13 s at the latest: connected for the last 20 s
+
+# centers = consensus: 6 MAPs over one cloud of 60 MSDs, each MAP within r of all others
+# (ideal radio, r = 60 m; the formation spans some 45 m) so that push-sum converges
+# within an epoch of 10 rounds; every MSD is served, so the agreed centre is the truth
+# (the mean of all MSDs at the epoch's start). Epochs of 1 s; 6 s at --speed 1.
+EPOCH_S = 1.0
+CONSENSUS_SWARM = (
+    "L=6", "M=60", "k=1", "msd_means_m=[[0.0, 0.0]]", "msd_vars_m2=[[100.0, 100.0]]",
+    "group_goals_m=[[0.0, 0.0]]", "init_pos_box_m=[-10.0, 10.0]", "radio_model='ideal'",
+    "r=60.0", f"consensus_epoch_s={EPOCH_S}",
+)  # fmt: skip
+CONSENSUS_OUTSIDE = (3, 4, 5)
+CONSENSUS_DURATION_S = 6.0
+CONSENSUS_SPEED = 1.0
+MIN_EPOCHS = 3  # checked: the whole epochs from when every MAP beacons consensus totals
+AGREE_M = 0.1  # every MAP's centre within this of every other's, per checked epoch
+TRUTH_M = 0.5  # and of the truth at the epoch's start
 
 
 @pytest.mark.parametrize(
@@ -148,3 +170,160 @@ def test_maps_without_builtin_controller_stay_silent_in_the_engine():
     assert sim.controllers.has_telemetry[[0, 1, 2, 3, 4]].all()
     beats = sim.endpoint.counters["companion_heartbeats"]
     assert beats == (8 - len(OUTSIDE)) * 3, beats  # at t = 0, 1, 2 s from the 5 built-in
+
+
+# ----------------------------------------------------------------- centers = consensus
+
+
+@pytest.fixture(scope="module")
+def consensus_mixed(tmp_path_factory):
+    """The mixed consensus swarm's run (`CONSENSUS_SWARM`): server and example companion
+    with --centers consensus, both to the end; the companion's log and the tlog."""
+    root = tmp_path_factory.mktemp("consensus")
+    ids = ",".join(map(str, CONSENSUS_OUTSIDE))
+    server = Server(
+        "paper-consensus", root, sets=CONSENSUS_SWARM, duration_s=CONSENSUS_DURATION_S,
+        speed=CONSENSUS_SPEED,
+        extra=("--companion", f"{ids}=external", "--tlog", str(root / "run.tlog")),
+    )  # fmt: skip
+    companion = subprocess.Popen(
+        [sys.executable, str(REPO / "examples" / "paper_companion.py"), "paper-consensus",
+         *[a for s in CONSENSUS_SWARM for a in ("--set", s)], "--maps", ids,
+         "--centers", "consensus",
+         "--vehicle-base-port", str(server.vehicle_base),
+         "--radio-base-port", str(server.radio_base),
+         "--duration-s", str(CONSENSUS_DURATION_S + 120), "-v"],  # ended by SIGINT below
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        server.wait_ready()
+        rc = server.wait_exit(CONSENSUS_DURATION_S + 60)
+    finally:
+        server.stop()
+        companion.send_signal(signal.SIGINT)
+        _, log = companion.communicate(timeout=20)
+    assert rc == 0, f"cosim serve exit {rc}\n{server.output()}"
+    systems, beacons = set(), []
+    for m in _tlog_frames(root / "run.tlog"):
+        systems.add(m.get_srcSystem())
+        if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == "BEACON":
+            beacons.append((m.time_usec / 1e6, int(m.array_id), np.array(m.data)))
+    return {"log": log, "systems": systems, "beacons": beacons}
+
+
+def _tlog_frames(path):
+    """Every message of a tlog (pymavlink, common dialect)."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path), dialect="common")
+    while (m := log.recv_match()) is not None:
+        if m.get_type() != "BAD_DATA":
+            yield m
+
+
+def _agreed_per_epoch(beacons, k: int) -> dict[int, dict[int, np.ndarray]]:
+    """{epoch: {MAP: (k, 2)}} read off the air (`beacons`: (t, MAP, data), tlog order):
+    the ratio of what each MAP pushed in its last round of the epoch — the difference of
+    the running totals of its last two beacons of that epoch — which is its running ratio
+    then, what its estimates become at the next epoch (built-in and outside MAPs alike)."""
+    from cosim.core.params import CONSENSUS_FIRST
+
+    first = CONSENSUS_FIRST + 1
+    totals: dict[tuple[int, int], list[np.ndarray]] = {}
+    for _, i, data in beacons:
+        epoch_no = int(data[CONSENSUS_FIRST])  # epoch + 1; 0: no consensus data
+        if epoch_no >= 1:
+            totals.setdefault((epoch_no - 1, i), []).append(data[first : first + 3 * k])
+    out: dict[int, dict[int, np.ndarray]] = {}
+    for (e, i), t in totals.items():
+        if len(t) >= 2:
+            push = (t[-1] - t[-2]).reshape(k, 3)
+            out.setdefault(e, {})[i] = push[:, :2] / push[:, 2:3]
+    return out
+
+
+def _truth_at_epoch_starts(epochs) -> dict[int, np.ndarray]:
+    """The true centres (the centralised Lloyd step on all MSDs) at each epoch's start:
+    the MSDs move alone, so an in-process run of the same scenario and seed has them."""
+    from cosim.scenarios import load
+    from cosim.sim.engine import CoSimulation
+
+    scn = load("paper-consensus", [*CONSENSUS_SWARM, f"duration_s={CONSENSUS_DURATION_S}"])
+    truth: dict[int, np.ndarray] = {}
+
+    def keep(snap) -> None:
+        e = round(snap.t_s / EPOCH_S)
+        if e in epochs and abs(snap.t_s - e * EPOCH_S) < 1e-9:
+            truth[e] = np.array(snap.world.centers, dtype=float)
+
+    CoSimulation(scn.params, scn.seed or 0).run(on_sample=keep)
+    return truth
+
+
+def _first_totals_s(beacons) -> dict[int, float]:
+    """Per MAP, the stamp of its first beacon that carries consensus totals [s]."""
+    from cosim.core.params import CONSENSUS_FIRST
+
+    first: dict[int, float] = {}
+    for t, i, data in beacons:
+        if data[CONSENSUS_FIRST] >= 1:
+            first.setdefault(i, t)
+    return first
+
+
+def _checked_epochs(beacons, epoch_s: float) -> range:
+    """The whole epochs of the run from the first beacon instant at which every MAP had
+    beaconed consensus totals (the companion joins once it is up: later on a busy
+    machine; a MAP that joins within an epoch has too few rounds left to agree)."""
+    first = _first_totals_s(beacons)
+    assert sorted(first) == list(range(6)), sorted(first)
+    joined_s = max(first.values())
+    return range(math.ceil(joined_s / epoch_s - 1e-9), round(CONSENSUS_DURATION_S / epoch_s))
+
+
+def test_mixed_consensus_swarm_agrees_on_the_truth(consensus_mixed):
+    """In every checked epoch (at least MIN_EPOCHS) all 6 MAPs — 3 built-in, 3 flown by
+    the example companion with --centers consensus — pushed the same centre within
+    AGREE_M, and that centre is the truth at the epoch's start within TRUTH_M: the
+    outside MAPs' statistics (from their MSDS reports) count, and their totals reach the
+    built-in MAPs and back."""
+    beacons = consensus_mixed["beacons"]
+    checked = _checked_epochs(beacons, EPOCH_S)
+    assert len(checked) >= MIN_EPOCHS, f"the companion joined late: epochs {checked}"
+    agreed = _agreed_per_epoch(beacons, k=1)
+    truth = _truth_at_epoch_starts(set(checked))
+    for e in checked:
+        got = agreed.get(e, {})
+        assert sorted(got) == list(range(6)), (e, sorted(got))
+        est = np.stack([got[i] for i in range(6)])  # (MAP, k, 2)
+        spread = np.hypot(*(est - est.mean(axis=0)).transpose(2, 0, 1)).max()
+        error = np.hypot(*(est - truth[e][None]).transpose(2, 0, 1)).max()
+        table = {i: got[i].round(3).tolist() for i in got}
+        assert spread <= AGREE_M, (e, spread, table)
+        assert error <= TRUTH_M, (e, error, truth[e].round(3).tolist(), table)
+
+
+def test_consensus_run_has_no_ground_station_and_outside_totals(consensus_mixed):
+    """No frame of system 255 (the ground station) on any link of the tlog; every MAP's
+    beacons carry consensus totals; each outside companion took an MSDS set, and made a
+    round and a beacon of it, at (nearly) every beacon instant from its first."""
+    from cosim.core.params import CONSENSUS_FIRST
+
+    systems = consensus_mixed["systems"]
+    assert 255 not in systems and len(systems) > 1, sorted(systems)
+    first = _first_totals_s(consensus_mixed["beacons"])
+    assert sorted(first) == list(range(6)), sorted(first)
+    counts = _companion_counts(consensus_mixed["log"])
+    for i in CONSENSUS_OUTSIDE:
+        on_air = sum(1 for _, j, d in consensus_mixed["beacons"] if j == i and d[CONSENSUS_FIRST])
+        instants = (CONSENSUS_DURATION_S - first[i]) / 0.1  # beacon period
+        c = counts.get(i, {})
+        assert c.get("MSDS sets", 0) >= max(on_air, 0.8 * instants), (i, on_air, counts)
+        assert c.get("beacons sent", 0) >= c["MSDS sets"], counts  # a beacon per set
+
+
+def _companion_counts(log: str) -> dict[int, dict[str, int]]:
+    """The counters the example companion logs per MAP at its end."""
+    found = re.findall(r"^paper_companion: MAP (\d+): (\{.*\})$", log, flags=re.MULTILINE)
+    return {int(i): ast.literal_eval(d) for i, d in found}
