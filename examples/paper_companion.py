@@ -27,16 +27,16 @@ flies, their rows only). Its access point tells each MAP the positions of the MS
 serves (`MSDS`, at every beacon instant t, stamped t; `cosim.live.radio_ports`); once a
 MAP holds all chunks of a stamp it runs its round at t_us = that stamp (a new epoch:
 its estimates become its ratios and its statistics restart from those MSDs,
-`local_statistics`) and beacons at once, stamped t: data[6] = epoch + 1 and data[7 :
-7 + 3k] = its running totals (`CONSENSUS_FIRST` = 6, as the built-in beacons; data[5]
-stays 0). So it beacons once per simulated beacon period, whatever --speed, and rounds
-before the beacons of the same instant reach it, as a built-in MAP does. It takes
-the totals of every beacon it hears from a MAP within r (`within_range`: the position the
-beacon carries against its own), and flies to its targets (`bank.targets[i]`, as a
-built-in MAP: the shared start, its running ratio until its first agreement, then the
-agreed estimates). The shared start comes from the seed: `--seed` must be the
-server's (default, as the server's: the scenario's seed, else 0). Until its first
-`MSDS` a MAP beacons on the wall clock, without consensus data.
+`local_statistics`) and beacons at once, stamped t: data[5] = epoch + 1 and data[6 : 6 +
+3k] = its running totals (`CONSENSUS_FIRST` = 5, as the built-in beacons). So it beacons
+once per simulated beacon period, whatever --speed, and rounds before the beacons of the
+same instant reach it, as a built-in MAP does. It takes the totals of every beacon it
+hears from a MAP within r (`within_range`: the position the beacon carries against its
+own), and flies to its targets (`bank.targets[i]`, as a built-in MAP: the shared start,
+its running ratio until its first agreement, then the agreed estimates). The shared
+start comes from the seed: `--seed` must be the server's (default, as the server's: the
+scenario's seed, else 0). Until its first `MSDS` a MAP beacons on the wall clock,
+without consensus data.
 
 The scenario name and `--set` overrides must be those the server runs (the law's
 constants and periods come from them). Ctrl-C or --duration-s ends it.

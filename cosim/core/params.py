@@ -27,7 +27,7 @@ TIME_KEYS = (
     "consensus_epoch_s", "ground_outage",
 )  # fmt: skip
 DEBUG_FLOATS = 58  # DEBUG_FLOAT_ARRAY.data: float[58] (the beacon's room)
-CONSENSUS_FIRST = 6  # beacon data: x, y, vx, vy, N_u, epoch number, then 3k totals
+CONSENSUS_FIRST = 5  # beacon data[5]: the epoch number; data[6 : 6 + 3k]: the running totals
 MAX_FRAME_BITS = 8 * 280  # the longest MAVLink 2 frame (signed), for the airtime bound
 #: Rules across keys that `Params._consistent` checks, as `cosim keys` states them.
 TICK_KEYS = ("ts", "sample_period_s", "beacon_period_s", "centroid_period_s", "control_period_s")
@@ -305,8 +305,8 @@ class Params(BaseModel):
         """Consensus: the statistics of k clusters and the epoch ride in the beacon."""
         if self.centers != "consensus":
             return
-        if CONSENSUS_FIRST + 3 * self.k > DEBUG_FLOATS:
-            most = (DEBUG_FLOATS - CONSENSUS_FIRST) // 3
+        if CONSENSUS_FIRST + 1 + 3 * self.k > DEBUG_FLOATS:
+            most = (DEBUG_FLOATS - CONSENSUS_FIRST - 1) // 3
             raise ValueError(
                 _bad(
                     "k",

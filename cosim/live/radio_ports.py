@@ -39,7 +39,7 @@ that instant goes on the air, all stamped time_usec = t (simulated µs):
   array_id = MAP id, data[0] = chunk index c, data[1] = chunk count C ≥ 1, data[2 + 2p],
   data[3 + 2p] = x, y [m, swarm frame, float32] of up to `MSDS_PAIRS` = 28 MSDs, unused
   pairs NaN): the positions of the MSDs the MAP serves at t, by the matching at t — the
-  one a built-in MAP's consensus round at t reads (`served_by`). C = ⌈n / 28⌉ frames
+  one a built-in MAP's consensus round at t reads (`CoSimulation.served_by`). C = ⌈n / 28⌉ frames
   (one, all NaN, when it serves none), c = 0 … C − 1 in order, MSDs by index. A companion
   that, once it holds all C chunks of a stamp, runs its round with t_us = that stamp and
   these positions (`cosim.swarm.consensus.local_statistics`) gets the statistics a
@@ -78,7 +78,6 @@ from cosim.mavlink.codec import BatchCodec, FrameBatch, ParsedBatch
 from cosim.mavlink.messages import DEBUG_ARRAY, DEBUG_FLOATS, sysid_of
 from cosim.sim.edges import Edge, Periodic
 from cosim.sim.engine import CoSimulation
-from cosim.sim.kernel import local_assignment
 from cosim.sim.phases import Phase, wake
 
 log = logging.getLogger(__name__)
@@ -346,7 +345,7 @@ class RadioBridge(Edge):
         doc): what its consensus statistics are made of."""
         ids = self._reported()
         if len(ids):
-            owner, data = msds_rows(self.sim.world.y, served_by(self.sim), ids)
+            owner, data = msds_rows(self.sim.world.y, self.sim.served_by(), ids)
             self._report(MSDS_NAME, owner, data)
 
     def _report(self, name: bytes, owner: np.ndarray, data: np.ndarray) -> None:
@@ -386,14 +385,6 @@ class RadioBridge(Edge):
             ],
             "link_fields": ["sender", "receiver", "sent", "delivered", "dropped", "corrupted"],
         }
-
-
-def served_by(sim: CoSimulation) -> np.ndarray:
-    """Each MSD's serving MAP now (MAP ids; −1: unserved): the matching over the alive MAPs
-    that a built-in MAP's consensus round reads (`CoSimulation._consensus_round`)."""
-    w, idx = sim.world, sim.alive
-    local = local_assignment(lambda: sim.tracker.candidates(w.y, w.q[idx]), sim.params)()
-    return np.where(local >= 0, idx[np.maximum(local, 0)], -1)
 
 
 def msds_rows(y: np.ndarray, server: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -112,12 +112,13 @@ class ControllerBank:
         #: centers = "consensus": every MAP's consensus state (`use_consensus`), else None
         self.consensus: ConsensusBank | None = None
 
-    def use_consensus(self, bank: ConsensusBank) -> None:
-        """The MAPs agree on the centres themselves: they hold the shared start from the
-        outset, put their running totals in their beacons and take their neighbours'."""
+    def use_consensus(self, bank: ConsensusBank, mine: np.ndarray) -> None:
+        """The MAPs agree on the centres themselves: those with this controller (`mine`)
+        hold the shared start from the outset, put their running totals in their beacons
+        and take their neighbours'."""
         self.consensus = bank
-        self.hold_estimates(np.arange(self.n))
-        self.has_centers[:] = True
+        self.hold_estimates(np.flatnonzero(mine))
+        self.has_centers[:] = mine
 
     def hold_estimates(self, ids: np.ndarray) -> None:
         """MAPs ids take their consensus targets as the centres they fly to."""

@@ -98,7 +98,6 @@ class CoSimulation:
         #: centers = "consensus": no ground station; the MAPs agree (`cosim.sim.agreement`)
         self.consensus = consensus_bank(params, seed) if params.centers == "consensus" else None
         if self.consensus is not None:
-            self.controllers.use_consensus(self.consensus)
             self.world.centers = self.consensus.estimates[0].copy()  # the truth's start
         #: the ground station and its link died (`ground_outage`); always with consensus
         self.ground_dead = self.consensus is not None
@@ -118,6 +117,8 @@ class CoSimulation:
         #: clears some): the others get no telemetry into the bank, so they never beacon
         #: or act, and send no companion heartbeat; their knowledge rows stay unused
         self.builtin = np.ones(params.L, dtype=bool) if builtin is None else builtin.copy()
+        if self.consensus is not None:  # an outside companion's centres are its own
+            self.controllers.use_consensus(self.consensus, self.builtin)
         self.uplink = MemoryTransport(self._to_controllers, (), self.fuzzers.get("controller"))
         self.downlink = MemoryTransport(
             lambda batch, link: self.endpoint.receive(batch, link, self.t_s),
@@ -322,15 +323,17 @@ class CoSimulation:
     def _consensus_round(self, senders: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The beaconing MAPs push (a new epoch: they agree and restart from the MSDs
         they serve now) and fly to their estimates; returns what their beacons carry."""
-        w, idx = self.world, self.alive
-
-        def server() -> np.ndarray:
-            local = local_assignment(lambda: self.tracker.candidates(w.y, w.q[idx]), self.params)()
-            return np.where(local >= 0, idx[np.maximum(local, 0)], -1)
-
-        out = self.consensus.round(senders, self.env.now, statistics_of(w.y, server))
+        stats = statistics_of(self.world.y, self.served_by)
+        out = self.consensus.round(senders, self.env.now, stats)
         self.controllers.hold_estimates(senders)
         return out
+
+    def served_by(self) -> np.ndarray:
+        """Each MSD's serving MAP now (MAP ids; −1: unserved): the matching over the alive
+        MAPs, what each MAP's access point knows of the MSDs it serves (consensus)."""
+        w, idx = self.world, self.alive
+        local = local_assignment(lambda: self.tracker.candidates(w.y, w.q[idx]), self.params)()
+        return np.where(local >= 0, idx[np.maximum(local, 0)], -1)
 
     def _beacons_delivered(self, parsed: ParsedBatch, senders, frame, receiver) -> None:
         """Built-in beacon copies the medium delivered: into the MAPs, then to the edges."""
