@@ -10,5 +10,5 @@ fi
 .venv/bin/python -m pip install --quiet --upgrade pip >/dev/null 2>&1 || true
 # (the build backend's warnings about editable installs are noise for a user)
 PYTHONWARNINGS=ignore .venv/bin/python -m pip install --quiet -e ".[test]"
-echo "setup: compiling the simulator's hot loops into numba's cache (once; ~20 s the first time)"
+# says "compiling …" only when it compiles (a first setup, or sources changed)
 .venv/bin/python -m cosim.app.warmup

@@ -132,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="cosim: %(message)s")
     log.setLevel(logging.INFO)
     ready = jit.cache_ready() and not jit.cache_stale()
+    if not ready:
+        log.info("compiling the simulator's hot loops into numba's cache (once; about 20 s)")
     seconds = warm_up(announce=False)
     missing = [fn.py_func.__qualname__ for fn in jit.declared() if not jit.cache_files(fn)]
     verb = "all cached already, loaded" if ready else "compiled into numba's cache"
