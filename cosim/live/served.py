@@ -17,6 +17,7 @@ simulation, so `cosim run` refuses them.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
 import math
@@ -47,6 +48,22 @@ log = logging.getLogger(__name__)
 
 __all__ = ["LAG_WARN_S", "ServeOptions", "Served", "VehicleSpec", "parse_companions",
            "parse_gcs", "parse_vehicles"]  # fmt: skip
+
+
+def exposure_warning(bind: str, signing_key: bytes | None) -> str | None:
+    """The warning for ports reachable from other machines with nothing to check who
+    speaks (None on loopback, or with MAVLink 2 signing on)."""
+    try:
+        loopback = ipaddress.ip_address(bind).is_loopback
+    except ValueError:  # a host name: only "localhost" is surely local
+        loopback = bind == "localhost"
+    if loopback or signing_key is not None:
+        return None
+    return (
+        f"--bind {bind} without --signing-key: anyone who can reach these UDP ports can "
+        "command the vehicles (arm, fly, change modes, upload missions); sign with "
+        "--signing-key FILE, or bind 127.0.0.1"
+    )
 
 
 @dataclass(frozen=True)
@@ -166,6 +183,8 @@ class Served(Edge):
         if not options.speed > 0 or not math.isfinite(options.speed):
             raise ScenarioError(f"--speed {options.speed}: must be a positive number")
         self.params, self.options = params, options
+        if (warning := exposure_warning(options.bind, options.signing_key)) is not None:
+            log.warning(warning)
         self.env = PacedEnvironment(options.speed)
         self.external: dict[int, ExternalVehicle] = {}
         self.edge: UdpEdge | None = None
