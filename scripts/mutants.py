@@ -259,6 +259,16 @@ MUTANTS: tuple[Mutant, ...] = (
     m("outage-still-sends", "cosim/sim/engine.py",
       "        if self.ground_dead:\n            return", "        if False:\n            return",
       "test_consensus_run"),
+    # --- issue 22: what the suite did not notice
+    m("run-hash-without-mode", "cosim/app/sweepfile.py",
+      '    text = json.dumps({"params": params, "seed": seed, "mode": mode}, sort_keys=True)',
+      '    text = json.dumps({"params": params, "seed": seed}, sort_keys=True)',
+      "test_run_hash", "test_sweep_file"),
+    m("px4-body-frame-minus-yaw", "vehicles/px4/offboard.py",
+      "    c, sn = math.cos(s.yaw_rad[i]), math.sin(s.yaw_rad[i])",
+      "    c, sn = math.cos(s.yaw_rad[i]), -math.sin(s.yaw_rad[i])", "test_serve_body_frame"),
+    m("udp-peer-flood-evicts", "cosim/live/udp.py",
+      "        if now - heard[addr] < PEER_STALE_S:", "        if False:", "test_peer_flood"),
 )  # fmt: skip
 
 

@@ -15,6 +15,7 @@ import contextlib
 import logging
 import selectors
 import socket
+import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,7 +30,10 @@ log = logging.getLogger(__name__)
 
 MAX_DATAGRAM = 2048  # bytes; a MAVLink 2 frame is at most 280
 MAX_PER_POLL = 256  # datagrams read per socket per poll
-MAX_PEERS = 8  # learned peers kept per vehicle (the oldest is forgotten)
+MAX_PEERS = 8  # learned peers kept per vehicle
+#: a full table makes room only by forgetting a peer silent this long: a flood of new
+#: source addresses cannot push out the clients that keep talking (`UdpEdge._peer_of`)
+PEER_STALE_S = 10.0
 
 
 class EdgeError(OSError):
@@ -102,6 +106,8 @@ class UdpEdge:
         self.api = [Peer((host, api_base_port + i), "api") for i in range(self.n)]
         self.gcs = Peer(gcs, "gcs") if gcs is not None else None
         self.learned: list[dict[tuple[str, int], Peer]] = [{} for _ in range(self.n)]
+        #: when each learned peer was last heard (monotonic wall seconds)
+        self.heard_at: list[dict[tuple[str, int], float]] = [{} for _ in range(self.n)]
         self.has_peer = np.zeros(self.n, dtype=bool)  # vehicles with a learned peer
         self.counters: list[Counter[str]] = [Counter() for _ in range(self.n)]
         self.selector = selectors.DefaultSelector()
@@ -131,15 +137,30 @@ class UdpEdge:
             return self.api[i]
         if self.gcs is not None and addr == self.gcs.addr:
             return self.gcs
-        peers = self.learned[i]
+        peers, heard, now = self.learned[i], self.heard_at[i], time.monotonic()
         peer = peers.get(addr)
         if peer is None:
-            if len(peers) >= MAX_PEERS:
-                peers.pop(next(iter(peers)))
+            if len(peers) >= MAX_PEERS and not self._forget_stale(i, now):
+                # full of peers that still talk: this one is answered, not learned
+                self.counters[i]["peers refused (table full)"] += 1
+                return Peer(addr, "peer")
             peer = peers[addr] = Peer(addr, "peer")
             self.has_peer[i] = True
             log.info("vehicle %d: new peer %s:%d", i, *addr)
+        heard[addr] = now
         return peer
+
+    def _forget_stale(self, i: int, now: float) -> bool:
+        """Forget vehicle i's longest-silent peer if it has been silent PEER_STALE_S;
+        whether room was made."""
+        heard = self.heard_at[i]
+        addr = min(heard, key=heard.__getitem__)
+        if now - heard[addr] < PEER_STALE_S:
+            return False
+        silent_s = now - heard.pop(addr)
+        del self.learned[i][addr]
+        log.info("vehicle %d: forgot peer %s:%d (silent %.0f s)", i, *addr, silent_s)
+        return True
 
     # ------------------------------------------------------------------ in
 
