@@ -28,8 +28,9 @@ def _heartbeat(sysid: int) -> bytes:
 def edge():
     for base in range(34100, 36000, 37):  # a free pair of ports
         try:
-            e = UdpEdge(np.array([1], dtype=np.uint8), "127.0.0.1", base, base + 1, None, None, None)
-        except Exception:  # noqa: BLE001 — taken: try the next pair
+            sysids = np.array([1], dtype=np.uint8)
+            e = UdpEdge(sysids, "127.0.0.1", base, base + 1, None, None, None)
+        except Exception:
             continue
         yield e
         e.close()
