@@ -104,8 +104,14 @@ def _kernel_timestamps(sock: socket.socket) -> bool:
 class RadioPorts:
     """The UDP sockets of n MAPs' radio ports: learned companions, whole-frame datagrams."""
 
-    def __init__(self, n: int, bind: str, base_port: int) -> None:
+    def __init__(
+        self, n: int, bind: str, base_port: int, signer=None, verifier=None
+    ) -> None:
+        """`signer`/`verifier` (`cosim.mavlink.signing`, with --signing-key): every frame out
+        of a port is signed, and a frame into one is put on the air only if its signature
+        checks (then without it: the air is inside, the ports are the boundary)."""
         self.n = n
+        self.signer, self.verifier = signer, verifier
         self.ports = [base_port + i for i in range(n)]
         self.peers: list[dict[tuple[str, int], None]] = [{} for _ in range(n)]
         #: which ports have learned a companion (peers[i] non-empty), for array filters
@@ -168,6 +174,10 @@ class RadioPorts:
         if rest or not frames:
             c["dropped: not whole MAVLink 2 frames"] += 1
             return []
+        if self.verifier is not None:
+            frames = self._verified(c, frames)
+            if not frames:
+                return []
         code, _, _ = frame_codes(FrameBatch.from_frames(frames))
         if code.any():
             for k in code[code > 0].tolist():
@@ -177,6 +187,17 @@ class RadioPorts:
             self._learn(i, addr)
             c["frames in"] += len(frames)
         return frames
+
+    def _verified(self, c: Counter[str], frames: list[bytes]) -> list[bytes]:
+        """The frames whose signature checks, unsigned; the others counted by reason."""
+        out = []
+        for frame in frames:
+            reason = self.verifier.check(frame)
+            if reason is None:
+                out.append(self.verifier.unsigned(frame))
+            else:
+                c[f"dropped: {reason}"] += 1
+        return out
 
     def _learn(self, i: int, addr: tuple[str, int]) -> None:
         peers = self.peers[i]
@@ -193,6 +214,8 @@ class RadioPorts:
         if not self.peers[i]:
             return
         sock = self.sockets[i]
+        if self.signer is not None:
+            frames = self.signer.sign_many(frames)
         for frame in frames:
             for addr in self.peers[i]:
                 try:

@@ -189,7 +189,8 @@ class Served(Edge):
         self.external: dict[int, ExternalVehicle] = {}
         self.edge: UdpEdge | None = None
         try:
-            self.radio = RadioPorts(params.L, options.bind, options.radio_base_port)
+            self.radio = RadioPorts(params.L, options.bind, options.radio_base_port,
+                                    *self._radio_signing(options))  # fmt: skip
         except EdgeError as exc:
             raise ScenarioError(str(exc)) from None
         self.bridge = RadioBridge(self.radio, self.env.sim_us)
@@ -251,6 +252,17 @@ class Served(Edge):
         return self.px4.taken_over()
 
     # ------------------------------------------------------------------ building
+
+    @staticmethod
+    def _radio_signing(options: ServeOptions) -> tuple:
+        """(signer, verifier) of the radio ports with a signing key (link id 1: their own
+        streams beside the vehicle ports'), else (None, None)."""
+        if options.signing_key is None:
+            return None, None
+        from cosim.mavlink.signing import Signer, Verifier
+
+        signer = Signer(options.signing_key, link_id=1)
+        return signer, Verifier(options.signing_key, signer=signer)
 
     @staticmethod
     def _open_edge(sysids: np.ndarray, options: ServeOptions) -> UdpEdge:
