@@ -41,7 +41,7 @@ def ports():
         try:
             signer = Signer(KEY, link_id=1)
             p = RadioPorts(1, "127.0.0.1", base, signer, Verifier(KEY, signer=signer))
-        except Exception:  # noqa: BLE001 — taken: try the next port
+        except Exception:
             continue
         yield p
         p.close()
