@@ -39,7 +39,15 @@ scenario's seed, else 0). Until its first `MSDS` a MAP beacons on the wall clock
 without consensus data.
 
 The scenario name and `--set` overrides must be those the server runs (the law's
-constants and periods come from them). Ctrl-C or --duration-s ends it.
+constants and periods come from them).
+
+It logs (stderr) once when every port of its MAPs has been heard ("MAPs 0–7 connected:
+vehicle and radio ports heard"), a warning when a port that was heard goes silent for
+more than SILENT_WARN_S (once per silence), and why it ends. It ends by itself, status
+0, once both ports of every MAP it flies have been silent for --quiet-exit-s (default
+3 s; 0: never) after it heard them (the server stopped; until the server is first heard
+it waits), or at --duration-s. Ctrl-C ends it at once with status 130 (128 + SIGINT, the
+shell's convention and `cosim serve`'s own: a run cut short, not one that finished).
 """
 
 from __future__ import annotations
@@ -60,8 +68,6 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout too
-import contextlib
-
 from cosim.core.params import CONSENSUS_FIRST, Params
 from cosim.live.radio_ports import MSDS_NAME, MSDS_PAIRS, PAYLOAD_COMPID, USERS_NAME
 from cosim.mavlink.messages import (
@@ -80,6 +86,8 @@ from cosim.swarm.law import control_pairs
 log = logging.getLogger("paper_companion")
 
 MODE_RETRY_S = 1.0
+SILENT_WARN_S = 1.0  # warn when a port that was heard is silent this long
+LINKS = ("vehicle", "radio")
 NO_MSDS_WARN_S = 5.0  # consensus: warn if a MAP with telemetry got no MSDS this long
 
 
@@ -122,6 +130,9 @@ class Map:
     msds: MsdChunks | None = None
     msds_seen: bool = False
     telemetry_since_s: float | None = None
+    #: per link: when it last sent us a datagram (monotonic), and is it known silent
+    heard_s: dict[str, float] = field(default_factory=dict)
+    silent: set[str] = field(default_factory=set)
 
     def count(self, key: str) -> None:
         self.counts[key] = self.counts.get(key, 0) + 1
@@ -136,6 +147,18 @@ class Map:
 
     def send_radio(self, msg: mav.MAVLink_message) -> None:
         self.radio.sendto(msg.pack(self.packer), self.radio_addr)
+
+
+def format_ids(ids: list[int]) -> str:
+    """`MAP 3`, `MAPs 0–7` or `MAPs 0, 3, 5–7` (en dashes: runs of 3 or more)."""
+    runs: list[list[int]] = []
+    for i in sorted(set(ids)):
+        if runs and i == runs[-1][-1] + 1:
+            runs[-1].append(i)
+        else:
+            runs.append([i])
+    parts = [f"{r[0]}–{r[-1]}" if len(r) > 2 else ", ".join(map(str, r)) for r in runs]
+    return ("MAP " if len(ids) == 1 else "MAPs ") + ", ".join(parts)
 
 
 def parse_ids(text: str) -> list[int]:
@@ -202,7 +225,7 @@ class Agreement:
         epochs, totals = self.bank.round(ids, t_us, statistics_of(y, lambda: server))
         if epochs[0] != before and before >= 0:
             est = np.array2string(self.bank.estimates[m.i].ravel(), precision=2)
-            log.info("MAP %d epoch %d at %.1f s: centres %s", m.i, epochs[0], t_us / 1e6, est)
+            log.debug("MAP %d epoch %d at %.1f s: centres %s", m.i, epochs[0], t_us / 1e6, est)
         return int(epochs[0]), totals[0]
 
     def _flush(self) -> None:
@@ -246,6 +269,10 @@ class Companion:
             self.maps.append(m)
         self.parser = mav.MAVLink(None)
         self.parser.robust_parsing = True
+        self.quiet_exit_s = args.quiet_exit_s
+        self.connected = False
+        #: why run() returned: "quiet" (every port silent), "duration"
+        self.ended = ""
         log.info("centres: %s (seed %d)", centers, seed)
 
     @staticmethod
@@ -287,6 +314,10 @@ class Companion:
                 except OSError:  # the server is not there (yet)
                     m.count("socket errors")
                     break
+                m.heard_s[link] = time.monotonic()
+                if link in m.silent:
+                    m.silent.discard(link)
+                    log.info("MAP %d: %s port heard again", m.i, link)
                 try:
                     msgs = self.parser.parse_buffer(data) or []
                 except Exception:  # pymavlink raises on some garbage
@@ -431,11 +462,38 @@ class Companion:
                             "running centers = consensus?", m.i, NO_MSDS_WARN_S)  # fmt: skip
                 m.telemetry_since_s = float("inf")  # once
 
+    # ------------------------------------------------------------------ liveness
+
+    def _watch(self, now_s: float) -> bool:
+        """Log the first time every port was heard and each port that went silent; True
+        once every port has been silent for quiet_exit_s after the server was heard."""
+        if not self.connected and all(len(m.heard_s) == len(LINKS) for m in self.maps):
+            self.connected = True
+            log.info("%s connected: vehicle and radio ports heard",
+                     format_ids([m.i for m in self.maps]))  # fmt: skip
+        last = 0.0
+        for m in self.maps:
+            for link, heard in m.heard_s.items():
+                last = max(last, heard)
+                if link not in m.silent and now_s - heard > SILENT_WARN_S:
+                    m.silent.add(link)
+                    log.warning("MAP %d: %s port silent for %.0f s", m.i, link, SILENT_WARN_S)
+        return bool(last) and self.quiet_exit_s > 0 and now_s - last >= self.quiet_exit_s
+
     def run(self, duration_s: float) -> None:
         t0 = time.monotonic()
         self.hello()
-        next_control = next_beacon = next_hello = t0
-        while (now := time.monotonic()) - t0 < duration_s:
+        next_control = next_beacon = next_hello = next_watch = t0
+        while True:
+            now = time.monotonic()
+            if now - t0 >= duration_s:
+                self.ended = "duration"
+                return
+            if now >= next_watch:
+                next_watch = now + 0.1
+                if self._watch(now):
+                    self.ended = "quiet"
+                    return
             if now >= next_hello:  # keep the links learned (a server restarted, a lost hello)
                 heard = all(m.q is not None for m in self.maps)
                 next_hello = now + (5.0 if heard else 0.5)
@@ -450,7 +508,7 @@ class Companion:
                 for m in self.maps:
                     if self._clocked(m):
                         self.beacon(m)
-            self.read(min(next_control, next_beacon) - time.monotonic())
+            self.read(min(next_control, next_beacon, next_watch) - time.monotonic())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -468,17 +526,42 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--radio-base-port", type=int, default=16540)
     ap.add_argument("--control-hz", type=float, default=50.0, help="setpoint rate (50)")
     ap.add_argument("--duration-s", type=float, default=float("inf"), help="then stop")
-    ap.add_argument("-v", "--verbose", action="store_true")
+    ap.add_argument("--quiet-exit-s", type=float, default=3.0, metavar="S",
+                    help="exit once every port was silent this long after it was heard "
+                         "(the server stopped; default 3; 0: never)")  # fmt: skip
+    ap.add_argument("-v", "--verbose", action="store_true",
+                    help="also each MAP's epochs and, at the end, its counters")  # fmt: skip
     args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="paper_companion: %(message)s")  # fmt: skip
+    handler = logging.StreamHandler()
+    handler.setFormatter(_Format())
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        handlers=[handler])  # fmt: skip
     companion = Companion(args)
-    with contextlib.suppress(KeyboardInterrupt):
+    try:
         companion.run(args.duration_s)
+    except KeyboardInterrupt:
+        log.info("interrupted: exiting")
+        companion.ended = "interrupted"
     for m in companion.maps:
-        log.info("MAP %d: %s", m.i, m.counts)
-    return 0
+        log.debug("MAP %d: %s", m.i, m.counts)
+    if companion.ended == "quiet":
+        log.info("exiting: the ports of %s silent for %g s", format_ids(
+            [m.i for m in companion.maps]), companion.quiet_exit_s)  # fmt: skip
+    elif companion.ended == "duration":
+        log.info("exiting: --duration-s %g s over", args.duration_s)
+    return 130 if companion.ended == "interrupted" else 0
+
+
+class _Format(logging.Formatter):
+    """`paper_companion: message`, warnings and worse with their level."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        level = "" if record.levelno < logging.WARNING else f"{record.levelname.lower()}: "
+        return f"paper_companion: {level}{record.getMessage()}"
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:  # before the run (importing, setting up): no traceback
+        sys.exit(130)

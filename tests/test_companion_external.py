@@ -2,7 +2,9 @@
 `cosim run` refusing outside parts, and a mixed swarm — 5 built-in MAPs and 3 flown by
 examples/paper_companion.py in a subprocess — that forms and stays connected at --speed 1.
 With centers = consensus (issue 21) a mixed swarm of 3 built-in and 3 outside MAPs agrees
-on the centres, and on the truth, with no ground station on the air.
+on the centres, and on the truth, with no ground station on the air. The companion logs
+when its ports are connected and when they go silent, and ends by itself (status 0) a
+few seconds after the server stops; at --duration-s; at once on Ctrl-C (status 130).
 """
 
 from __future__ import annotations
@@ -14,12 +16,14 @@ import re
 import signal
 import subprocess
 import sys
+import threading
+import time
 
 import numpy as np
 import pytest
 
 from cosim.app.cli import main
-from tests.serve_client import REPO, Server
+from tests.serve_client import REPO, Server, allocate_block
 
 SWARM = ("L=8", "M=200", "k=1")
 OUTSIDE = (5, 6, 7)
@@ -41,6 +45,10 @@ CONSENSUS_SPEED = 1.0
 MIN_EPOCHS = 3  # checked: the whole epochs from when every MAP beacons consensus totals
 AGREE_M = 0.1  # every MAP's centre within this of every other's, per checked epoch
 TRUTH_M = 0.5  # and of the truth at the epoch's start
+
+COMPANION = REPO / "examples" / "paper_companion.py"
+QUIET_EXIT_S = 2.0  # the companion's --quiet-exit-s in the runs below
+EXIT_SLACK_S = 3.0  # ... and it has exited this much later than that after the server
 
 
 @pytest.mark.parametrize(
@@ -90,19 +98,37 @@ def mixed(tmp_path_factory):
          *[a for s in SWARM for a in ("--set", s)], "--maps", ids,
          "--vehicle-base-port", str(server.vehicle_base),
          "--radio-base-port", str(server.radio_base),
-         "--duration-s", str(DURATION_S + 120), "-v"],  # ended by SIGINT below
+         "--duration-s", str(DURATION_S + 120), "--quiet-exit-s", str(QUIET_EXIT_S), "-v"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         server.wait_ready()
         rc = server.wait_exit(DURATION_S + 60)
+        end = _companion_end(companion)
     finally:
-        server.stop()
-        companion.send_signal(signal.SIGINT)  # it logs what it did, then ends
-        _, log = companion.communicate(timeout=20)
+        log = _stop_companion(server, companion)
     assert rc == 0, f"cosim serve exit {rc}\n{server.output()}"
     return {"summary": server.summary(), "metrics": server.metrics(), "log": log,
-            "tlog": root / "run.tlog"}  # fmt: skip
+            "tlog": root / "run.tlog", "end": end}  # fmt: skip
+
+
+def _companion_end(companion: subprocess.Popen) -> tuple[int | None, float]:
+    """Once the server has exited: the companion's exit status and how long after the
+    server's exit it came (None, inf: not within QUIET_EXIT_S + EXIT_SLACK_S)."""
+    since = time.monotonic()
+    try:
+        rc = companion.wait(timeout=QUIET_EXIT_S + EXIT_SLACK_S)
+    except subprocess.TimeoutExpired:
+        return None, math.inf
+    return rc, time.monotonic() - since
+
+
+def _stop_companion(server: Server, companion: subprocess.Popen) -> str:
+    """Stop both (the companion with SIGINT if it is still running); its log."""
+    server.stop()
+    if companion.poll() is None:
+        companion.send_signal(signal.SIGINT)
+    return companion.communicate(timeout=20)[1]
 
 
 def test_mixed_swarm_forms_and_stays_connected(mixed):
@@ -192,23 +218,23 @@ def consensus_mixed(tmp_path_factory):
          "--centers", "consensus",
          "--vehicle-base-port", str(server.vehicle_base),
          "--radio-base-port", str(server.radio_base),
-         "--duration-s", str(CONSENSUS_DURATION_S + 120), "-v"],  # ended by SIGINT below
+         "--duration-s", str(CONSENSUS_DURATION_S + 120),
+         "--quiet-exit-s", str(QUIET_EXIT_S), "-v"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         server.wait_ready()
         rc = server.wait_exit(CONSENSUS_DURATION_S + 60)
+        end = _companion_end(companion)
     finally:
-        server.stop()
-        companion.send_signal(signal.SIGINT)
-        _, log = companion.communicate(timeout=20)
+        log = _stop_companion(server, companion)
     assert rc == 0, f"cosim serve exit {rc}\n{server.output()}"
     systems, beacons = set(), []
     for m in _tlog_frames(root / "run.tlog"):
         systems.add(m.get_srcSystem())
         if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == "BEACON":
             beacons.append((m.time_usec / 1e6, int(m.array_id), np.array(m.data)))
-    return {"log": log, "systems": systems, "beacons": beacons}
+    return {"log": log, "systems": systems, "beacons": beacons, "end": end}
 
 
 def _tlog_frames(path):
@@ -327,3 +353,72 @@ def _companion_counts(log: str) -> dict[int, dict[str, int]]:
     """The counters the example companion logs per MAP at its end."""
     found = re.findall(r"^paper_companion: MAP (\d+): (\{.*\})$", log, flags=re.MULTILINE)
     return {int(i): ast.literal_eval(d) for i, d in found}
+
+
+# ----------------------------------------------------------------- the companion's life
+
+
+@pytest.mark.parametrize(
+    "run, maps", [("mixed", "MAPs 5–7"), ("consensus_mixed", "MAPs 3–5")]
+)  # fmt: skip
+def test_companion_logs_its_ports_and_exits_after_the_server(request, run, maps):
+    """Connected once (every vehicle and radio port heard), each port's silence once the
+    server stopped, then exit 0 by itself within QUIET_EXIT_S (+ slack) of the server's
+    exit, saying why; no traceback."""
+    r = request.getfixturevalue(run)
+    rc, after_s = r["end"]
+    log = r["log"]
+    assert rc == 0 and after_s <= QUIET_EXIT_S + EXIT_SLACK_S, (rc, after_s, log[-2000:])
+    lines = log.splitlines()
+    assert lines.count(f"paper_companion: {maps} connected: vehicle and radio ports heard") == 1
+    ids = CONSENSUS_OUTSIDE if run == "consensus_mixed" else OUTSIDE
+    for i in ids:
+        for link in ("vehicle", "radio"):
+            silent = f"paper_companion: warning: MAP {i}: {link} port silent for 1 s"
+            assert silent in lines, (silent, log[-2000:])
+    assert lines[-1] == f"paper_companion: exiting: the ports of {maps} silent for 2 s", lines[-5:]
+    assert "Traceback" not in log
+
+
+def _companion(*extra: str) -> subprocess.Popen:
+    """The example companion for MAP 0 of a server that is not there (free ports)."""
+    base = allocate_block()
+    return subprocess.Popen(
+        [sys.executable, str(COMPANION), "paper", "--set", "L=8", "--maps", "0",
+         "--vehicle-base-port", str(base), "--radio-base-port", str(base + 100), *extra],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+
+def test_companion_ends_at_its_duration_and_waits_for_a_server_never_heard():
+    """No server: it keeps trying (no quiet exit before a port was heard) until
+    --duration-s, then exits 0 and says so."""
+    t0 = time.monotonic()
+    proc = _companion("--duration-s", "1.5", "--quiet-exit-s", "0.5")
+    _, log = proc.communicate(timeout=60)
+    assert proc.returncode == 0, log
+    assert log.splitlines()[-1] == "paper_companion: exiting: --duration-s 1.5 s over", log
+    assert "connected" not in log and "silent" not in log and "Traceback" not in log
+    assert time.monotonic() - t0 >= 1.5
+
+
+def test_companion_ctrl_c_exits_at_once_with_130():
+    """SIGINT while it runs: status 130 (128 + SIGINT, as `cosim serve`) within a second,
+    "interrupted" logged, no traceback."""
+    proc = _companion()
+    killer = threading.Timer(60, proc.kill)  # a hung companion fails, not the run
+    killer.start()
+    try:
+        line = proc.stderr.readline()  # "centres: ground (seed 0)": it is running
+        assert line.startswith("paper_companion: centres:"), line
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=5)
+        took_s = time.monotonic() - t0
+        log = line + proc.stderr.read()
+    finally:
+        killer.cancel()
+        proc.kill()
+    assert rc == 130 and took_s < 1.0, (rc, took_s, log)
+    assert "paper_companion: interrupted: exiting" in log and "Traceback" not in log, log
