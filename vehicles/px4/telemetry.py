@@ -105,8 +105,9 @@ def global_position(s: Px4State, ids: np.ndarray, q, p, t_s: float) -> Fields:
 
 def sys_status(s: Px4State, ids: np.ndarray, q, p, t_s: float) -> Fields:
     """SYS_STATUS: every sensor present and healthy, a charged battery; the geofence bit
-    present and enabled with a fence, healthy unless the vehicle is outside it (MAVProxy
-    says "fence breach" when that health bit drops)."""
+    present and enabled with a fence, healthy unless the vehicle is outside it, and so
+    healthy without one (MAVProxy reads only this bit and says "fence breach" whenever
+    its health is clear; PX4 sets it in no mask, so MAVProxy says that of every PX4)."""
     fenced = s.missions.counts[FENCE][ids] > 0
     fence_bit = np.where(fenced, GEOFENCE, 0)
     healthy = np.where(s.fences.outside[ids], 0, GEOFENCE)
