@@ -2,11 +2,14 @@
 
 Exit codes: 0 done, 1 internal error, 2 bad input (scenario, flag, value or file),
 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM. Bad input is one line on stderr,
-never a traceback; so is a run whose memory estimate exceeds the memory available
-(`--force` runs it anyway). An interrupted run keeps every output written so far,
-closed and valid (.rrd with its footer, metrics.csv, tlog, a summary.json marked
-"interrupted"); a killed one (SIGKILL) keeps all but its last simulated second, and
-`cosim repair DIR` gives its .rrd the footer back and marks its summary "killed".
+never a traceback; so is a run whose memory estimate exceeds the memory available,
+or a sweep or reproduction whose largest run's does times its workers (`--force` runs it
+anyway). Every command runs the co-simulation unless told `--mode kernel` (sweep files:
+`mode`); a sweep's first line says its mode, seeds, runs and workers. An interrupted
+run keeps every output written so far, closed and valid (.rrd with its footer,
+metrics.csv, tlog, a summary.json marked "interrupted"); a killed one (SIGKILL) keeps
+all but its last simulated second, and `cosim repair DIR` gives its .rrd the footer
+back and marks its summary "killed".
 """
 
 from __future__ import annotations
@@ -137,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 FORCE_HELP = "run even if the memory estimate exceeds the memory available"
+SWEEP_FORCE_HELP = (
+    "run even if the memory estimate (per run × workers) exceeds the memory available"
+)
 
 SERVE_FLAGS: tuple[tuple[str, dict], ...] = (
     ("--speed", {"type": float, "default": 1.0, "help": "factor of real time (default 1)"}),
@@ -191,7 +197,8 @@ def _serve_parser(sub) -> None:
 def _sweep_parser(sub) -> None:
     """`cosim sweep`'s flags."""
     sw = sub.add_parser("sweep", help="run a sweep file (grid × modes × seeds) in parallel")
-    sw.add_argument("file", type=Path, help="a sweep file (.toml)")
+    sw.add_argument("file", type=Path,
+                    help="a sweep file (.toml); without mode or modes it runs cosim")  # fmt: skip
     sw.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
     where = sw.add_mutually_exclusive_group()
     where.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -200,6 +207,7 @@ def _sweep_parser(sub) -> None:
                        help="run on a dask LocalCluster started in process")  # fmt: skip
     sw.add_argument("--out", type=Path, default=None, help="output dir (default out/sweep-NAME)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    sw.add_argument("--force", action="store_true", help=SWEEP_FORCE_HELP)
 
 
 def _reproduce_parser(sub) -> None:
@@ -215,6 +223,7 @@ def _reproduce_parser(sub) -> None:
                        help="run the sweeps on a dask.distributed scheduler")  # fmt: skip
     where.add_argument("--local-cluster", action="store_true",
                        help="run the sweeps on a dask LocalCluster started in process")  # fmt: skip
+    rp.add_argument("--force", action="store_true", help=SWEEP_FORCE_HELP)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -138,19 +138,32 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from cosim.app.sweep import sweep_file_main
 
     return sweep_file_main(args.file, args.out, args.workers, args.scheduler,
-                           args.local_cluster, args.quiet)  # fmt: skip
+                           args.local_cluster, args.quiet, force=args.force)  # fmt: skip
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from cosim.app.reproduce import Config, ReproduceError, reproduce
+    from cosim.app.reproduce.pipeline import planned_runs
+    from cosim.app.resources import check_sweep_resources
+    from cosim.app.sweep import header
 
     if args.seeds is not None and args.seeds < 2:
         raise ScenarioError(f"--seeds {args.seeds}: must be ≥ 2 (for a confidence interval)")
     if args.workers < 1:
         raise ScenarioError(f"--workers {args.workers}: must be ≥ 1")
     cfg = Config.quick(args.seeds) if args.quick else Config(seeds=args.seeds or 10)
+    planned = planned_runs(cfg)
+    if args.scheduler is None:  # before the first line: a refusal is one line, as cosim run's
+        check_sweep_resources(planned, args.workers, force=args.force, what="reproduction")
+    modes = sorted({v.mode for v in cfg.chosen()} | ({"cosim"} if cfg.outage else set()))
+    runs = sum(n for _, _, n in planned)
+    outage = f" (the ground outage: seeds 0-{cfg.outage_seeds - 1})" if cfg.outage else ""
+    sys.stdout.write(header("reproduce", modes, list(range(cfg.seeds)), runs, args.workers,
+                            outage) + "\n")  # fmt: skip
+    sys.stdout.flush()
     try:
-        rep = reproduce(args.out, cfg, args.workers, args.scheduler, args.local_cluster)
+        rep = reproduce(args.out, cfg, args.workers, args.scheduler, args.local_cluster,
+                        checked=True)  # fmt: skip
     except ReproduceError as exc:
         sys.stderr.write(f"cosim reproduce: error: {exc}\n")
         return 1

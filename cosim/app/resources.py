@@ -249,3 +249,44 @@ def check_resources(
             human_seconds(est.work_s), _key_values(params, keys), est.steps,
         )  # fmt: skip
     return est
+
+
+def check_sweep_resources(
+    runs: list[tuple[Params, str, int]], workers: int, *, force: bool = False,
+    what: str = "sweep",
+) -> list[Estimate]:  # fmt: skip
+    """`check_resources` for a sweep. `runs`: (parameters, mode, how many runs: seeds)
+    of each distinct run. Each is estimated as a sweep's worker runs it (no recording,
+    no figures); the largest per run × the runs at once (min(workers, runs)) is the
+    memory, refused the same way (ScenarioError, one line, naming --workers too) unless
+    forced; the runs' computation summed over the workers is announced when it exceeds
+    LONG_RUN_S. Returns the estimates, one per entry of `runs`."""
+    ests = [estimate_resources(p, m) for p, m, _ in runs]
+    total = sum(n for _, _, n in runs)
+    if not total:
+        return ests
+    at_once = max(1, min(workers, total))
+    big = max(range(len(runs)), key=lambda i: ests[i].memory_bytes)
+    params, est = runs[big][0], ests[big]
+    have, source = available_memory()
+    need = est.memory_bytes * at_once
+    if have is not None and need > have:
+        top = sorted(((v, p) for p, v in est.parts.items() if v > 0), reverse=True)[:3]
+        parts = ", ".join(f"{p} {human_bytes(v)}" for v, p in top)
+        keys = est.driving_keys() or ["M", "L"]
+        text = (f"{_key_values(params, keys)}: the {what} needs about {human_bytes(need)} of "
+                f"memory ({at_once} workers × {human_bytes(est.memory_bytes)} per run: "
+                f"{parts}), more than the {human_bytes(have)} available ({source}); lower "
+                f"{' or '.join([*keys, '--workers'])}, or pass --force to run anyway")  # fmt: skip
+        if not force:
+            raise ScenarioError(text)
+        log.warning("--force: %s", text.split("; lower")[0])
+    work_s = sum(e.work_s * n for e, (_, _, n) in zip(ests, runs, strict=True)) / at_once
+    if work_s > LONG_RUN_S:
+        slow = max(range(len(runs)), key=lambda i: ests[i].work_s)
+        log.warning(
+            "this %s needs about %s of computation (%d runs on %d workers; the longest "
+            "estimated for %s: %d steps)", what, human_seconds(work_s), total, at_once,
+            _key_values(runs[slow][0], ["duration_s", "M", "L"]), ests[slow].steps,
+        )  # fmt: skip
+    return ests

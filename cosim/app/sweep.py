@@ -1,9 +1,11 @@
 """Seed sweeps: run one scenario over many seeds in parallel and summarise the finals.
 
-    python -m cosim.sweep paper --seeds 0-9 [--set key=value …] [--mode cosim] [--workers 2]
+    python -m cosim.sweep paper --seeds 0-9 [--set key=value …] [--mode kernel] [--workers 2]
 
 Each seed is an independent process (the machine's cores in parallel); the table
-reports per-seed final metrics, their medians and how many seeds end connected.
+reports per-seed final metrics, their medians and how many seeds end connected. The
+mode is the co-simulation unless told (as for `cosim run` and a sweep file without
+`mode`); the first line says the mode, seeds, runs and workers.
 
     cosim sweep SWEEP.toml [--workers N] [--scheduler ADDRESS | --local-cluster] [--out DIR]
 
@@ -11,6 +13,12 @@ runs a sweep file (`cosim.app.sweepfile`): grid × modes × seeds, one task per 
 local process pool or a dask.distributed cluster, one result file per run
 (DIR/runs/<hash>.json, so a restarted sweep skips finished runs), failures in
 DIR/failures.json, and the tables DIR/samples.{parquet,csv} and DIR/runs.{parquet,csv}.
+
+Before a sweep starts, the runs still to do are estimated as `cosim run` estimates one
+(`cosim.app.resources.check_sweep_resources`): the largest run's memory × the runs at
+once (the workers) is refused in one line when it exceeds the memory available (exit 2;
+`--force` runs anyway), and a long computation is announced. On a remote `--scheduler`
+the workers' memory is not this machine's, and nothing is checked.
 """
 
 from __future__ import annotations
@@ -31,7 +39,8 @@ from pathlib import Path
 from typing import Any
 
 from cosim.app.modes import MODES
-from cosim.app.sweepfile import Run, SweepPlan, load_sweep
+from cosim.app.resources import check_sweep_resources
+from cosim.app.sweepfile import DEFAULT_MODE, Run, SweepPlan, load_sweep
 from cosim.core.errors import ScenarioError
 from cosim.core.types import Sample
 from cosim.scenarios import load
@@ -65,11 +74,22 @@ def sweep(
     spec: str,
     seeds: list[int],
     overrides: tuple[str, ...] = (),
-    mode: str = "kernel",
+    mode: str = DEFAULT_MODE,
     workers: int = 2,
+    force: bool = False,
+    announce: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Run every seed; return the rows and their summary (medians, connected count)."""
-    load(spec, overrides)  # fail fast, in this process, on a bad scenario
+    """Run every seed; return the rows and their summary (medians, connected count).
+    The resources are checked first (`check_sweep_resources`; `force` as --force), then
+    `announce` gets the sweep's first line (`header`) before any run starts."""
+    if mode not in MODES:
+        raise ScenarioError(f"mode {mode!r}: one of {', '.join(sorted(MODES))}")
+    if workers < 1:
+        raise ScenarioError(f"--workers {workers}: must be ≥ 1")
+    params = load(spec, overrides).params  # fail fast, in this process, on a bad scenario
+    check_sweep_resources([(params, mode, len(seeds))], workers, force=force)
+    if announce is not None:
+        announce(header(spec, [mode], seeds, len(seeds), workers))
     with ProcessPoolExecutor(max_workers=workers) as pool:
         rows = list(
             pool.map(run_one, *zip(*[(spec, overrides, mode, s) for s in seeds], strict=True))
@@ -91,19 +111,75 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
-def main(argv: list[str] | None = None) -> int:
+def seeds_text(seeds: list[int] | tuple[int, ...]) -> str:
+    """Seeds as the flags write them: '0-9' for a run of consecutive seeds, else '1,4,7'."""
+    s = list(seeds)
+    if len(s) > 1 and s == list(range(s[0], s[0] + len(s))):
+        return f"{s[0]}-{s[-1]}"
+    return ",".join(str(x) for x in s)
+
+
+def header(name: str, modes: list[str] | tuple[str, ...], seeds: list[int] | tuple[int, ...],
+           runs: int, workers: int, extra: str = "") -> str:  # fmt: skip
+    """A sweep's first line: what runs (mode, seeds, runs) and on how many workers."""
+    word = "mode" if len(modes) == 1 else "modes"
+    return (
+        f"{name}: {word} {', '.join(modes)}, seeds {seeds_text(seeds)}, {runs} run"
+        f"{'s' if runs != 1 else ''}{extra}, {workers} worker{'s' if workers != 1 else ''}"
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """`python -m cosim.sweep`'s arguments."""
     ap = argparse.ArgumentParser(prog="python -m cosim.sweep", description=__doc__.splitlines()[0])
-    ap.add_argument("scenario")
-    ap.add_argument("--seeds", default="0-9")
-    ap.add_argument("--set", dest="overrides", action="append", default=[])
-    ap.add_argument("--mode", choices=sorted(MODES), default="kernel")
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--json", action="store_true", help="print the result as JSON")
-    args = ap.parse_args(argv)
+    ap.add_argument("scenario", help="a scenario file (.toml) or a built-in name")
+    ap.add_argument(
+        "--seeds",
+        default="0-9",
+        help="seeds to run: a range 0-9, a list 1,4,7 or one seed (default 0-9)",
+    )
+    ap.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key (value in TOML syntax); repeatable",
+    )
+    ap.add_argument(
+        "--mode",
+        choices=sorted(MODES),
+        default=DEFAULT_MODE,
+        help="cosim: MAVLink vehicles, radio and controllers on one simpy clock "
+        "(default, as cosim run); kernel: the paper's bare synchronous loop",
+    )
+    ap.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
+    ap.add_argument(
+        "--force",
+        action="store_true",
+        help="run even if the memory estimate (per run × workers) exceeds the memory available",
+    )
+    ap.add_argument(
+        "--json",
+        action="store_true",
+        help="print the result as JSON (the first line goes to stderr)",
+    )
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="cosim sweep: %(levelname)s: %(message)s")
     try:
-        res = sweep(
-            args.scenario, parse_seeds(args.seeds), tuple(args.overrides), args.mode, args.workers
-        )
+        seeds = parse_seeds(args.seeds)
+        stream = sys.stderr if args.json else sys.stdout  # JSON alone on stdout
+
+        def announce(line: str) -> None:
+            stream.write(line + "\n")
+            stream.flush()
+
+        res = sweep(args.scenario, seeds, tuple(args.overrides), args.mode, args.workers,
+                    args.force, announce)  # fmt: skip
     except (ScenarioError, ValueError) as exc:
         sys.stderr.write(f"cosim sweep: error: {exc}\n")
         return 2
@@ -265,13 +341,19 @@ def run_sweep(
     local_cluster: bool = False,
     quiet: bool = True,
     task: Task = run_task,
+    force: bool = False,
+    check: bool = True,
 ) -> dict[str, Any]:
-    """Run every unfinished run of the plan, then write the tables; returns a report."""
+    """Run every unfinished run of the plan, then write the tables; returns a report.
+    Unless told not to (`check`, e.g. a caller that checked already) or on a remote
+    `scheduler`, the runs to do are checked first (`check_sweep_resources`, `force`)."""
     if workers < 1:
         raise ScenarioError(f"--workers {workers}: must be ≥ 1")
     runs_dir = out / "runs"
-    runs_dir.mkdir(parents=True, exist_ok=True)
     todo = [r for r in plan.runs if not (runs_dir / f"{r.hash}.json").is_file()]
+    if check and scheduler is None:
+        check_sweep_resources(distinct_runs(todo), workers, force=force)
+    runs_dir.mkdir(parents=True, exist_ok=True)
     skipped = len(plan.runs) - len(todo)
     failures: list[dict[str, Any]] = []
     bar = _progress(len(plan.runs), skipped, quiet)
@@ -304,6 +386,16 @@ def run_sweep(
         "runs": len(plan.runs), "skipped": skipped, "ran": len(todo) - len(failures),
         "failed": failures, "wall_s": time.perf_counter() - t0, "tables": tables,
     }  # fmt: skip
+
+
+def distinct_runs(runs: list[Run] | tuple[Run, ...]) -> list[tuple[Any, str, int]]:
+    """(parameters, mode, how many) of each distinct scenario and mode among the runs:
+    what `check_sweep_resources` estimates (the seeds share an estimate)."""
+    count: dict[tuple[str, tuple[str, ...], str], int] = {}
+    for r in runs:
+        key = (r.scenario, r.overrides, r.mode)
+        count[key] = count.get(key, 0) + 1
+    return [(load(sc, ov).params, mode, n) for (sc, ov, mode), n in count.items()]
 
 
 def _cell(value: Any) -> Any:
@@ -369,11 +461,25 @@ def sweep_file_main(
     local_cluster: bool = False,
     quiet: bool = False,
     task: Task = run_task,
+    force: bool = False,
 ) -> int:
-    """`cosim sweep`: run a sweep file, print failures and a summary; 1 if any run failed."""
+    """`cosim sweep`: run a sweep file, print its first line (mode, seeds, runs, workers),
+    failures and a summary; 1 if any run failed."""
     plan = load_sweep(path)
     out = out if out is not None else default_out(plan)
-    rep = run_sweep(plan, out, workers, scheduler, local_cluster, quiet, task)
+    if workers < 1:
+        raise ScenarioError(f"--workers {workers}: must be ≥ 1")
+    todo = [r for r in plan.runs if not (out / "runs" / f"{r.hash}.json").is_file()]
+    if scheduler is None:  # before the first line: a refusal is one line, as cosim run's
+        check_sweep_resources(distinct_runs(todo), workers, force=force)
+    if not quiet:
+        done = len(plan.runs) - len(todo)
+        extra = f" ({done} already done)" if done else ""
+        where = f" on {scheduler}" if scheduler is not None else ""
+        first = header(plan.name, plan.modes, plan.seeds, len(plan.runs), workers, extra)
+        sys.stdout.write(first + where + "\n")
+        sys.stdout.flush()
+    rep = run_sweep(plan, out, workers, scheduler, local_cluster, quiet, task, check=False)
     by_hash = {r.hash: r for r in plan.runs}
     for f in rep["failed"]:
         sys.stderr.write(f"cosim sweep: failed: {_describe(by_hash[f['run']])}: {f['error']}\n")

@@ -1,7 +1,7 @@
 """Sweep files (TOML): what to run, validated up front, one `ScenarioError` line per problem.
 
     scenario = "paper"              # a built-in name or a scenario file (relative to this file)
-    modes = ["kernel", "cosim"]     # or mode = "kernel" (the default)
+    modes = ["kernel", "cosim"]     # or mode = "kernel"; without either: "cosim"
     seeds = "0-19"                  # or a list: [0, 1, 5]
     [set]                           # fixed overrides of every run
     duration_s = 10.0
@@ -28,6 +28,7 @@ from cosim.core.errors import ScenarioError
 from cosim.core.toml_text import toml_literal
 from cosim.scenarios import META_KEYS, load
 
+DEFAULT_MODE = "cosim"  # a sweep file without mode or modes: as `cosim run`
 TOP_KEYS = ("scenario", "description", "mode", "modes", "seeds", "grid", "set")
 
 
@@ -102,7 +103,7 @@ def _modes(table: dict[str, Any], where: str) -> tuple[str, ...]:
             raise ScenarioError(f"{where}: key 'modes': value {modes!r} must be a non-empty list")
         key = "modes"
     else:
-        modes, key = [table.get("mode", "kernel")], "mode"
+        modes, key = [table.get("mode", DEFAULT_MODE)], "mode"
     for m in modes:
         if m not in MODES:
             raise ScenarioError(

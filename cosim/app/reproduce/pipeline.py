@@ -18,6 +18,9 @@ from cosim.app.reproduce.experiments import (
     run_baselines,
     run_variant,
 )
+from cosim.app.reproduce.outage import FIXED as OUTAGE_FIXED
+from cosim.app.reproduce.outage import SCENARIO as OUTAGE_SCENARIO
+from cosim.app.reproduce.outage import SETTINGS as OUTAGE_SETTINGS
 from cosim.app.reproduce.outage import outage_data, outage_rows, run_outage
 from cosim.app.reproduce.plots import (
     plot_comparison,
@@ -26,6 +29,34 @@ from cosim.app.reproduce.plots import (
     plot_resilience,
 )
 from cosim.app.reproduce.report import write_claims_json, write_markdown
+
+
+def planned_runs(cfg: Config) -> list[tuple[Any, str, int]]:
+    """(parameters, mode, how many runs) of every distinct run of the sweeps `reproduce`
+    starts (resilience and comparison per variant, the ground outage): what
+    `check_sweep_resources` estimates before anything runs."""
+    from cosim.core.toml_text import toml_literal
+    from cosim.scenarios import load
+
+    def params(scenario: str, keys: dict[str, Any]) -> Any:
+        return load(scenario, [f"{k}={toml_literal(v)}" for k, v in keys.items()]).params
+
+    cells = len(cfg.fractions) + (1 if cfg.targeted else 0)
+    runs = []
+    for v in cfg.chosen():
+        fixed: dict[str, Any] = {"window_s": cfg.window_s, **dict(v.fixed)}
+        if cfg.duration_s is not None:
+            fixed["duration_s"] = cfg.duration_s
+        runs.append((params("paper", fixed), v.mode, cells * cfg.seeds))
+        static = {**fixed, "mobility": "static", "failures": []}
+        runs += [(params("paper", {**static, "L": L}), v.mode, cfg.seeds) for L in cfg.Ls]
+    if cfg.outage:
+        fixed = {"window_s": cfg.window_s, **OUTAGE_FIXED}
+        if cfg.duration_s is not None:
+            fixed["duration_s"] = cfg.duration_s
+        runs += [(params(OUTAGE_SCENARIO, {**fixed, **s.fixed(cfg)}), "cosim", 2 * cfg.outage_seeds)
+                 for s in OUTAGE_SETTINGS]  # fmt: skip
+    return runs
 
 
 def _run_all(cfg: Config, out: Path, opts: dict[str, Any]) -> dict[str, Any]:
@@ -54,17 +85,26 @@ def _run_all(cfg: Config, out: Path, opts: dict[str, Any]) -> dict[str, Any]:
 
 
 def reproduce(out: Path, cfg: Config, workers: int = 2, scheduler: str | None = None,
-              local_cluster: bool = False, quiet: bool = True) -> dict[str, Any]:  # fmt: skip
+              local_cluster: bool = False, quiet: bool = True, force: bool = False,
+              checked: bool = False) -> dict[str, Any]:  # fmt: skip
     """Run everything, write figures, claims.json and REPRODUCTION.md; return a report.
-    With `local_cluster`, one LocalCluster serves every sweep and the baselines."""
+    With `local_cluster`, one LocalCluster serves every sweep and the baselines.
+    First (unless `checked`, or on a remote `scheduler`) every run's resources, as
+    `cosim run` checks one: per run × workers, refused in one line unless `force`."""
+    if not checked and scheduler is None:
+        from cosim.app.resources import check_sweep_resources
+
+        check_sweep_resources(planned_runs(cfg), workers, force=force, what="reproduction")
     if local_cluster:
         from cosim.app.sweep import dask_client
 
         with dask_client(None, workers) as client:
-            return reproduce(out, cfg, workers, client.scheduler.address, False, quiet)
+            return reproduce(out, cfg, workers, client.scheduler.address, False, quiet,
+                             checked=True)  # fmt: skip
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    opts = {"workers": workers, "scheduler": scheduler, "local_cluster": False, "quiet": quiet}
+    opts = {"workers": workers, "scheduler": scheduler, "local_cluster": False, "quiet": quiet,
+            "check": False}  # fmt: skip
     data = _run_all(cfg, out, opts)
     res, comp, timings = data["res"], data["comp"], data["timings"]
     figures = [*plot_resilience(res, cfg, out), *plot_comparison(comp, cfg, out),
