@@ -10,6 +10,9 @@ came from (the file, the `--set`, the call), the key, the value and what is allo
 
 from __future__ import annotations
 
+import difflib
+import json
+import re
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -63,8 +66,13 @@ def _resolve(spec: str, base: Path | None = None) -> Path:
         return builtin
     if candidate.is_file():
         return candidate
-    names = ", ".join(builtin_names())
-    raise ScenarioError(f"scenario {spec!r}: no such file or built-in scenario (built-in: {names})")
+    names = builtin_names()
+    near = difflib.get_close_matches(Path(spec).stem if spec.endswith(".toml") else spec, names)
+    if near:
+        hint = "did you mean " + " or ".join(repr(n) for n in near) + "?"
+    else:
+        hint = f"built-in: {', '.join(names)}"
+    raise ScenarioError(f"scenario {spec!r}: no such file or built-in scenario ({hint})")
 
 
 def _read_table(path: Path) -> dict[str, Any]:
@@ -77,39 +85,64 @@ def _read_table(path: Path) -> dict[str, Any]:
         raise ScenarioError(f"scenario {path.name}: cannot be read: {exc}") from None
 
 
-def _merged_table(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
-    """The file's table on top of everything it `extends` (child keys win)."""
+def _merged_table(
+    path: Path, seen: tuple[Path, ...] = (), files: dict[str, str] | None = None
+) -> dict[str, Any]:
+    """The file's table on top of everything it `extends` (child keys win); `files`
+    gets, for each key, the file that set it (`scenario NAME.toml`, for errors)."""
     if path.resolve() in seen:
         raise ScenarioError(f"scenario {path.name}: key 'extends' forms a cycle")
     table = _read_table(path)
     parent = table.pop("extends", None)
-    if parent is None:
-        return table
-    if not isinstance(parent, str):
-        raise ScenarioError(f"scenario {path.name}: key 'extends': value {parent!r} must be a name")
-    base = _merged_table(_resolve(parent, path.parent), (*seen, path.resolve()))
-    base.pop("description", None)
-    return {**base, **table}
+    here = {key: f"scenario {path.name}" for key in table}
+    if parent is not None:
+        if not isinstance(parent, str):
+            raise ScenarioError(
+                f"scenario {path.name}: key 'extends': value {parent!r} must be a name"
+            )
+        try:
+            parent_path = _resolve(parent, path.parent)
+        except ScenarioError as exc:
+            raise ScenarioError(f"scenario {path.name}: key 'extends': {exc}") from None
+        inherited: dict[str, str] = {}
+        base = _merged_table(parent_path, (*seen, path.resolve()), inherited)
+        base.pop("description", None)
+        table, here = {**base, **table}, {**inherited, **here}
+    if files is not None:
+        files.update(here)
+    return table
 
 
 def parse_override(text: str) -> tuple[str, Any]:
-    """`key=value` from the command line; the value is read as TOML, else as a string."""
+    """`key=value` from the command line; the value is read as TOML, and only as TOML:
+    an unquoted word is refused (a string needs its quotes, as in a scenario file), so
+    no value changes type with its spelling (`ideal` vs `inf` vs `true`)."""
     key, sep, raw = text.partition("=")
-    key = key.strip()
+    key, raw = key.strip(), raw.strip()
     if not sep or not key:
         raise ScenarioError(f"--set {text!r}: expected key=value")
     try:
-        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        return key, tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
-        value = raw.strip()
-    return key, value
+        pass
+    where = f"--set {key}={raw}"
+    _check_override(key, where)
+    field = Params.model_fields.get(key)
+    if field is None:
+        raise ScenarioError(f"{where}: unknown key {key!r} (`cosim keys` lists them)")
+    if get_origin(field.annotation) is Literal:
+        quoted = json.dumps(raw.strip("'\""))
+        raise ScenarioError(f"{where}: a string needs quotes: --set '{key}={quoted}'")
+    raise ScenarioError(
+        f"{where}: key {key!r}: value {raw!r} is not a TOML value; allowed: {key_limits(key)}"
+    )
 
 
 def _describe_error(
     exc: ValidationError, table: dict[str, Any], where: str, sources: Mapping[str, str]
 ) -> str:
     """First validation error as one line: where the value came from, key, value and what
-    is allowed (`sources`: key → the override that set it, when not the file)."""
+    is allowed (`sources`: key → the file or override that set it)."""
     err = exc.errors()[0]
     loc = ".".join(str(x) for x in err["loc"])
     where = sources.get(str(err["loc"][0]) if err["loc"] else "", where)
@@ -118,7 +151,12 @@ def _describe_error(
         return f"{where}: unknown key {loc!r} (`cosim keys` lists them)"
     if msg.startswith("key '"):  # a cross-field check that already names its key
         inner, _, rest = msg[len("key '") :].partition("'")
-        where = where if loc else sources.get(inner, where)
+        if not loc:  # a check across keys: blame the key it names, else one it compares with
+            others = [k for k in sources if re.search(rf"\b{re.escape(k)}\b", rest)]
+            named = [inner.split(".")[0], *others]
+            blamed = [k for k in named if k in sources]
+            overridden = [k for k in blamed if not sources[k].startswith("scenario ")]
+            where = sources[(overridden or blamed)[0]] if blamed else where
         return f"{where}: key {'.'.join(filter(None, (loc, inner)))!r}{rest}"
     if not loc:
         return f"{where}: {msg}"
@@ -145,8 +183,9 @@ def load(
     after them; `caller` names where `values` came from in errors (default: a call of
     `cosim.scenario`)."""
     path = _resolve(str(spec))
-    table = _merged_table(path)
-    sources: dict[str, str] = {}
+    files: dict[str, str] = {}
+    table = _merged_table(path, files=files)
+    sources: dict[str, str] = dict(files)  # key → where its value came from
     applied: list[tuple[str, Any]] = []
     for text in overrides:
         key, value = parse_override(text)
@@ -161,7 +200,8 @@ def load(
     description = str(table.pop("description", ""))
     seed = table.pop("seed", None)
     if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
-        raise ScenarioError(f"scenario {path.name}: key 'seed': value {seed!r} must be an int ≥ 0")
+        where = sources.get("seed", f"scenario {path.name}")
+        raise ScenarioError(f"{where}: key 'seed': value {seed!r} must be an int ≥ 0")
     params = _validate(table, f"scenario {path.name}", sources)
     return Scenario(path.stem, description, params, seed, str(path), tuple(applied))
 

@@ -38,7 +38,8 @@ def one_line_error(proc: subprocess.CompletedProcess) -> str:
 
 
 def test_huge_msd_count_is_refused_in_one_line_naming_m_and_the_estimate(tmp_path):
-    line = one_line_error(cosim("run", "paper", "--set", "M=1e12", "--out", str(tmp_path)))
+    # M is an integer key: `1e12` is a TOML float, refused (no float → int): the digits
+    line = one_line_error(cosim("run", "paper", "--set", "M=1000000000000", "--out", str(tmp_path)))
     assert re.search(r"M=1e12: the run needs about [\d.]+ [TP]B of memory \(MSDs", line)
     assert "available (MemAvailable)" in line or "available (" in line
     assert "--force" in line
@@ -166,7 +167,7 @@ def test_force_flag_runs_a_borderline_case(monkeypatch, tmp_path, capsys):
 
 def test_unknown_available_memory_checks_nothing(monkeypatch):
     monkeypatch.setattr(resources, "available_memory", lambda: (None, "unknown"))
-    assert resources.check_resources(paper("M=1e12"), "kernel").memory_bytes > 1e14
+    assert resources.check_resources(paper("M=1000000000000"), "kernel").memory_bytes > 1e14
 
 
 def test_available_memory_reads_meminfo_and_a_cgroup_limit(monkeypatch, tmp_path):

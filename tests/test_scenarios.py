@@ -80,7 +80,7 @@ def test_every_builtin_runs_briefly(name):
 
 
 def test_overrides_are_toml_values():
-    p = load("paper", ["L=12", "pair_force=lattice", "gamma=0.5", "h = 3"]).params
+    p = load("paper", ["L=12", 'pair_force="lattice"', "gamma=0.5", "h = 3"]).params
     assert (p.L, p.pair_force, p.gamma, p.h) == (12, "lattice", 0.5, 3.0)
     p = load("paper", ['failures=[{t_s = 2.0, fraction = 0.5, kind = "targeted"}]']).params
     assert p.failures[0].kind == "targeted" and p.failures[0].t_s == 2.0

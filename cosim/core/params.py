@@ -3,13 +3,60 @@
 from __future__ import annotations
 
 import math
+import numbers
 from functools import cached_property
-from typing import Any, Literal, NamedTuple
+from typing import Annotated, Any, Literal, NamedTuple
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
-Point = tuple[float, float]
-Cov = tuple[float, float]
+
+def _what(value: object) -> str:
+    """What a value is, for a message: "a string", "a float", "a bool", …"""
+    if isinstance(value, bool):
+        return "a bool"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, numbers.Integral):
+        return "an integer"
+    if isinstance(value, numbers.Real):
+        return "a float"
+    if isinstance(value, list | tuple):
+        return "a list"
+    if isinstance(value, dict):
+        return "a table"
+    return f"a {type(value).__name__}"
+
+
+def _real(value: object) -> object:
+    """A float key takes a number (an integer too: nothing is lost), never a string or bool."""
+    if isinstance(value, numbers.Real) and not isinstance(value, bool):
+        return value
+    raise ValueError(f"a number is needed, not {_what(value)}")
+
+
+def _integral(value: object) -> int:
+    """An integer key takes an integer, never a float (not even 40.0), string or bool."""
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        return int(value)  # numpy's integers too
+    raise ValueError(f"an integer is needed, not {_what(value)}")
+
+
+def _boolean(value: object) -> bool:
+    """A bool key takes true or false, never 0/1 or "yes"."""
+    numpy_bool = type(value).__module__ == "numpy" and "bool" in type(value).__name__
+    if isinstance(value, bool) or numpy_bool:
+        return bool(value)
+    raise ValueError(f"true or false is needed, not {_what(value)}")
+
+
+#: The key types, strict: no string → number, float → int or number → bool coercion
+#: (pydantic's lax mode would take "5" for 5.0 and 40.0 for 40). An int for a float is
+#: taken (TOML writes `duration_s = 25`); lists for tuples too (TOML has only arrays).
+Real = Annotated[float, BeforeValidator(_real)]
+Int = Annotated[int, BeforeValidator(_integral)]
+Bool = Annotated[bool, BeforeValidator(_boolean)]
+Point = tuple[Real, Real]
+Cov = tuple[Real, Real]
 
 
 def _bad(key: str, value: object, allowed: str) -> str:
@@ -69,8 +116,8 @@ class FailureEvent(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    t_s: float = Field(10.0, ge=0.0, description="failure time [s]")
-    fraction: float = Field(
+    t_s: Real = Field(10.0, ge=0.0, description="failure time [s]")
+    fraction: Real = Field(
         0.2, ge=0.0, lt=1.0, description="fraction of the alive MAPs that fail [1]"
     )
     kind: Literal["random", "targeted"] = Field(
@@ -84,9 +131,9 @@ class JammingEvent(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     center_m: Point = Field((0.0, 0.0), description="disk centre (x, y) [m]")
-    radius_m: float = Field(30.0, gt=0.0, description="disk radius [m]")
-    t_start_s: float = Field(10.0, ge=0.0, description="jamming start [s]")
-    t_end_s: float = Field(15.0, ge=0.0, description="jamming end [s]")
+    radius_m: Real = Field(30.0, gt=0.0, description="disk radius [m]")
+    t_start_s: Real = Field(10.0, ge=0.0, description="jamming start [s]")
+    t_end_s: Real = Field(15.0, ge=0.0, description="jamming end [s]")
 
     @model_validator(mode="after")
     def _ordered(self) -> JammingEvent:
@@ -103,23 +150,23 @@ class Params(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     # --- the paper's Table I -------------------------------------------------
-    M: int = Field(2000, ge=1, description="number of MSDs (ground devices) [1]")
-    L: int = Field(80, ge=1, description="number of MAPs (UAV access points) [1]")
-    r: float = Field(24.0, gt=0.0, description="communication / coverage range [m]")
-    d: float = Field(20.0, gt=0.0, description="desired inter-MAP distance, < r [m]")
-    eps: float = Field(0.1, gt=0.0, description="σ-norm parameter ε [1/m]")
-    n_max: int = Field(80, ge=1, description="MSDs one MAP can serve, N_max [1]")
-    h: float = Field(20.0, ge=0.0, description="MAP altitude [m]")
-    k: int = Field(3, ge=1, description="number of cluster centres K [1]")
-    a: float = Field(5.0, gt=0.0, description="sigmoid φ parameter a, also load gain [m/s²]")
-    b: float = Field(5.0, gt=0.0, description="sigmoid φ parameter b [m/s²]")
-    c1: float = Field(0.2, ge=0.0, description="navigation position gain [1/s²]")
-    c2: float = Field(0.1, ge=0.0, description="navigation velocity gain [1/s]")
-    s: float = Field(0.2, ge=0.0, description="MSD random-walk step size per step [m]")
-    tau: float = Field(1.0, gt=0.0, description="information spreading rate τ [1]")
-    ts: float = Field(0.01, gt=0.0, description="control / integration step T_s [s]")
-    gamma: float = Field(0.2, ge=0.0, le=1.0, description="bump function plateau γ [1]")
-    duration_s: float = Field(25.0, gt=0.0, description="simulated duration [s]")
+    M: Int = Field(2000, ge=1, description="number of MSDs (ground devices) [1]")
+    L: Int = Field(80, ge=1, description="number of MAPs (UAV access points) [1]")
+    r: Real = Field(24.0, gt=0.0, description="communication / coverage range [m]")
+    d: Real = Field(20.0, gt=0.0, description="desired inter-MAP distance, < r [m]")
+    eps: Real = Field(0.1, gt=0.0, description="σ-norm parameter ε [1/m]")
+    n_max: Int = Field(80, ge=1, description="MSDs one MAP can serve, N_max [1]")
+    h: Real = Field(20.0, ge=0.0, description="MAP altitude [m]")
+    k: Int = Field(3, ge=1, description="number of cluster centres K [1]")
+    a: Real = Field(5.0, gt=0.0, description="sigmoid φ parameter a, also load gain [m/s²]")
+    b: Real = Field(5.0, gt=0.0, description="sigmoid φ parameter b [m/s²]")
+    c1: Real = Field(0.2, ge=0.0, description="navigation position gain [1/s²]")
+    c2: Real = Field(0.1, ge=0.0, description="navigation velocity gain [1/s]")
+    s: Real = Field(0.2, ge=0.0, description="MSD random-walk step size per step [m]")
+    tau: Real = Field(1.0, gt=0.0, description="information spreading rate τ [1]")
+    ts: Real = Field(0.01, gt=0.0, description="control / integration step T_s [s]")
+    gamma: Real = Field(0.2, ge=0.0, le=1.0, description="bump function plateau γ [1]")
+    duration_s: Real = Field(25.0, gt=0.0, description="simulated duration [s]")
 
     # --- decisions where the paper is ambiguous (docs/method.md) -----------------------
     pair_force: Literal["repulsive", "lattice"] = Field(
@@ -148,21 +195,21 @@ class Params(BaseModel):
         ((80.0, 60.0), (20.0, -90.0), (-90.0, 10.0)),
         description="group-drift goal point of each mixture component [m]",
     )
-    group_speed_mps: float = Field(1.0, ge=0.0, description="group-drift speed [m/s]")
-    init_pos_box_m: tuple[float, float] = Field(
+    group_speed_mps: Real = Field(1.0, ge=0.0, description="group-drift speed [m/s]")
+    init_pos_box_m: tuple[Real, Real] = Field(
         (-100.0, 100.0), description="initial MAP positions uniform on this square [m]"
     )
-    init_vel_box_mps: tuple[float, float] = Field(
+    init_vel_box_mps: tuple[Real, Real] = Field(
         (-2.0, -1.0), description="initial MAP velocities uniform on this square [m/s]"
     )
-    kmeans_iters: int = Field(1, ge=1, description="Lloyd iterations per centre update [1]")
+    kmeans_iters: Int = Field(1, ge=1, description="Lloyd iterations per centre update [1]")
 
     # --- events and observation ----------------------------------------------
     failures: tuple[FailureEvent, ...] = Field((), description="MAP failure events")
     jamming: tuple[JammingEvent, ...] = Field((), description="radio jamming events")
-    sample_period_s: float = Field(0.1, gt=0.0, description="metrics sampling period [s]")
-    window_s: float = Field(5.0, gt=0.0, description="resilience averaging window [s]")
-    wire_float32: bool = Field(
+    sample_period_s: Real = Field(0.1, gt=0.0, description="metrics sampling period [s]")
+    window_s: Real = Field(5.0, gt=0.0, description="resilience averaging window [s]")
+    wire_float32: Bool = Field(
         False, description="kernel rounds every MAVLink-carried quantity to float32"
     )
 
@@ -173,33 +220,33 @@ class Params(BaseModel):
     radio_model: Literal["bump", "ideal", "range", "gilbert-elliott"] = Field(
         "bump", description="D2D loss model between MAPs"
     )
-    telemetry_hz: float = Field(100.0, gt=0.0, description="LOCAL_POSITION_NED rate [Hz]")
-    beacon_period_s: float = Field(0.1, gt=0.0, description="MAP beacon period [s]")
-    centroid_period_s: float = Field(0.1, gt=0.0, description="ground-station centre period [s]")
-    neighbor_timeout_s: float = Field(0.5, gt=0.0, description="neighbour entry lifetime [s]")
-    latency_s: float = Field(0.002, ge=0.0, description="fixed D2D latency [s]")
-    bitrate_bps: float = Field(
+    telemetry_hz: Real = Field(100.0, gt=0.0, description="LOCAL_POSITION_NED rate [Hz]")
+    beacon_period_s: Real = Field(0.1, gt=0.0, description="MAP beacon period [s]")
+    centroid_period_s: Real = Field(0.1, gt=0.0, description="ground-station centre period [s]")
+    neighbor_timeout_s: Real = Field(0.5, gt=0.0, description="neighbour entry lifetime [s]")
+    latency_s: Real = Field(0.002, ge=0.0, description="fixed D2D latency [s]")
+    bitrate_bps: Real = Field(
         1.0e6,
         gt=0.0,
         allow_inf_nan=True,  # the one key where inf has a meaning
         description="D2D bitrate for airtime; inf for no airtime [bit/s]",
     )
-    control_period_s: float | None = Field(
+    control_period_s: Real | None = Field(
         None, gt=0.0, description="controller tick and setpoint period; default ts [s]"
     )
-    bit_error_rate: float = Field(
+    bit_error_rate: Real = Field(
         0.0, ge=0.0, lt=1.0, description="independent bit flips on delivered D2D frames [1]"
     )
-    ge_p_good_bad: float = Field(
+    ge_p_good_bad: Real = Field(
         0.05, ge=0.0, le=1.0, description="Gilbert-Elliott: P(good → bad) per packet [1]"
     )
-    ge_p_bad_good: float = Field(
+    ge_p_bad_good: Real = Field(
         0.3, ge=0.0, le=1.0, description="Gilbert-Elliott: P(bad → good) per packet [1]"
     )
-    ge_bad_pdr: float = Field(
+    ge_bad_pdr: Real = Field(
         0.0, ge=0.0, le=1.0, description="Gilbert-Elliott: delivery probability when bad [1]"
     )
-    fuzz_fraction: float = Field(
+    fuzz_fraction: Real = Field(
         0.0,
         ge=0.0,
         le=1.0,
@@ -209,7 +256,7 @@ class Params(BaseModel):
     ground_link: Literal["ideal", "lossy"] = Field(
         "ideal", description="ground station → MAPs link for the cluster centres"
     )
-    ground_pdr: float = Field(
+    ground_pdr: Real = Field(
         0.9, ge=0.0, le=1.0, description="delivery probability of the lossy ground link [1]"
     )
     centers: Literal["ground", "consensus"] = Field(
@@ -217,46 +264,46 @@ class Params(BaseModel):
         description="who gives the MAPs the cluster centres: the ground station, or the "
         "MAPs themselves by consensus over the D2D radio (no ground station)",
     )
-    ground_outage: float | None = Field(
+    ground_outage: Real | None = Field(
         None,
         ge=0.0,
         description="time at which the ground station and its link die; the MAPs keep the "
         "last centres they heard (no effect with centers = consensus) [s]",
     )
-    consensus_epoch_s: float = Field(
+    consensus_epoch_s: Real = Field(
         5.0,
         gt=0.0,
         description="consensus: the MAPs agree on new centres and restart their statistics "
         "from what they serve now this often (a shared clock) [s]",
     )
-    autopilot_kp: float = Field(4.0, ge=0.0, description="autopilot position gain [1/s²]")
-    autopilot_kv: float = Field(4.0, ge=0.0, description="autopilot velocity gain [1/s]")
-    autopilot_tau_s: float = Field(
+    autopilot_kp: Real = Field(4.0, ge=0.0, description="autopilot position gain [1/s²]")
+    autopilot_kv: Real = Field(4.0, ge=0.0, description="autopilot velocity gain [1/s]")
+    autopilot_tau_s: Real = Field(
         0.05, ge=0.0, description="autopilot first-order acceleration response time [s]"
     )
-    max_speed_mps: float = Field(20.0, gt=0.0, description="autopilot horizontal speed limit [m/s]")
-    max_accel_mps2: float = Field(
+    max_speed_mps: Real = Field(20.0, gt=0.0, description="autopilot horizontal speed limit [m/s]")
+    max_accel_mps2: Real = Field(
         15.0, gt=0.0, description="autopilot horizontal acceleration limit [m/s²]"
     )
-    gust_std_mps2: float = Field(
+    gust_std_mps2: Real = Field(
         0.0, ge=0.0, description="autopilot gust noise (white acceleration) std [m/s²]"
     )
 
     # --- vehicles as MAVLink clients see them (`cosim serve`) ----------------
-    companions: bool = Field(
+    companions: Bool = Field(
         True, description="MAP controllers fly the vehicles (false: they wait for clients)"
     )
     vehicle_start: Literal["offboard", "ground"] = Field(
         "offboard", description="airborne at h, armed, OFFBOARD; or on the ground, disarmed"
     )
-    home_lat_deg: float = Field(
+    home_lat_deg: Real = Field(
         47.397742, ge=-90.0, le=90.0, description="latitude of the local origin [deg]"
     )
-    home_lon_deg: float = Field(
+    home_lon_deg: Real = Field(
         8.545594, ge=-180.0, le=180.0, description="longitude of the local origin [deg]"
     )
-    home_alt_m: float = Field(488.0, description="altitude (AMSL) of the local origin [m]")
-    offboard_loss_s: float = Field(
+    home_alt_m: Real = Field(488.0, description="altitude (AMSL) of the local origin [m]")
+    offboard_loss_s: Real = Field(
         1.0, gt=0.0, description="offboard setpoint silence before hold (PX4 COM_OF_LOSS_T) [s]"
     )
 
