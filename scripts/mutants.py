@@ -190,7 +190,7 @@ MUTANTS: tuple[Mutant, ...] = (
       "        if dist[k] > cut or (dist[k] == cut and room <= 0):",
       "        if dist[k] > cut or (dist[k] == cut and room > 0):", "test_record", "test_matching"),
     m("paper-navigation-gain", "cosim/core/params.py",
-      '    c1: float = Field(0.2, ge=0.0,', '    c1: float = Field(0.05, ge=0.0,', "test_paper"),
+      '    c1: Real = Field(0.2, ge=0.0,', '    c1: Real = Field(0.05, ge=0.0,', "test_paper"),
     # --- baselines (method.md §12)
     m("baseline-packing-spacing", "cosim/swarm/baselines.py",
       "    spacing_m = region_m / (rho_L + 0.5)", "    spacing_m = region_m / (rho_L + 0.25)",
