@@ -233,18 +233,104 @@ def test_bad_seeds_exit_2(tmp_path, capsys):
     assert "--seeds" in capsys.readouterr().err
 
 
-def test_ci_band_contains_the_mean_and_matches_student_t():
+def _student_t(v):
+    """The Student-t interval the bands were before issue 22 (for contrast)."""
+    from scipy import stats
+
+    v = np.asarray(v, dtype=float)
+    half = stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v))
+    return v.mean() - half, v.mean() + half
+
+
+# hand-made samples on which a Student-t interval leaves the metric's range
+IN_UNIT = [[1.0, 0.7], [1.0, 1.0, 1.0, 0.6], [0.02, 0.0, 0.0, 0.3, 0.0], [0.99, 1.0, 0.55]]
+NON_NEGATIVE = [[0.0, 0.0, 0.0, 0.0, 0.004], [0.0, 0.3], [1.5, 0.0, 120.0], [0.0, 0.0, 2e-5]]
+
+
+@pytest.mark.parametrize("v", IN_UNIT)
+def test_ci_of_a_unit_metric_stays_in_0_1(v):
+    """Coverage and penetration: the band stays inside [0, 1] (and within the samples),
+    where the Student-t interval did not."""
+    t_lo, t_hi = _student_t(v)
+    assert t_lo < 0 or t_hi > 1  # the case the issue saw: a t interval leaves [0, 1]
+    m, lo, hi = (float(x) for x in rp.mean_ci(v))
+    assert 0 <= min(v) <= lo <= m <= hi <= max(v) <= 1
+    assert m == pytest.approx(np.mean(v)) and hi > lo
+
+
+@pytest.mark.parametrize("v", NON_NEGATIVE)
+def test_ci_of_a_non_negative_metric_stays_non_negative(v):
+    """λ₂ (often exactly 0), the centre error, times: the band stays ≥ 0."""
+    assert _student_t(v)[0] < 0
+    m, lo, hi = (float(x) for x in rp.mean_ci(v))
+    assert 0 <= min(v) <= lo <= m <= hi <= max(v)
+
+
+def test_ci_band_is_a_seeded_bootstrap_of_the_mean():
+    """Deterministic (a fixed seed), column by column along `axis`, the two samples'
+    range for 2 seeds, the mean for one, close to the normal interval for many seeds."""
+    from cosim.app.reproduce import stats
+
     rng = np.random.default_rng(1)
     v = rng.normal(size=(7, 30))
     m, lo, hi = rp.mean_ci(v)
     assert np.all(lo <= m) and np.all(m <= hi) and np.all(hi > lo)
-    from scipy import stats
-
-    col = v[:, 0]
-    half = stats.t.ppf(0.975, 6) * col.std(ddof=1) / math.sqrt(7)
-    assert lo[0] == pytest.approx(col.mean() - half) and hi[0] == pytest.approx(col.mean() + half)
+    assert m == pytest.approx(v.mean(axis=0))
+    again = rp.mean_ci(v.copy())
+    assert all(np.array_equal(a, b) for a, b in zip((m, lo, hi), again, strict=True))
+    _, lo_t, hi_t = rp.mean_ci(v.T, axis=1)
+    assert np.array_equal(lo_t, lo) and np.array_equal(hi_t, hi)
+    shuffled = rp.mean_ci(v[::-1])  # the seeds' order does not matter (sorted first)
+    assert np.array_equal(shuffled[1], lo) and np.array_equal(shuffled[2], hi)
+    # the percentiles of the resampled means (of the sorted samples), written out by hand
+    col = np.sort(v[:, 3])
+    draw = np.random.default_rng([stats.BOOTSTRAP_SEED, 7]).integers(
+        0, 7, size=(stats.BOOTSTRAP_RESAMPLES, 7)
+    )
+    ref = np.percentile(col[draw].mean(axis=1), [2.5, 97.5])
+    assert (lo[3], hi[3]) == pytest.approx(tuple(ref), abs=1e-12)
+    assert [float(x) for x in rp.mean_ci([0.3, 0.9])] == pytest.approx([0.6, 0.3, 0.9])
     m1, lo1, hi1 = rp.mean_ci([0.5])  # one sample: the band is the mean
     assert lo1 == m1 == hi1 == 0.5
+    assert [float(x) for x in rp.mean_ci([1.0, 1.0, 1.0])] == [1.0, 1.0, 1.0]
+    # NaN samples are left out column by column: 3 values, 1 value, none
+    m, lo, hi = rp.mean_ci(np.array([[0.2, np.nan, np.nan], [0.4, 0.5, np.nan],
+                                     [0.6, np.nan, np.nan]]))  # fmt: skip
+    assert 0.2 <= lo[0] < m[0] < hi[0] <= 0.6 and m[0] == pytest.approx(0.4)
+    assert lo[1] == m[1] == hi[1] == 0.5 and np.isnan([m[2], lo[2], hi[2]]).all()
+    big = rng.normal(size=400)
+    half = 1.96 * big.std(ddof=1) / math.sqrt(400)
+    m, lo, hi = (float(x) for x in rp.mean_ci(big))
+    assert m - lo == pytest.approx(half, rel=0.1) and hi - m == pytest.approx(half, rel=0.1)
+
+
+def test_figures_state_the_interval_and_the_seed_count(quick):
+    """Each banded figure's title (the PNG's Title, as drawn) gives the seed count and
+    the interval; its caption (Description) how the interval is computed; REPRODUCTION.md
+    says the same."""
+    from PIL import Image
+
+    from cosim.app.reproduce import stats
+
+    for name in FIGURES:
+        with Image.open(quick / name) as im:
+            text = dict(im.text)
+        if name.startswith("configurations"):
+            assert text["Title"].endswith("seed 0"), name
+            continue
+        assert "bootstrap CI, 2 seeds)" in text["Title"], name
+        assert stats.CI_METHOD in text["Description"], name
+        assert f"seed {stats.BOOTSTRAP_SEED}" in text["Description"], name
+    md = (quick / "REPRODUCTION.md").read_text(encoding="utf-8")
+    assert stats.CI_METHOD in md and str(stats.BOOTSTRAP_SEED) in md and "Student" not in md
+    # the claims and the outage table use the same intervals: inside the metrics' range
+    data = json.loads((quick / "claims.json").read_text())
+    for row in data["ground_outage"]:
+        for metric in ("coverage", "info_penetration"):
+            _, lo, hi = row["numbers"][metric]
+            assert 0 <= lo <= hi <= 1, (row["arm"], metric)
+        for metric in ("fiedler", "center_error_m", "center_disagreement_m"):
+            assert row["numbers"][metric][1] >= 0, (row["arm"], metric)
 
 
 def test_smallest_l_rules():

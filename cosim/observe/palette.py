@@ -73,3 +73,26 @@ VARIANTS: dict[str, RGB] = {
 }
 TARGETED_FAILURE: RGB = (215, 48, 39)  # the targeted-failure curves
 FAILURE_TIME: RGB = (127, 127, 127)  # the line at the failure instant
+#: the failure fractions of the resilience figures: a hue each (Okabe–Ito, colour-blind
+#: safe), apart from TARGETED_FAILURE's red; no failure in dark grey
+FAILURE_FRACTIONS: dict[float, RGB] = {
+    0.0: (60, 60, 60),
+    0.1: (0, 114, 178),
+    0.2: (0, 158, 115),
+    0.3: (230, 159, 0),
+    0.4: (204, 121, 167),
+}
+#: the variants where they share a figure with the baselines (comparison against L): a
+#: hue each, apart from METHODS' red and blue (the proposed method's green kept)
+VARIANT_CURVES: dict[str, RGB] = {
+    "repulsive": (26, 152, 80),
+    "lattice": (230, 159, 0),
+    "cosim": (117, 112, 179),
+    "consensus": (140, 81, 10),
+}
+#: the ground-outage experiment's centre settings
+CENTER_SETTINGS: dict[str, RGB] = {
+    "ground": (33, 102, 172),
+    "ground-outage": (244, 109, 67),
+    "consensus": (1, 133, 113),
+}

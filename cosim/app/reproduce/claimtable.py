@@ -157,13 +157,14 @@ def _coverage_restored_row(cfg: Config, res: Resilience) -> Row:
     """Coverage is restored after 10–30 % failure, not after 40 % (judged on the CIs)."""
     lab, ratio = _labels(cfg, res), _ratios(cfg, res, "coverage")
     cov = {f: float(np.nanmean(v)) for f, v in ratio.items()}
-    bands = {f: (float(mean_ci(v)[1]), float(mean_ci(v)[2])) for f, v in ratio.items()}
+    cis = {f: mean_ci(v) for f, v in ratio.items()}
+    bands = {f: (float(lo), float(hi)) for f, (_, lo, hi) in cis.items()}
     return _row("after failure coverage is restored, except at 40 %",
                 "coverage recovery ratio: " + ", ".join(f"{lab[f]}: {cov[f]:.3f}" for f in cov),
                 "; ".join(f"{lab[f]}: {ci_text(v)}" for f, v in ratio.items()),
                 verdict_except_last_ci(bands, RESTORED),
                 f"ratio = mean of last {cfg.window_s:g} s / mean of the "
-                f"{cfg.window_s:g} s before the failure; restored if its 95 % CI is "
+                f"{cfg.window_s:g} s before the failure; restored if its 95 % bootstrap CI is "
                 f"all ≥ {RESTORED}, not restored if all < {RESTORED} (a CI across "
                 "it decides neither); reproduced if restored at 10–30 % and not at "
                 "40 %, partly if one of the two")  # fmt: skip

@@ -16,8 +16,9 @@ six arms in all:
 Each setting is one sweep file (`DIR/sweeps/outage-SETTING.toml`, its grid the two
 failure lists) run through `experiments._run_sweep_file`, so finished runs are kept and
 the pool or dask workers are used as for the other sweeps. Per arm the table gives the
-mean and 95 % Student-t interval over seeds (`stats.mean_ci`) of each metric's mean
-over the last `window_s` of the run, the seeds in one component at the end, the time
+mean and 95 % bootstrap percentile interval over seeds (`stats.mean_ci`: within the
+seeds' range, so within each metric's) of each metric's mean over the last `window_s`
+of the run, the seeds in one component at the end, the time
 to agree (`stats.settle_times_s` with `AGREE_M`) and the consensus traffic.
 """
 

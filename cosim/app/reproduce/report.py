@@ -12,6 +12,7 @@ from typing import Any
 
 from cosim.app.reproduce.experiments import METRICS, Config, Variant
 from cosim.app.reproduce.outage import AGREE_M, FAILURE_FRACTION, SCENARIO, SETTINGS
+from cosim.app.reproduce.stats import BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, CI_METHOD
 
 CLAIM_KEYS = ("claim", "measured", "ci", "verdict", "rule")
 ADDITION_KEYS = ("failure", "coverage_ratio", "info_penetration_ratio", "connected_at_end",
@@ -30,14 +31,24 @@ def _table(head: list[str], rows: list[list[str]]) -> list[str]:
     return lines + ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in rows]
 
 
+def _ci_words() -> str:
+    """How every band and CI is computed, in words (the same for figures and tables)."""
+    return (f"{CI_METHOD} — the 2.5 and 97.5 percentiles of the means of "
+            f"{BOOTSTRAP_RESAMPLES} resamples of the seeds with replacement, drawn with "
+            f"the fixed seed {BOOTSTRAP_SEED} (so a rerun gives the same numbers); it "
+            "lies within the seeds' smallest and largest value, so coverage and "
+            "penetration stay in [0, 1] and λ₂, centre error, times and traffic ≥ 0 "
+            "(with 2 seeds it is their range)")  # fmt: skip
+
+
 def _intro(cfg: Config, variants: list[Variant], wall_s: float) -> list[str]:
     """The title and the paragraph saying what was run."""
     duration = cfg.duration_s if cfg.duration_s is not None else "scenario default"
     return ["# Reproduction of the paper's results", "",
             f"Seeds 0..{cfg.seeds - 1}, L = {', '.join(map(str, cfg.Ls))}, failure at "
             f"t = {cfg.t_fail_s:g} s, recovery window {cfg.window_s:g} s, duration "
-            f"{duration}; wall time {wall_s:.1f} s. Bands: 95 % Student-t intervals over "
-            "seeds (circle packing: one deterministic placement, no band). Variants: "
+            f"{duration}; wall time {wall_s:.1f} s. Bands and every CI: {_ci_words()}; "
+            "circle packing: one deterministic placement, no band. Variants: "
             + "; ".join(f"**{v.name}** = {v.label}" for v in variants) + ".", ""]  # fmt: skip
 
 
@@ -81,8 +92,8 @@ def _outage_section(rows: list[dict[str, Any]], cfg: Config) -> list[str]:
              + f" (the station and its link die at t = {cfg.t_fail_s:g} s; the MAPs keep "
              "the last centres they heard; consensus: the MAPs agree by push-sum over the "
              f"beacons). Each also with {pct} % of the MAPs failing at random at "
-             f"t = {cfg.t_fail_s:g} s. Cells: mean [95 % Student-t CI] over seeds of the "
-             f"metric's mean over the last {cfg.window_s:g} s of each run; connected "
+             f"t = {cfg.t_fail_s:g} s. Cells: mean [95 % bootstrap CI, as above] over "
+             f"seeds of the metric's mean over the last {cfg.window_s:g} s of each run; connected "
              "seeds: components == 1 at the end; centre error: distance of the centres a "
              "MAP holds to the centralised Lloyd centres of all MSDs (mean over alive "
              "MAPs); centre spread: center_disagreement_m; time to agree: the first sample "
