@@ -17,8 +17,10 @@ EXIT_OK = 0
 
 
 def _cmd_scenarios() -> int:
-    for name in builtin_names():
-        sys.stdout.write(f"{name:22s} {load(name).description}\n")
+    names = builtin_names()
+    width = max(map(len, names), default=0)  # one column, however long a name
+    for name in names:
+        sys.stdout.write(f"{name:{width}s}  {load(name).description}\n")
     return EXIT_OK
 
 
