@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 from pathlib import Path
@@ -247,6 +248,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write("cosim: interrupted; outputs written so far are kept\n")
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # `cosim keys | head`: the reader has had enough, no error
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush is quiet
+        return EXIT_OK
     except OSError as exc:
         sys.stderr.write(f"cosim: error: {exc}\n")
         return EXIT_ERROR
