@@ -11,8 +11,8 @@ station). Writes into DIR (default out/reproduce):
 
 * resilience: `resilience-{coverage,info_penetration,fiedler}.png` — each metric against
   time for 0/10/20/30/40 % random MAP failure (and 20 % targeted, dashed) at t = 10 s,
-  seeds 0..N−1, a panel per variant; mean line and 95 % confidence band (Student t over
-  seeds). Run as sweep files (`DIR/sweeps/resilience[-VARIANT].toml` →
+  seeds 0..N−1, a panel per variant; mean line and 95 % bootstrap percentile band of the
+  mean over seeds (`stats.mean_ci`). Run as sweep files (`DIR/sweeps/resilience[-VARIANT].toml` →
   `DIR/resilience[-VARIANT]/`, through `cosim.app.sweep.run_sweep`);
 * comparison: `comparison-{coverage,fiedler,info_penetration}.png` — each metric
   against L for the proposed method (sweeps over L with static MSDs,
