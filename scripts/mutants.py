@@ -268,7 +268,9 @@ MUTANTS: tuple[Mutant, ...] = (
       "    c, sn = math.cos(s.yaw_rad[i]), math.sin(s.yaw_rad[i])",
       "    c, sn = math.cos(s.yaw_rad[i]), -math.sin(s.yaw_rad[i])", "test_serve_body_frame"),
     m("udp-peer-flood-evicts", "cosim/live/udp.py",
-      "        if now - heard[addr] < PEER_STALE_S:", "        if False:", "test_peer_flood"),
+      "        loose = [a for a in heard if not (heard[a] - first[a] >= SESSION_S and",
+      "        loose = [a for a in heard if True or not (heard[a] - first[a] >= SESSION_S and",
+      "test_peer_flood"),
 )  # fmt: skip
 
 

@@ -31,9 +31,13 @@ log = logging.getLogger(__name__)
 MAX_DATAGRAM = 2048  # bytes; a MAVLink 2 frame is at most 280
 MAX_PER_POLL = 256  # datagrams read per socket per poll
 MAX_PEERS = 8  # learned peers kept per vehicle
-#: a full table makes room only by forgetting a peer silent this long: a flood of new
-#: source addresses cannot push out the clients that keep talking (`UdpEdge._peer_of`)
-PEER_STALE_S = 10.0
+#: a session: a peer heard over at least SESSION_S that still talks (heard within
+#: PEER_STALE_S; a ground station's heartbeat is 1 Hz). A full table makes room by
+#: forgetting the longest-silent peer that is no session, so a flood of new source
+#: addresses churns among themselves and short-lived clients but cannot push out a
+#: session; with 8 sessions a newcomer is answered, not learned (`UdpEdge._peer_of`)
+SESSION_S = 2.0
+PEER_STALE_S = 3.0
 
 
 class EdgeError(OSError):
@@ -106,7 +110,8 @@ class UdpEdge:
         self.api = [Peer((host, api_base_port + i), "api") for i in range(self.n)]
         self.gcs = Peer(gcs, "gcs") if gcs is not None else None
         self.learned: list[dict[tuple[str, int], Peer]] = [{} for _ in range(self.n)]
-        #: when each learned peer was last heard (monotonic wall seconds)
+        #: when each learned peer was first and last heard (monotonic wall seconds)
+        self.first_at: list[dict[tuple[str, int], float]] = [{} for _ in range(self.n)]
         self.heard_at: list[dict[tuple[str, int], float]] = [{} for _ in range(self.n)]
         self.has_peer = np.zeros(self.n, dtype=bool)  # vehicles with a learned peer
         self.counters: list[Counter[str]] = [Counter() for _ in range(self.n)]
@@ -140,26 +145,29 @@ class UdpEdge:
         peers, heard, now = self.learned[i], self.heard_at[i], time.monotonic()
         peer = peers.get(addr)
         if peer is None:
-            if len(peers) >= MAX_PEERS and not self._forget_stale(i, now):
-                # full of peers that still talk: this one is answered, not learned
+            if len(peers) >= MAX_PEERS and not self._forget_one(i, now):
+                # full of sessions: this one is answered, not learned
                 self.counters[i]["peers refused (table full)"] += 1
                 return Peer(addr, "peer")
             peer = peers[addr] = Peer(addr, "peer")
+            self.first_at[i][addr] = now
             self.has_peer[i] = True
             log.info("vehicle %d: new peer %s:%d", i, *addr)
         heard[addr] = now
         return peer
 
-    def _forget_stale(self, i: int, now: float) -> bool:
-        """Forget vehicle i's longest-silent peer if it has been silent PEER_STALE_S;
-        whether room was made."""
-        heard = self.heard_at[i]
-        addr = min(heard, key=heard.__getitem__)
-        if now - heard[addr] < PEER_STALE_S:
+    def _forget_one(self, i: int, now: float) -> bool:
+        """Forget vehicle i's longest-silent peer that is no session (`SESSION_S`);
+        whether there was one."""
+        heard, first = self.heard_at[i], self.first_at[i]
+        loose = [a for a in heard if not (heard[a] - first[a] >= SESSION_S and
+                                          now - heard[a] < PEER_STALE_S)]  # fmt: skip
+        if not loose:
             return False
+        addr = min(loose, key=heard.__getitem__)
         silent_s = now - heard.pop(addr)
-        del self.learned[i][addr]
-        log.info("vehicle %d: forgot peer %s:%d (silent %.0f s)", i, *addr, silent_s)
+        del first[addr], self.learned[i][addr]
+        log.debug("vehicle %d: forgot peer %s:%d (silent %.1f s)", i, *addr, silent_s)
         return True
 
     # ------------------------------------------------------------------ in
