@@ -21,7 +21,7 @@ import signal
 import sys
 from pathlib import Path
 
-from cosim.app.modes import MODES
+from cosim.app.options import add_mode, add_overrides
 from cosim.app.progress import Progress
 from cosim.app.signals import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, raise_terminated
 from cosim.core.errors import ScenarioError
@@ -49,21 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", help="a scenario file (.toml) or a built-in name")
     run.add_argument("--seed", type=int, default=None, help="run seed (default: scenario's or 0)")
     run.add_argument("--out", type=Path, default=None, help="output directory (default: out/NAME)")
-    run.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario key (value in TOML syntax); repeatable",
-    )
-    run.add_argument(
-        "--mode",
-        choices=sorted(MODES),
-        default="cosim",
-        help="cosim: MAVLink vehicles, radio and controllers on one simpy clock (default); "
-        "kernel: the paper's bare synchronous loop",
-    )
+    add_overrides(run)
+    add_mode(run)
     run.add_argument(
         "--tlog", type=Path, default=None, help="record every MAVLink frame to this tlog (cosim)"
     )
@@ -109,24 +96,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="sim_time grid of the recording [s] (default 0.1)",
     )
-    rep.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="parameter for links (r, d, eps, gamma, n_max, h…); repeatable",
-    )
+    add_overrides(rep, "parameter for links (r, d, eps, gamma, n_max, h…); repeatable")
     _serve_parser(sub)
     pl = sub.add_parser("place", help="place MAPs by proposed, p-median or circle-packing")
     pl.add_argument("method", help="proposed, p-median or circle-packing")
     pl.add_argument("scenario", help="a scenario file (.toml) or a built-in name")
     pl.add_argument("--seed", type=int, default=None, help="seed (default: scenario's or 0)")
     pl.add_argument("--out", type=Path, default=None, help="output dir (out/place-METHOD-L)")
-    pl.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-        help="override a scenario key (value in TOML syntax), e.g. --set L=40; repeatable",
-    )  # fmt: skip
+    add_overrides(pl, "override a scenario key (value in TOML syntax), e.g. --set L=40; repeatable")
     _sweep_parser(sub)
     _reproduce_parser(sub)
     fix = sub.add_parser(
@@ -187,10 +164,7 @@ def _serve_parser(sub) -> None:
     """`cosim serve`'s flags."""
     s = sub.add_parser("serve", help="run the swarm live on UDP, each drone a PX4-like autopilot")
     s.add_argument("scenario", help="a scenario file (.toml) or a built-in name (paper, single…)")
-    s.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-        help="override a scenario key (value in TOML syntax); repeatable",
-    )  # fmt: skip
+    add_overrides(s)
     for flag, kwargs in SERVE_FLAGS:
         s.add_argument(flag, **kwargs)
 

@@ -20,6 +20,9 @@ class Mode(Protocol):
     def run(self, on_sample: SampleHook | None, progress: ProgressHook | None) -> RunResult: ...
 
 
+#: what every entry point runs unless told otherwise (cosim run, sweeps, sweep files)
+DEFAULT_MODE = "cosim"
+
 #: (params, seed, frame taps) → a runnable mode; taps see every MAVLink frame batch.
 ModeFactory = Callable[["Params", int, list], Mode]
 

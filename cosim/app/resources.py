@@ -233,15 +233,12 @@ def check_resources(
     have, source = available_memory()
     need = est.memory_bytes
     if have is not None and need > have:
-        big = sorted(((v, p) for p, v in est.parts.items() if v > 0), reverse=True)[:3]
-        parts = ", ".join(f"{p} {human_bytes(v)}" for v, p in big)
         keys = est.driving_keys() or ["M", "L"]
         text = (f"{_key_values(params, keys)}: the run needs about {human_bytes(need)} of "
-                f"memory ({parts}), more than the {human_bytes(have)} available ({source}); "
-                f"lower {' or '.join(keys)}, or pass --force to run anyway")  # fmt: skip
-        if not force:
-            raise ScenarioError(text)
-        log.warning("--force: %s", text.split("; lower")[0])
+                f"memory ({_largest_parts(est)}), more than the {human_bytes(have)} "
+                f"available ({source}); lower {' or '.join(keys)}, or pass --force to run "
+                "anyway")  # fmt: skip
+        _refuse_unless_forced(text, force)
     if not paced and est.work_s > LONG_RUN_S:
         keys = ["duration_s", "M", "L"]
         log.warning(
@@ -249,6 +246,19 @@ def check_resources(
             human_seconds(est.work_s), _key_values(params, keys), est.steps,
         )  # fmt: skip
     return est
+
+
+def _largest_parts(est: Estimate) -> str:
+    """The estimate's three largest memory parts, as a refusal names them."""
+    big = sorted(((v, p) for p, v in est.parts.items() if v > 0), reverse=True)[:3]
+    return ", ".join(f"{p} {human_bytes(v)}" for v, p in big)
+
+
+def _refuse_unless_forced(text: str, force: bool) -> None:
+    """Refuse (ScenarioError, `text`) unless forced; forced, warn with its first half."""
+    if not force:
+        raise ScenarioError(text)
+    log.warning("--force: %s", text.split("; lower")[0])
 
 
 def check_sweep_resources(
@@ -271,16 +281,13 @@ def check_sweep_resources(
     have, source = available_memory()
     need = est.memory_bytes * at_once
     if have is not None and need > have:
-        top = sorted(((v, p) for p, v in est.parts.items() if v > 0), reverse=True)[:3]
-        parts = ", ".join(f"{p} {human_bytes(v)}" for v, p in top)
         keys = est.driving_keys() or ["M", "L"]
         text = (f"{_key_values(params, keys)}: the {what} needs about {human_bytes(need)} of "
                 f"memory ({at_once} workers × {human_bytes(est.memory_bytes)} per run: "
-                f"{parts}), more than the {human_bytes(have)} available ({source}); lower "
-                f"{' or '.join([*keys, '--workers'])}, or pass --force to run anyway")  # fmt: skip
-        if not force:
-            raise ScenarioError(text)
-        log.warning("--force: %s", text.split("; lower")[0])
+                f"{_largest_parts(est)}), more than the {human_bytes(have)} available "
+                f"({source}); lower {' or '.join([*keys, '--workers'])}, or pass --force to "
+                "run anyway")  # fmt: skip
+        _refuse_unless_forced(text, force)
     work_s = sum(e.work_s * n for e, (_, _, n) in zip(ests, runs, strict=True)) / at_once
     if work_s > LONG_RUN_S:
         slow = max(range(len(runs)), key=lambda i: ests[i].work_s)

@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from cosim.app.modes import MODES
+from cosim.app.options import add_mode, add_overrides
 from cosim.app.resources import check_sweep_resources
 from cosim.app.sweepfile import DEFAULT_MODE, Run, SweepPlan, load_sweep
 from cosim.core.errors import ScenarioError
@@ -138,21 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
         default="0-9",
         help="seeds to run: a range 0-9, a list 1,4,7 or one seed (default 0-9)",
     )
-    ap.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario key (value in TOML syntax); repeatable",
-    )
-    ap.add_argument(
-        "--mode",
-        choices=sorted(MODES),
-        default=DEFAULT_MODE,
-        help="cosim: MAVLink vehicles, radio and controllers on one simpy clock "
-        "(default, as cosim run); kernel: the paper's bare synchronous loop",
-    )
+    add_overrides(ap)
+    add_mode(ap)
     ap.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
     ap.add_argument(
         "--force",

@@ -23,12 +23,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cosim.app.modes import MODES
+from cosim.app.modes import DEFAULT_MODE, MODES
 from cosim.core.errors import ScenarioError
 from cosim.core.toml_text import toml_literal
 from cosim.scenarios import META_KEYS, load
 
-DEFAULT_MODE = "cosim"  # a sweep file without mode or modes: as `cosim run`
 TOP_KEYS = ("scenario", "description", "mode", "modes", "seeds", "grid", "set")
 
 

@@ -65,12 +65,6 @@ METHODS: dict[str, RGB] = {
     "p-median": (215, 48, 39),
     "circle-packing": (69, 117, 180),
 }
-#: the method's variants (pair_force readings, co-simulated)
-VARIANTS: dict[str, RGB] = {
-    "repulsive": (26, 152, 80),
-    "lattice": (102, 189, 99),
-    "cosim": (0, 68, 27),
-}
 TARGETED_FAILURE: RGB = (215, 48, 39)  # the targeted-failure curves
 FAILURE_TIME: RGB = (127, 127, 127)  # the line at the failure instant
 #: the failure fractions of the resilience figures: a hue each (Okabe–Ito, colour-blind
@@ -82,9 +76,10 @@ FAILURE_FRACTIONS: dict[float, RGB] = {
     0.3: (230, 159, 0),
     0.4: (204, 121, 167),
 }
-#: the variants where they share a figure with the baselines (comparison against L): a
-#: hue each, apart from METHODS' red and blue (the proposed method's green kept)
-VARIANT_CURVES: dict[str, RGB] = {
+#: the method's variants (pair_force readings, co-simulated, consensus centres): a hue
+#: each, apart from METHODS' red and blue (the proposed method's green kept), as they
+#: share the comparison figures with the baselines
+VARIANTS: dict[str, RGB] = {
     "repulsive": (26, 152, 80),
     "lattice": (230, 159, 0),
     "cosim": (117, 112, 179),

@@ -36,7 +36,7 @@ LABELS = {"coverage": "coverage", "info_penetration": "information penetration",
           "fiedler": "Fiedler value λ₂"}  # fmt: skip
 METHOD_COLORS = {name: hex_color(rgb) for name, rgb in palette.METHODS.items()}
 LINE_STYLES = {"repulsive": "-", "lattice": "--", "cosim": ":", "consensus": "-."}
-VARIANT_STYLES = {k: (ls, hex_color(palette.VARIANT_CURVES[k])) for k, ls in LINE_STYLES.items()}
+VARIANT_STYLES = {k: (ls, hex_color(palette.VARIANTS[k])) for k, ls in LINE_STYLES.items()}
 SETTING_COLORS = {k: hex_color(rgb) for k, rgb in palette.CENTER_SETTINGS.items()}
 BAND_ALPHA = 0.12  # the fill; where bands overlap, their outlines keep each one legible
 CAPTION = (f"Line: mean over seeds. Band: {CI_METHOD} ({BOOTSTRAP_RESAMPLES} resamples, "
