@@ -93,23 +93,33 @@ def mixed(tmp_path_factory):
         "paper", root, sets=SWARM, duration_s=DURATION_S, speed=1.0,
         extra=("--companion", f"{ids}=external", "--tlog", str(root / "run.tlog")),
     )  # fmt: skip
+    log, end = _fly_with_companion(server, ["paper", *_sets(SWARM), "--maps", ids], DURATION_S)
+    return {"summary": server.summary(), "metrics": server.metrics(), "log": log,
+            "tlog": root / "run.tlog", "end": end}  # fmt: skip
+
+
+def _sets(overrides) -> list[str]:
+    return [a for o in overrides for a in ("--set", o)]
+
+
+def _fly_with_companion(server, args: list[str], duration_s: float) -> tuple[str, tuple]:
+    """Start examples/paper_companion.py (`args` + the server's ports) for a started
+    server, run both to the end; the companion's log and how it ended (`_companion_end`)."""
     companion = subprocess.Popen(
-        [sys.executable, str(REPO / "examples" / "paper_companion.py"), "paper",
-         *[a for s in SWARM for a in ("--set", s)], "--maps", ids,
+        [sys.executable, str(REPO / "examples" / "paper_companion.py"), *args,
          "--vehicle-base-port", str(server.vehicle_base),
          "--radio-base-port", str(server.radio_base),
-         "--duration-s", str(DURATION_S + 120), "--quiet-exit-s", str(QUIET_EXIT_S), "-v"],
+         "--duration-s", str(duration_s + 120), "--quiet-exit-s", str(QUIET_EXIT_S), "-v"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         server.wait_ready()
-        rc = server.wait_exit(DURATION_S + 60)
+        rc = server.wait_exit(duration_s + 60)
         end = _companion_end(companion)
     finally:
         log = _stop_companion(server, companion)
     assert rc == 0, f"cosim serve exit {rc}\n{server.output()}"
-    return {"summary": server.summary(), "metrics": server.metrics(), "log": log,
-            "tlog": root / "run.tlog", "end": end}  # fmt: skip
+    return log, end
 
 
 def _companion_end(companion: subprocess.Popen) -> tuple[int | None, float]:
@@ -212,23 +222,8 @@ def consensus_mixed(tmp_path_factory):
         speed=CONSENSUS_SPEED,
         extra=("--companion", f"{ids}=external", "--tlog", str(root / "run.tlog")),
     )  # fmt: skip
-    companion = subprocess.Popen(
-        [sys.executable, str(REPO / "examples" / "paper_companion.py"), "paper-consensus",
-         *[a for s in CONSENSUS_SWARM for a in ("--set", s)], "--maps", ids,
-         "--centers", "consensus",
-         "--vehicle-base-port", str(server.vehicle_base),
-         "--radio-base-port", str(server.radio_base),
-         "--duration-s", str(CONSENSUS_DURATION_S + 120),
-         "--quiet-exit-s", str(QUIET_EXIT_S), "-v"],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        server.wait_ready()
-        rc = server.wait_exit(CONSENSUS_DURATION_S + 60)
-        end = _companion_end(companion)
-    finally:
-        log = _stop_companion(server, companion)
-    assert rc == 0, f"cosim serve exit {rc}\n{server.output()}"
+    args = ["paper-consensus", *_sets(CONSENSUS_SWARM), "--maps", ids, "--centers", "consensus"]
+    log, end = _fly_with_companion(server, args, CONSENSUS_DURATION_S)
     systems, beacons = set(), []
     for m in _tlog_frames(root / "run.tlog"):
         systems.add(m.get_srcSystem())
