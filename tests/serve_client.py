@@ -267,6 +267,17 @@ class Received:
     msg: object
 
 
+
+@contextlib.contextmanager
+def running(*args, **kwargs):
+    """A `Server` started and ready for the block, stopped after it (a fixture's body)."""
+    server = Server(*args, **kwargs)
+    try:
+        server.wait_ready()
+        yield server
+    finally:
+        server.stop()
+
 class Client:
     """A pymavlink connection as a ground station or companion (system 255)."""
 

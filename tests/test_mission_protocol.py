@@ -17,7 +17,7 @@ import pytest
 
 from cosim.vehicles.px4.mission_items import COMMANDS, NO_OP_COMMANDS, POSITIONAL_COMMANDS, check
 from cosim.vehicles.px4.missions import CAPACITY, FENCE, MISSION, RALLY
-from tests.serve_client import Client, Server, mav
+from tests.serve_client import Client, mav, running
 
 SPEED = 4.0  # simulated seconds per wall second
 REPLY_S = 1.0  # wall time allowed for any reply
@@ -29,12 +29,8 @@ ACCEPTED = mav.MAV_MISSION_ACCEPTED
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    s = Server("single", tmp_path_factory.mktemp("missions"), speed=SPEED)
-    try:
-        s.wait_ready()
+    with running("single", tmp_path_factory.mktemp("missions"), speed=SPEED) as s:
         yield s
-    finally:
-        s.stop()
 
 
 @pytest.fixture(scope="module")

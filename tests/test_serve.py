@@ -47,6 +47,7 @@ from tests.serve_client import (
     mav,
     mode_name,
     rate_hz,
+    running,
     udp_socket_stats,
     wait_for,
 )
@@ -145,12 +146,8 @@ def outcome(jobs: dict[str, Job], name: str, part: str = "main") -> None:
 
 @pytest.fixture(scope="module")
 def idle(tmp_path_factory, jobs):
-    s = Server("single", tmp_path_factory.mktemp("idle"))
-    try:
-        s.wait_ready()
+    with running("single", tmp_path_factory.mktemp("idle")) as s:
         yield s
-    finally:
-        s.stop()
 
 
 @pytest.fixture(scope="module")

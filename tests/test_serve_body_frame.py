@@ -22,9 +22,9 @@ from tests.serve_client import (
     POSITION_ONLY,
     VELOCITY_ONLY,
     Client,
-    Server,
     Streamer,
     mav,
+    running,
     wait_for,
 )
 
@@ -57,12 +57,9 @@ class FrameStreamer(Streamer):
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    s = Server("single", tmp_path_factory.mktemp("body-frame"), speed=SPEED, duration_s=120.0)
-    try:
-        s.wait_ready()
+    root = tmp_path_factory.mktemp("body-frame")
+    with running("single", root, speed=SPEED, duration_s=120.0) as s:
         yield s
-    finally:
-        s.stop()
 
 
 def _ack(ack, what: str) -> None:
