@@ -480,14 +480,50 @@ def wait_for(client: Client, kind: str, cond, timeout_s: float, what: str):
 # ----------------------------------------------------------------------------- jobs
 
 
+def cpu_busy_fraction(interval_s: float = 0.5) -> float:
+    """The share of all cores' time spent busy over interval_s (Linux /proc/stat); 0 when
+    it cannot be read."""
+
+    def totals() -> tuple[int, int] | None:
+        try:
+            fields = [int(v) for v in Path("/proc/stat").read_text().split("\n")[0].split()[1:]]
+        except (OSError, ValueError):
+            return None
+        idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
+        return sum(fields), idle
+
+    a = totals()
+    time.sleep(interval_s)
+    b = totals()
+    if a is None or b is None or b[0] == a[0]:
+        return 0.0
+    return 1.0 - (b[1] - a[1]) / (b[0] - a[0])
+
+
+def wait_for_quiet_cpu(max_busy: float = 0.6, timeout_s: float = 60.0) -> float:
+    """Wait until the machine is mostly idle (busy ≤ max_busy of all cores over half a
+    second) or timeout_s passes; the last busy share. Wall-clock measurements (pacing,
+    heartbeat gaps, floods) taken while other servers start up measure the contention."""
+    deadline = time.monotonic() + timeout_s
+    busy = cpu_busy_fraction()
+    while busy > max_busy and time.monotonic() < deadline:
+        busy = cpu_busy_fraction()
+    return busy
+
+
 class Job(threading.Thread):
     """A slow client script (flights, floods, pacing) run in a background thread, so that
     scripts bound by the simulated clock overlap. Its `part`s record their outcome; the
-    tests re-raise them (`outcome`), with the script's own traceback."""
+    tests re-raise them (`outcome`), with the script's own traceback.
 
-    def __init__(self, name: str, fn, root: Path) -> None:
+    A `quiet` job measures the wall clock (pacing, a flood's heartbeat gaps): it runs
+    alone, after the other jobs, on a mostly idle machine (`run_jobs`)."""
+
+    def __init__(self, name: str, fn, root: Path, quiet: bool = False) -> None:
         super().__init__(name=f"job-{name}", daemon=True)
         self.fn, self.root = fn, Path(root)
+        self.quiet = quiet
+        self.done = threading.Event()
         self.parts: dict[str, BaseException | None] = {}
         self.error: BaseException | None = None
         self.servers: list[Server] = []
@@ -518,12 +554,15 @@ class Job(threading.Thread):
             for s in self.servers:
                 s.stop()
             self.t1 = time.monotonic()
+            self.done.set()
 
-    def outcome(self, part: str = "main", timeout_s: float = 120.0) -> None:
-        """Wait for the job; raise what its `part` raised (or what stopped the job)."""
-        self.join(timeout_s)
-        if self.is_alive():
-            raise AssertionError(f"{self.name} still running after {timeout_s} s")
+    def outcome(self, part: str = "main", timeout_s: float | None = None) -> None:
+        """Wait for the job; raise what its `part` raised (or what stopped the job).
+        A quiet job waits for the others first, so it is given longer."""
+        timeout_s = timeout_s or (300.0 if self.quiet else 120.0)
+        if not self.done.wait(timeout_s):
+            state = "still running" if self.is_alive() else "not started"
+            raise AssertionError(f"{self.name} {state} after {timeout_s} s")
         if part in self.parts:
             if self.parts[part] is not None:
                 raise self.parts[part]
@@ -534,9 +573,33 @@ class Job(threading.Thread):
 
     def stop(self, timeout_s: float = 30.0) -> None:
         self.abort.set()
-        self.join(timeout_s)
+        if self.is_alive():
+            self.join(timeout_s)
         for s in self.servers:
             s.stop()
+
+
+def run_jobs(jobs: list[Job]) -> threading.Thread:
+    """Start every job that is not quiet at once; then, once they have all ended, each
+    quiet job alone on a quiet machine. The thread that sequences the quiet ones."""
+    loud = [j for j in jobs if not j.quiet]
+    for j in loud:
+        j.start()
+
+    def quiet_lane() -> None:
+        for j in loud:
+            j.join()
+        for j in (j for j in jobs if j.quiet):
+            if j.abort.is_set():
+                j.done.set()
+                continue
+            wait_for_quiet_cpu()
+            j.start()
+            j.join()
+
+    lane = threading.Thread(target=quiet_lane, name="quiet-jobs", daemon=True)
+    lane.start()
+    return lane
 
 
 def udp_socket_stats(port: int, host: str = "127.0.0.1") -> tuple[int, int] | None:

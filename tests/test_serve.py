@@ -47,9 +47,11 @@ from tests.serve_client import (
     mav,
     mode_name,
     rate_hz,
+    run_jobs,
     running,
     udp_socket_stats,
     wait_for,
+    wait_for_quiet_cpu,
 )
 
 NAN = math.nan
@@ -112,9 +114,12 @@ def next_heartbeat(c: Client, what: str, timeout_s: float = 1.5):
 JOBS: dict[str, tuple] = {}  # name → (script, names of the tests that read it)
 
 
-def job(*tests: str):
+def job(*tests: str, quiet: bool = False):
+    """Register a job script for the tests named; `quiet`: it measures the wall clock and
+    runs alone after the others (`run_jobs`)."""
+
     def register(fn):
-        JOBS[fn.__name__.removeprefix("job_")] = (fn, set(tests))
+        JOBS[fn.__name__.removeprefix("job_")] = (fn, set(tests), quiet)
         return fn
 
     return register
@@ -127,10 +132,10 @@ def jobs(request, tmp_path_factory):
     started: dict[str, Job] = {}
     root = tmp_path_factory.mktemp("serve-jobs")
     try:
-        for name, (fn, tests) in JOBS.items():
+        for name, (fn, tests, quiet) in JOBS.items():
             if tests & selected:
-                started[name] = Job(name, fn, root / name)
-                started[name].start()
+                started[name] = Job(name, fn, root / name, quiet=quiet)
+        run_jobs(list(started.values()))
         yield started
     finally:
         for j in started.values():
@@ -152,7 +157,9 @@ def idle(tmp_path_factory, jobs):
 
 @pytest.fixture(scope="module")
 def idle_capture(idle):
-    """3.2 s of everything vehicle 0 of `single` pushes to its client port, at rest."""
+    """3.2 s of everything vehicle 0 of `single` pushes to its client port, at rest, once
+    the other servers have started (their start-up starves this one's clock)."""
+    wait_for_quiet_cpu()
     with Client.listen(idle.api_port(0)) as c:
         c.recv("HEARTBEAT", 2.0)
         c.drain()
@@ -931,7 +938,7 @@ def _readable(sock: socket.socket) -> bool:
     return bool(select.select([sock], [], [], 0.0)[0])
 
 
-@job("test_flood_of_bad_datagrams", "test_flood_counted_in_summary")
+@job("test_flood_of_bad_datagrams", "test_flood_counted_in_summary", quiet=True)
 def job_flood(job: Job) -> None:
     datagrams, kinds = flood_datagrams(seed=9)
     s = job.server("single", duration_s=8.0)
@@ -1135,7 +1142,7 @@ def test_signing_refusals_counted(jobs):
 PACING_S = 10.0
 
 
-@job("test_pacing")
+@job("test_pacing", quiet=True)
 def job_pacing(job: Job) -> None:
     """Two `single` servers at --speed 1 and 5: LOCAL_POSITION_NED time_boot_ms against
     the wall clock over PACING_S."""
