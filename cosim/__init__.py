@@ -22,6 +22,7 @@ _tree.install()  # cosim.radio, cosim.vehicles, cosim.scenarios from a source tr
 #: public name → the module that defines it (imported on first use)
 _PUBLIC = {
     "scenario": "cosim.app.api",
+    "set_threads": "cosim.app.api",
     "run": "cosim.app.api",
     "run_sweep": "cosim.app.api",
     "replay": "cosim.app.api",
@@ -45,10 +46,11 @@ __all__ = [
     "run_sweep",
     "scenario",
     "serve",
+    "set_threads",
 ]  # fmt: skip
 
 if TYPE_CHECKING:
-    from cosim.app.api import Replay, Run, Sweep, replay, run, run_sweep, scenario
+    from cosim.app.api import Replay, Run, Sweep, replay, run, run_sweep, scenario, set_threads
     from cosim.app.serving import Swarm, serve
     from cosim.core.errors import ScenarioError
     from cosim.scenarios import Scenario

@@ -21,7 +21,7 @@ from tests.cli_process import cosim as cosim_cli
 
 MACHINE_FIELDS = ("wall_time_s", "total_wall_time_s", "load_s", "steps_per_s", "realtime_factor",
                   "started_at", "ended_at", "pid", "host", "peak_rss_bytes", "estimate", "tlog",
-                  "rrd")  # fmt: skip
+                  "rrd", "threads")  # fmt: skip
 SMALL = {"duration_s": 1.0, "L": 10, "M": 200}
 
 

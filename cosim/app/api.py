@@ -32,7 +32,10 @@ from cosim.scenarios import Scenario, load
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["Replay", "Run", "ScenarioError", "Sweep", "replay", "run", "run_sweep", "scenario"]
+__all__ = [
+    "Replay", "Run", "ScenarioError", "Sweep", "replay", "run", "run_sweep", "scenario",
+    "set_threads",
+]  # fmt: skip
 
 #: what `Run.stats` (summary.json's "stats") may hold: a co-simulation's counters, the
 #: kernel's (its trackers'), and a served run's (its UDP edge and PX4 layer)
@@ -64,6 +67,24 @@ def scenario(name_or_path: str | Path | Scenario, **overrides: Any) -> Scenario:
     else:
         base, earlier = name_or_path, {}
     return load(base, values={**earlier, **overrides})
+
+
+def set_threads(n: int | None) -> int:
+    """How many threads this process's runs use from now on (None: every CPU it may
+    use, the default; 1: serial); the count in force. Outputs are the same bytes for
+    any count. A bad count raises `ScenarioError`."""
+    from cosim.core.threads import set_threads as set_count
+
+    try:
+        return set_count(n)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
+def _set_threads(n: int | None) -> None:
+    """`set_threads(n)` unless n is None (leave the process's setting)."""
+    if n is not None:
+        set_threads(n)
 
 
 def _as_scenario(value: str | Path | Scenario) -> Scenario:
@@ -125,6 +146,7 @@ def run(
     rrd_msds: int | None = None,
     force: bool = False,
     keep_snapshots: bool = True,
+    threads: int | None = None,
 ) -> Run:
     """Run a scenario as `cosim run` does and return the `Run`.
 
@@ -135,11 +157,14 @@ def run(
     objects with `on_sample(snapshot)` and `close()`. `progress`: True for a progress
     line on stderr, or a callable taking the fraction done. A run whose memory estimate
     exceeds what is available raises `ScenarioError` unless `force`. `keep_snapshots`
-    False leaves `Run.snapshots` empty (nothing kept at the figures' times; the CLI)."""
+    False leaves `Run.snapshots` empty (nothing kept at the figures' times; the CLI).
+    `threads`: for this process's compiled loops from now on, as `set_threads` (None:
+    leave the setting; by default every CPU). The outputs do not depend on it."""
     from cosim.app.runner import run_scenario  # the engine's imports only when running
 
     scn = _as_scenario(scenario)
     seed = _seed(seed, scn)
+    _set_threads(threads)
     if mode not in MODES:
         raise ScenarioError(f"mode {mode!r}: one of {', '.join(sorted(MODES))}")
     out_dir, tlog_path, rrd_path = (None if p is None else Path(p) for p in (out, tlog, rrd))
@@ -235,12 +260,16 @@ def run_sweep(
     scheduler: str | None = None,
     local_cluster: bool = False,
     progress: bool = False,
+    threads: int | None = None,
+    force: bool = False,
 ) -> Sweep:
     """Run grid × modes × seeds of a scenario in parallel, as `cosim sweep` runs a sweep
     file: locally on `workers` processes, on a Dask `scheduler` address, or on a
     LocalCluster. `grid` maps scenario keys to the values to run (it overrides the
     scenario's own value of a key). With `out` the run files stay there (a second call
-    resumes); without, they go to a temporary directory."""
+    resumes); without, they go to a temporary directory. `threads` per run: default the
+    CPUs divided among the workers; more workers × threads than CPUs raises
+    `ScenarioError` unless `force`."""
     import pandas as pd
 
     from cosim.app.sweep import run_sweep as run_plan
@@ -255,7 +284,8 @@ def run_sweep(
     with ExitStack() as stack:
         where = Path(out) if out is not None else Path(
             stack.enter_context(tempfile.TemporaryDirectory(prefix="cosim-sweep-")))  # fmt: skip
-        rep = run_plan(plan, where, workers, scheduler, local_cluster, quiet=not progress)
+        rep = run_plan(plan, where, workers, scheduler, local_cluster, quiet=not progress,
+                       force=force, threads=threads)  # fmt: skip
         runs, samples = (pd.read_parquet(where / f"{n}.parquet") for n in ("runs", "samples"))
     return Sweep(runs, samples, rep["failed"], Path(out) if out is not None else None)
 

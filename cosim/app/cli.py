@@ -21,7 +21,7 @@ import signal
 import sys
 from pathlib import Path
 
-from cosim.app.options import add_mode, add_overrides
+from cosim.app.options import SWEEP_THREADS_HELP, add_mode, add_overrides, add_threads
 from cosim.app.progress import Progress
 from cosim.app.signals import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated, raise_terminated
 from cosim.core.errors import ScenarioError
@@ -51,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, default=None, help="output directory (default: out/NAME)")
     add_overrides(run)
     add_mode(run)
+    add_threads(run)
     run.add_argument(
         "--tlog", type=Path, default=None, help="record every MAVLink frame to this tlog (cosim)"
     )
@@ -167,6 +168,7 @@ def _serve_parser(sub) -> None:
     add_overrides(s)
     for flag, kwargs in SERVE_FLAGS:
         s.add_argument(flag, **kwargs)
+    add_threads(s)
 
 
 def _sweep_parser(sub) -> None:
@@ -175,6 +177,7 @@ def _sweep_parser(sub) -> None:
     sw.add_argument("file", type=Path,
                     help="a sweep file (.toml); without mode or modes it runs cosim")  # fmt: skip
     sw.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
+    add_threads(sw, SWEEP_THREADS_HELP)
     where = sw.add_mutually_exclusive_group()
     where.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="a dask.distributed scheduler, e.g. tcp://host:8786")  # fmt: skip
@@ -193,6 +196,7 @@ def _reproduce_parser(sub) -> None:
     rp.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 (default 10; quick 2)")
     rp.add_argument("--quick", action="store_true", help="test-sized: 2 seeds, L = 10, 40, 80")
     rp.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
+    add_threads(rp, SWEEP_THREADS_HELP)
     where = rp.add_mutually_exclusive_group()
     where.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="run the sweeps on a dask.distributed scheduler")  # fmt: skip

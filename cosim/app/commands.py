@@ -10,6 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from cosim.app.options import apply_threads
 from cosim.core.errors import ScenarioError
 from cosim.scenarios import builtin_names, describe_keys, load
 
@@ -42,6 +43,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         )
     scenario = load(args.scenario, args.overrides)
     seed = _seed(args, scenario)
+    apply_threads(args.threads)
     out = args.out if args.out is not None else Path("out") / scenario.name
     result = run(scenario, seed=seed, mode=args.mode, out=out, tlog=args.tlog, rrd=args.rrd,
                  progress=not args.quiet, figures=args.figures, spawn=args.spawn,
@@ -71,6 +73,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
     scenario = open_ended(load(args.scenario, args.overrides), args.duration_s)
     seed = _seed(args, scenario)
+    apply_threads(args.threads)
     options = serve_options(
         scenario.params.L, speed=args.speed, vehicle_base_port=args.vehicle_base_port,
         api_base_port=args.api_base_port, radio_base_port=args.radio_base_port, gcs=args.gcs,
@@ -140,7 +143,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from cosim.app.sweep import sweep_file_main
 
     return sweep_file_main(args.file, args.out, args.workers, args.scheduler,
-                           args.local_cluster, args.quiet, force=args.force)  # fmt: skip
+                           args.local_cluster, args.quiet, force=args.force,
+                           threads=args.threads)  # fmt: skip
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -156,7 +160,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     cfg = Config.quick(args.seeds) if args.quick else Config(seeds=args.seeds or 10)
     planned = planned_runs(cfg)
     if args.scheduler is None:  # before the first line: a refusal is one line, as cosim run's
-        check_sweep_resources(planned, args.workers, force=args.force, what="reproduction")
+        check_sweep_resources(planned, args.workers, force=args.force, what="reproduction",
+                              threads=args.threads)  # fmt: skip
     modes = sorted({v.mode for v in cfg.chosen()} | ({"cosim"} if cfg.outage else set()))
     runs = sum(n for _, _, n in planned)
     outage = f" (the ground outage: seeds 0-{cfg.outage_seeds - 1})" if cfg.outage else ""
@@ -165,7 +170,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     sys.stdout.flush()
     try:
         rep = reproduce(args.out, cfg, args.workers, args.scheduler, args.local_cluster,
-                        checked=True)  # fmt: skip
+                        checked=True, threads=args.threads)  # fmt: skip
     except ReproduceError as exc:
         sys.stderr.write(f"cosim reproduce: error: {exc}\n")
         return 1

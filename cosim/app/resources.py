@@ -263,14 +263,18 @@ def _refuse_unless_forced(text: str, force: bool) -> None:
 
 def check_sweep_resources(
     runs: list[tuple[Params, str, int]], workers: int, *, force: bool = False,
-    what: str = "sweep",
+    what: str = "sweep", threads: int | None = None,
 ) -> list[Estimate]:  # fmt: skip
     """`check_resources` for a sweep. `runs`: (parameters, mode, how many runs: seeds)
     of each distinct run. Each is estimated as a sweep's worker runs it (no recording,
     no figures); the largest per run × the runs at once (min(workers, runs)) is the
     memory, refused the same way (ScenarioError, one line, naming --workers too) unless
     forced; the runs' computation summed over the workers is announced when it exceeds
-    LONG_RUN_S. Returns the estimates, one per entry of `runs`."""
+    LONG_RUN_S. `threads` per run × the workers above the CPUs is refused the same way
+    (`threads_per_run`). Returns the estimates, one per entry of `runs`."""
+    from cosim.app.run_threads import threads_per_run
+
+    threads_per_run(workers, threads, force=force)
     ests = [estimate_resources(p, m) for p, m, _ in runs]
     total = sum(n for _, _, n in runs)
     if not total:

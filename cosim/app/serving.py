@@ -169,6 +169,7 @@ def serve(
     tlog: str | Path | None = None,
     rrd: str | Path | None = None,
     force: bool = False,
+    threads: int | None = None,
     **edge: Any,
 ) -> Iterator[Swarm]:
     """Serve a scenario live in a background thread, as `cosim serve` does, and yield its
@@ -178,11 +179,13 @@ def serve(
     `radio_base_port`, `gcs` ("HOST:PORT" or None), `bind`, `signing_key` (bytes),
     `companions`, `vehicles` (the `--companion`/`--vehicle` texts). Files only where
     asked (`out`: summary.json, metrics.csv; `tlog`; `rrd`). Ports that cannot be bound,
-    bad values or a swarm too big for memory raise `ScenarioError` here."""
-    from cosim.app.api import _as_scenario, _seed
+    bad values or a swarm too big for memory raise `ScenarioError` here. `threads`: as
+    `cosim.set_threads` (None: the process's setting)."""
+    from cosim.app.api import _as_scenario, _seed, _set_threads
 
     scn = _as_scenario(scenario)
     seed = _seed(seed, scn)
+    _set_threads(threads)
     scn = open_ended(scn, duration_s)
     options = serve_options(scn.params.L, speed=speed, **edge)
     paths = [None if p is None else Path(p) for p in (out, tlog, rrd)]

@@ -14,6 +14,7 @@ from typing import Any
 
 from cosim.app.observers import Collector
 from cosim.app.resources import Estimate
+from cosim.core.threads import threads
 from cosim.core.types import RunResult
 from cosim.mavlink.tlog import TlogWriter
 from cosim.observe.output import recovery
@@ -135,6 +136,7 @@ def make_summary(
         "steps": result.steps,
         "steps_per_s": result.steps / result.wall_s if result.wall_s > 0 else math.nan,
         "realtime_factor": params.duration_s / result.wall_s if result.wall_s > 0 else math.nan,
+        "threads": threads(),
         "stats": result.stats,
         "events": result.events,
     }

@@ -39,8 +39,9 @@ from pathlib import Path
 from typing import Any
 
 from cosim.app.modes import MODES
-from cosim.app.options import add_mode, add_overrides
+from cosim.app.options import SWEEP_THREADS_HELP, add_mode, add_overrides, add_threads
 from cosim.app.resources import check_sweep_resources
+from cosim.app.run_threads import Threaded, threads_per_run
 from cosim.app.sweepfile import DEFAULT_MODE, Run, SweepPlan, load_sweep
 from cosim.core.errors import ScenarioError
 from cosim.core.types import Sample
@@ -79,6 +80,7 @@ def sweep(
     workers: int = 2,
     force: bool = False,
     announce: Callable[[str], None] | None = None,
+    threads: int | None = None,
 ) -> dict[str, Any]:
     """Run every seed; return the rows and their summary (medians, connected count).
     The resources are checked first (`check_sweep_resources`; `force` as --force), then
@@ -88,12 +90,13 @@ def sweep(
     if workers < 1:
         raise ScenarioError(f"--workers {workers}: must be ≥ 1")
     params = load(spec, overrides).params  # fail fast, in this process, on a bad scenario
-    check_sweep_resources([(params, mode, len(seeds))], workers, force=force)
+    check_sweep_resources([(params, mode, len(seeds))], workers, force=force, threads=threads)
     if announce is not None:
         announce(header(spec, [mode], seeds, len(seeds), workers))
+    task = Threaded(run_one, threads_per_run(workers, threads, force=True))
     with ProcessPoolExecutor(max_workers=workers) as pool:
         rows = list(
-            pool.map(run_one, *zip(*[(spec, overrides, mode, s) for s in seeds], strict=True))
+            pool.map(task, *zip(*[(spec, overrides, mode, s) for s in seeds], strict=True))
         )
     return {
         "scenario": spec,
@@ -142,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_overrides(ap)
     add_mode(ap)
     ap.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
+    add_threads(ap, SWEEP_THREADS_HELP)
     ap.add_argument(
         "--force",
         action="store_true",
@@ -167,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             stream.flush()
 
         res = sweep(args.scenario, seeds, tuple(args.overrides), args.mode, args.workers,
-                    args.force, announce)  # fmt: skip
+                    args.force, announce, args.threads)  # fmt: skip
     except (ScenarioError, ValueError) as exc:
         sys.stderr.write(f"cosim sweep: error: {exc}\n")
         return 2
@@ -302,14 +306,18 @@ def dask_map(
 
 def map_tasks(
     fn: Callable[..., Any], calls: list[tuple], keys: list[str], workers: int = 2,
-    scheduler: str | None = None, local_cluster: bool = False,
+    scheduler: str | None = None, local_cluster: bool = False, threads: int | None = None,
 ) -> Iterator[tuple[int, Any]]:  # fmt: skip
-    """(index, result or exception) of every call, on the pool or on dask as asked."""
+    """(index, result or exception) of every call, on the pool or on dask as asked; each
+    run on `threads` threads (None: locally the CPUs divided among the workers, on a
+    remote scheduler the worker's share: `cosim.app.run_threads`)."""
     if not calls:
         return iter(())
+    per_run = threads if scheduler is not None else threads_per_run(workers, threads, force=True)
+    task = Threaded(fn, per_run)
     if scheduler is not None or local_cluster:
-        return dask_map(fn, calls, keys, scheduler, workers)
-    return pool_map(fn, calls, workers)
+        return dask_map(task, calls, keys, scheduler, workers)
+    return pool_map(task, calls, workers)
 
 
 def _progress(total: int, initial: int, quiet: bool):
@@ -331,16 +339,18 @@ def run_sweep(
     task: Task = run_task,
     force: bool = False,
     check: bool = True,
+    threads: int | None = None,
 ) -> dict[str, Any]:
     """Run every unfinished run of the plan, then write the tables; returns a report.
     Unless told not to (`check`, e.g. a caller that checked already) or on a remote
-    `scheduler`, the runs to do are checked first (`check_sweep_resources`, `force`)."""
+    `scheduler`, the runs to do are checked first (`check_sweep_resources`, `force`).
+    `threads`: per run (`map_tasks`)."""
     if workers < 1:
         raise ScenarioError(f"--workers {workers}: must be ≥ 1")
     runs_dir = out / "runs"
     todo = [r for r in plan.runs if not (runs_dir / f"{r.hash}.json").is_file()]
     if check and scheduler is None:
-        check_sweep_resources(distinct_runs(todo), workers, force=force)
+        check_sweep_resources(distinct_runs(todo), workers, force=force, threads=threads)
     runs_dir.mkdir(parents=True, exist_ok=True)
     skipped = len(plan.runs) - len(todo)
     failures: list[dict[str, Any]] = []
@@ -350,7 +360,7 @@ def run_sweep(
     try:
         calls = [(r.scenario, r.overrides, r.mode, r.seed) for r in todo]
         keys = [f"cosim-run-{r.hash}" for r in todo]
-        for k, res in map_tasks(task, calls, keys, workers, scheduler, local_cluster):
+        for k, res in map_tasks(task, calls, keys, workers, scheduler, local_cluster, threads):
             run = todo[k]
             if isinstance(res, BaseException):
                 failures.append({"run": run.hash, "mode": run.mode, "seed": run.seed,
@@ -450,6 +460,7 @@ def sweep_file_main(
     quiet: bool = False,
     task: Task = run_task,
     force: bool = False,
+    threads: int | None = None,
 ) -> int:
     """`cosim sweep`: run a sweep file, print its first line (mode, seeds, runs, workers),
     failures and a summary; 1 if any run failed."""
@@ -459,7 +470,7 @@ def sweep_file_main(
         raise ScenarioError(f"--workers {workers}: must be ≥ 1")
     todo = [r for r in plan.runs if not (out / "runs" / f"{r.hash}.json").is_file()]
     if scheduler is None:  # before the first line: a refusal is one line, as cosim run's
-        check_sweep_resources(distinct_runs(todo), workers, force=force)
+        check_sweep_resources(distinct_runs(todo), workers, force=force, threads=threads)
     if not quiet:
         done = len(plan.runs) - len(todo)
         extra = f" ({done} already done)" if done else ""
@@ -467,7 +478,8 @@ def sweep_file_main(
         first = header(plan.name, plan.modes, plan.seeds, len(plan.runs), workers, extra)
         sys.stdout.write(first + where + "\n")
         sys.stdout.flush()
-    rep = run_sweep(plan, out, workers, scheduler, local_cluster, quiet, task, check=False)
+    rep = run_sweep(plan, out, workers, scheduler, local_cluster, quiet, task, check=False,
+                    threads=threads)  # fmt: skip
     by_hash = {r.hash: r for r in plan.runs}
     for f in rep["failed"]:
         sys.stderr.write(f"cosim sweep: failed: {_describe(by_hash[f['run']])}: {f['error']}\n")

@@ -19,7 +19,7 @@ from functools import cache
 
 import numpy as np
 
-from cosim.core import jit
+from cosim.core import jit, threads
 from cosim.core.params import FailureEvent, JammingEvent, Params
 from cosim.mavlink.codec import FrameBatch
 from cosim.mavlink.messages import LOCAL_POSITION
@@ -88,16 +88,23 @@ def _views() -> None:
 
 @cache
 def _exercise() -> None:
+    _runs()
+    with threads.every_call_parallel():  # the parallel copies of the same loops
+        _runs()
+    _public_law()
+    _codec()
+    _tlog()
+    _views()
+
+
+def _runs() -> None:
+    """Tiny runs of each kind: kernel, co-simulation, consensus, both radio models."""
     Kernel(TINY.model_copy(update={"jamming": ()}), 0).run()  # the kernel has no radio
     CoSimulation(TINY, 0, taps=[lambda *_: None]).run()
     CoSimulation(TINY.model_copy(update={"radio_model": "gilbert-elliott"}), 0).run()
     consensus = TINY.model_copy(update={"jamming": (), "centers": "consensus"})
     Kernel(consensus, 0).run()  # per-MAP centres in the kernel's law
     CoSimulation(consensus, 0).run()  # the consensus fields of the beacons
-    _public_law()
-    _codec()
-    _tlog()
-    _views()
 
 
 def warm_up(announce: bool = True) -> float:

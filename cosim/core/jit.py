@@ -19,9 +19,10 @@ import numpy as np
 _DECLARED: list[Callable] = []  # every dispatcher made by `jit`, in import order
 
 
-def jit(fn: Callable) -> Callable:
-    """`numba.njit(cache=True, nogil=True)`, remembered so `cache_ready` can check it."""
-    dispatcher = nb.njit(cache=True, nogil=True)(fn)
+def jit(fn: Callable, parallel: bool = False) -> Callable:
+    """`numba.njit(cache=True, nogil=True)`, remembered so `cache_ready` can check it;
+    `parallel`: with numba's `prange` across threads (`cosim.core.threads.parallel_jit`)."""
+    dispatcher = nb.njit(cache=True, nogil=True, parallel=parallel)(fn)
     _DECLARED.append(dispatcher)
     return dispatcher
 

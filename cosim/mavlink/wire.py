@@ -19,8 +19,10 @@ wire constants of MAVLink 1 and 2 framing.
 from __future__ import annotations
 
 import numpy as np
+from numba import prange
 
 from cosim.core.jit import jit
+from cosim.core.threads import parallel_jit
 
 MAGIC_V2 = 0xFD  # MAVLink 2 start byte
 MAGIC_V1 = 0xFE  # MAVLink 1 start byte
@@ -32,62 +34,82 @@ SIGNATURE_LEN = 13  # link id, 6-byte timestamp, 6-byte signature (when IFLAG_SI
 MAX_PAYLOAD_LEN = 255  # the len byte's largest value
 MAX_UNSIGNED_FRAME_LEN = HEADER_LEN + MAX_PAYLOAD_LEN + CRC_LEN  # 267
 MAX_FRAME_LEN = MAX_UNSIGNED_FRAME_LEN + SIGNATURE_LEN  # 280: the longest MAVLink 2 frame
+CRC_BLOCK = 256  # rows whose checksums run side by side (a block per thread at a time)
+PARALLEL_FRAMES = 2048  # fewer frames per batch: packing and checking run serially
 
 
 @jit
 def _crcs(frames, ends, crc_extra, table):
-    """CRC-16/MCRF4XX of frames[r, 1:ends[r]] followed by the CRC_EXTRA byte, per row.
-
-    Column by column across rows: the rows' CRC chains are independent, so the CPU
-    overlaps their table look-ups (a single chain waits on every load).
-    """
-    n = frames.shape[0]
-    crc = np.full(n, 0xFFFF, dtype=np.int64)
-    longest = 0
-    for r in range(n):
-        longest = max(longest, ends[r])
-    for k in range(1, longest):
-        for r in range(n):
-            if k < ends[r]:
-                c = crc[r]
-                crc[r] = (c >> 8) ^ table[(c ^ frames[r, k]) & 0xFF]
-    for r in range(n):
-        c = crc[r]
-        crc[r] = (c >> 8) ^ table[(c ^ crc_extra) & 0xFF]
+    """CRC-16/MCRF4XX of frames[r, 1:ends[r]] followed by the CRC_EXTRA byte, per row."""
+    crc = np.empty(frames.shape[0], dtype=np.int64)
+    _crcs_into(frames, ends, crc_extra, table, crc, 0, frames.shape[0])
     return crc
 
 
 @jit
+def _crcs_into(frames, ends, crc_extra, table, crc, r0, r1):
+    """`_crcs` of rows r0..r1 into crc[r0:r1].
+
+    Column by column across rows: the rows' CRC chains are independent, so the CPU
+    overlaps their table look-ups (a single chain waits on every load).
+    """
+    longest = 0
+    for r in range(r0, r1):
+        crc[r] = 0xFFFF
+        longest = max(longest, ends[r])
+    for k in range(1, longest):
+        for r in range(r0, r1):
+            if k < ends[r]:
+                c = crc[r]
+                crc[r] = (c >> 8) ^ table[(c ^ frames[r, k]) & 0xFF]
+    for r in range(r0, r1):
+        c = crc[r]
+        crc[r] = (c >> 8) ^ table[(c ^ crc_extra) & 0xFF]
+
+
+@jit
+def _crcs_blocks(frames, ends, crc_extra, table):
+    """`_crcs` in blocks of CRC_BLOCK rows, one block per thread at a time."""
+    n = frames.shape[0]
+    crc = np.empty(n, dtype=np.int64)
+    for b in prange((n + CRC_BLOCK - 1) // CRC_BLOCK):
+        _crcs_into(frames, ends, crc_extra, table, crc, b * CRC_BLOCK, min(n, (b + 1) * CRC_BLOCK))
+    return crc
+
+
+@parallel_jit(min_items=PARALLEL_FRAMES)
 def finish_frames(frames, crc_extra, table):
     """Truncate, checksum and concatenate (n, 12+P) untruncated frames (len byte ignored).
 
     Returns (buf, offsets, width): width is the common frame length, or −1 if they differ.
+    Rows are independent but for their offsets (a running sum, serial).
     """
     n, size = frames.shape
     payload_size = size - HEADER_LEN - CRC_LEN
     ends = np.empty(n, dtype=np.int64)
-    for r in range(n):
+    for r in prange(n):
         plen = payload_size
         while plen > 1 and frames[r, HEADER_LEN + plen - 1] == 0:
             plen -= 1
         frames[r, 1] = plen
         ends[r] = HEADER_LEN + plen
-    crc = _crcs(frames, ends, crc_extra, table)
-    out = np.empty(n * size, dtype=np.uint8)
+    crc = _crcs_blocks(frames, ends, crc_extra, table)
     offsets = np.empty(n + 1, dtype=np.int64)
     pos = 0
     width = ends[0] + CRC_LEN if n else -1
     for r in range(n):
-        end = ends[r]
         offsets[r] = pos
-        out[pos : pos + end] = frames[r, :end]
-        out[pos + end] = crc[r] & 0xFF
-        out[pos + end + 1] = crc[r] >> 8
-        pos += end + CRC_LEN
-        if end + CRC_LEN != width:
+        pos += ends[r] + CRC_LEN
+        if ends[r] + CRC_LEN != width:
             width = -1
     offsets[n] = pos
-    return out[:pos], offsets, width
+    out = np.empty(pos, dtype=np.uint8)
+    for r in prange(n):
+        end, at = ends[r], offsets[r]
+        out[at : at + end] = frames[r, :end]
+        out[at + end] = crc[r] & 0xFF
+        out[at + end + 1] = crc[r] >> 8
+    return out, offsets, width
 
 
 @jit
@@ -99,7 +121,7 @@ def _header_ok(frame, msg_id):
     return frame_id == msg_id
 
 
-@jit
+@parallel_jit(min_items=PARALLEL_FRAMES)
 def check_uniform(frames, msg_id, crc_extra, table):
     """Validity of (n, 12+len+2) received frames carrying len payload bytes each.
 
@@ -109,9 +131,9 @@ def check_uniform(frames, msg_id, crc_extra, table):
     n, width = frames.shape
     plen = width - HEADER_LEN - CRC_LEN
     end = HEADER_LEN + plen
-    crc = _crcs(frames, np.full(n, end, dtype=np.int64), crc_extra, table)
+    crc = _crcs_blocks(frames, np.full(n, end, dtype=np.int64), crc_extra, table)
     valid = np.zeros(n, dtype=np.bool_)
-    for r in range(n):
+    for r in prange(n):
         f = frames[r]
         if f[1] != plen or not _header_ok(f, msg_id):
             continue

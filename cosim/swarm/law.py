@@ -20,14 +20,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import prange
 
 from cosim.core.jit import jit
 from cosim.core.params import Params
+from cosim.core.threads import parallel_jit
 from cosim.swarm.grid import neighbor_pairs, pair_mates
 
 #: d² > r²·BEYOND means d > r by far more than rounding: the bump is exactly 0 there
 #: (its σ-ratio is ≥ 1 with a margin of ~1e-9 against errors of ~1e-16)
 BEYOND = 1.0 + 4e-9
+PARALLEL_MAPS = 400  # fewer MAPs per tick: `control_heard` runs serially (bench_threads.py)
 
 # ----------------------------------------------------------------------------- method.md §1
 
@@ -212,7 +215,7 @@ def pair_sums(q, p, n_users, i, j, mate, law):
     return u
 
 
-@jit
+@parallel_jit(min_items=PARALLEL_MAPS)
 def control_heard(
     ids, heard, count, floor_us, heard_us, since_us, kq, kp, knu, own_q, own_p, centers,
     law_rec,
@@ -225,35 +228,47 @@ def control_heard(
     costs the entries heard, not L; the expired ones are dropped from the row on the way
     (order kept, so the terms are summed in ascending j as over a full row) and
     floor_us[i] raised to `since_us`: what is listed from then on.
-    `centers` is L×K×2: the centres each MAP received.
+    `centers` is L×K×2: the centres each MAP received. Rows are independent (`ids` has
+    no repeats): one per thread at a time (`parallel_jit`), each writing its own slots.
     """
-    law = law_rec[0]
     u = np.zeros(ids.shape[0], dtype=np.complex128)
-    for row in range(ids.shape[0]):
-        i = ids[row]
-        qi, pi = own_q[i], own_p[i]
-        sx = sy = 0.0
-        kept = 0
-        for s in range(count[i]):
-            j, t_us = heard[i, s], heard_us[i, s]
-            if t_us < since_us:
-                continue  # expired: dropped from the row
-            q, p, nu = kq[i, s], kp[i, s], knu[i, s]
-            if kept < s:  # compact: the kept slots stay first, in order
-                heard[i, kept], heard_us[i, kept] = j, t_us
-                kq[i, kept], kp[i, kept], knu[i, kept] = q, p, nu
-            kept += 1
-            if j == i:
-                continue
-            dq, dp = q - qi, p - pi
-            ux, uy = pair_term(dq.real, dq.imag, dp.real, dp.imag, nu, law)
-            sx += ux
-            sy += uy
-        count[i] = kept
-        floor_us[i] = max(floor_us[i], since_us)
-        hx, hy = navigation_of(qi.real, qi.imag, pi.real, pi.imag, centers[i], law)
-        u[row] = complex(sx + hx, sy + hy)
+    for row in prange(ids.shape[0]):
+        u[row] = _heard_row(
+            ids[row], heard, count, floor_us, heard_us, since_us, kq, kp, knu, own_q, own_p,
+            centers, law_rec,
+        )  # fmt: skip
     return u
+
+
+@jit
+def _heard_row(
+    i, heard, count, floor_us, heard_us, since_us, kq, kp, knu, own_q, own_p, centers, law_rec
+):  # fmt: skip
+    """MAP i's u of `control_heard` (a record stays out of the parallel loop's body:
+    numba cannot pass one into it)."""
+    law = law_rec[0]
+    qi, pi = own_q[i], own_p[i]
+    sx = sy = 0.0
+    kept = 0
+    for s in range(count[i]):
+        j, t_us = heard[i, s], heard_us[i, s]
+        if t_us < since_us:
+            continue  # expired: dropped from the row
+        q, p, nu = kq[i, s], kp[i, s], knu[i, s]
+        if kept < s:  # compact: the kept slots stay first, in order
+            heard[i, kept], heard_us[i, kept] = j, t_us
+            kq[i, kept], kp[i, kept], knu[i, kept] = q, p, nu
+        kept += 1
+        if j == i:
+            continue
+        dq, dp = q - qi, p - pi
+        ux, uy = pair_term(dq.real, dq.imag, dp.real, dp.imag, nu, law)
+        sx += ux
+        sy += uy
+    count[i] = kept
+    floor_us[i] = max(floor_us[i], since_us)
+    hx, hy = navigation_of(qi.real, qi.imag, pi.real, pi.imag, centers[i], law)
+    return complex(sx + hx, sy + hy)
 
 
 # ----------------------------------------------------------------------------- matrices

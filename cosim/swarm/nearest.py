@@ -18,8 +18,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import prange
 
 from cosim.core.jit import jit
+from cosim.core.threads import parallel_jit
 from cosim.swarm.grid import bin_points, candidate_matrix
 
 TRACKED = 3  # sites a point tracks exactly; the fourth nearest is its next search's hint
@@ -28,6 +30,7 @@ Y0X, Y0Y, HEAD = 0, 1, 2  # columns of the per-point floats: searched at, far bu
 BRUTE_SITES = 4  # at most this many sites (cluster centres): `refresh_few`, scan them all
 REGION_CELLS = 256  # most region cells along an axis
 TRAVEL_LIMIT_M = 1.0e5  # accumulated travel beyond which every point is searched afresh
+PARALLEL_POINTS = 20_000  # fewer points: `refresh` runs serially (bench_threads.py)
 
 
 @jit
@@ -152,7 +155,7 @@ def _assign(r, answer, nearest, counts):
             counts[answer] += 1
 
 
-@jit
+@parallel_jit(min_items=PARALLEL_POINTS)
 def refresh(y, q, q_prev, nearest, counts, state, sites, travel, region, consts, full):
     """Bring every point's nearest site up to date (more than BRUTE_SITES sites); the
     number of points searched.
@@ -168,6 +171,9 @@ def refresh(y, q, q_prev, nearest, counts, state, sites, travel, region, consts,
     inside the radius and d_leader + δ + T < far, it is the answer; if it is outside and
     radius + δ + T < far, no site is inside; else p is searched again. The test reads
     δ² < (head − travel − d_leader)², head = far + travel(t0) − ε/2, ε covering rounding.
+
+    Points are independent: each writes its own rows (`parallel_jit`); the counts per
+    site follow from the answers that changed, afterwards.
     """
     radius_m, radius_sq, reach_m = consts[0], consts[1], consts[2]
     if not full:
@@ -177,7 +183,8 @@ def refresh(y, q, q_prev, nearest, counts, state, sites, travel, region, consts,
     rx0, ry0, r_inv, rnx, rny = region[0], region[1], 1.0 / region[2], region[3], region[4]
     reach_sq, n_sites, guess_m = reach_m * reach_m, q.shape[0], 2.0 * grid[2]
     searched = 0
-    for r in range(y.shape[0]):  # all written out: a call per point costs more than it
+    before = nearest.copy()
+    for r in prange(y.shape[0]):  # all written out: a call per point costs more than it
         px, py = y[r, 0], y[r, 1]
         if not full:  # the check: the leader of the tracked sites now, and the far test
             lead_d, lead = np.inf, -1
@@ -196,7 +203,7 @@ def refresh(y, q, q_prev, nearest, counts, state, sites, travel, region, consts,
                 dx, dy = px - state[r, Y0X], py - state[r, Y0Y]
                 ok = w > 0.0 and dx * dx + dy * dy < w * w
             if ok:
-                _assign(r, lead if inside else -1, nearest, counts)
+                nearest[r] = lead if inside else -1
                 continue
         rho_m = guess_m if full else _hint_m(r, px, py, q, sites, guess_m)
         e1, s1, e2, s2, e3, s3, e4, s4 = _search(px, py, rho_m, reach_m, q, cq, order, start,
@@ -209,14 +216,26 @@ def refresh(y, q, q_prev, nearest, counts, state, sites, travel, region, consts,
         sites[r, 1] = s2 if t2 else -1
         sites[r, 2] = s3 if t3 else -1
         sites[r, HINT] = s4 if t3 and s4 < n_sites else -1
-        _assign(r, s1 if t1 and e1 < radius_sq else -1, nearest, counts)
+        nearest[r] = s1 if t1 and e1 < radius_sq else -1
         cell = _region_cell(px, py, rx0, ry0, r_inv, rnx, rny)
         sites[r, CELL] = cell
         state[r, Y0X], state[r, Y0Y] = px, py
         far = math.sqrt(min(e4 if t3 else (e3 if t2 else (e2 if t1 else e1)), reach_sq))
         state[r, HEAD] = far - 0.5e-9 * (1.0 + far) + travel[cell] if far < np.inf else np.inf
         searched += 1
+    _recount(before, nearest, counts)
     return searched
+
+
+@jit
+def _recount(before, nearest, counts):
+    """Keep the count of points per site as the answers changed from `before`."""
+    for r in range(nearest.shape[0]):
+        if before[r] != nearest[r]:
+            if before[r] >= 0:
+                counts[before[r]] -= 1
+            if nearest[r] >= 0:
+                counts[nearest[r]] += 1
 
 
 @jit

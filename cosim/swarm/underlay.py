@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
+from cosim.core import threads
 from cosim.core.jit import jit
 from cosim.core.params import Params
+
+PARALLEL_MSDS = 50_000  # fewer MSDs: the walk is drawn on one thread (bench_threads.py)
 
 
 @jit
@@ -44,17 +47,50 @@ class StaticMobility:
         return y
 
 
+@jit
+def walk_into(y: np.ndarray, u: np.ndarray, s_m: float, out: np.ndarray) -> None:
+    """`walk_step` written into out (rows of a chunk)."""
+    for k in range(y.shape[0]):
+        for c in range(y.shape[1]):
+            out[k, c] = y[k, c] + s_m * (-1.0 + 2.0 * u[k, c])
+
+
 @dataclass
 class RandomWalk:
-    """The paper's walk: y⁺ = y + s·ξ, ξ ~ U([−1, 1]²) per MSD and step."""
+    """The paper's walk: y⁺ = y + s·ξ, ξ ~ U([−1, 1]²) per MSD and step.
+
+    On several threads each takes a chunk of the MSDs and draws its part of the one
+    stream itself: a copy of the generator advanced past the draws of the rows before
+    (PCG64 jumps ahead in O(log n)), so the draws are those of one `rng.random` call,
+    bit for bit, for any number of threads.
+    """
 
     s_m: float
     rng: np.random.Generator
+    _copies: list[np.random.PCG64] = field(default_factory=list, repr=False)
+    _chooser: threads.Chooser = field(default_factory=threads.Chooser, repr=False)
 
     def step(self, y: np.ndarray) -> np.ndarray:
         # rng.uniform(-1, 1) is −1 + 2·(a double of rng.random); fused with the update
         y = np.ascontiguousarray(y, dtype=np.float64)
-        return walk_step(y, self.rng.random(y.shape), self.s_m)
+        if not threads.wants_parallel(len(y), PARALLEL_MSDS):
+            return walk_step(y, self.rng.random(y.shape), self.s_m)
+        out = np.empty_like(y)
+        start = self.rng.bit_generator.state
+        width = y.shape[1]
+
+        def chunk(k: int, a: int, b: int) -> None:
+            while len(self._copies) <= k:  # one per chunk, reused: building one seeds it
+                self._copies.append(np.random.PCG64(0))
+            bits = self._copies[k]
+            bits.state = start
+            bits.advance(a * width)
+            u = np.random.Generator(bits).random((b - a, width))
+            walk_into(y[a:b], u, self.s_m, out[a:b])
+
+        threads.in_chunks(chunk, len(y), PARALLEL_MSDS, self._chooser)
+        self.rng.bit_generator.advance(y.size)  # past every draw, as one call would be
+        return out
 
 
 @dataclass

@@ -177,7 +177,7 @@ def run_baselines(cfg: Config, opts: dict[str, Any]) -> list[dict[str, Any]]:
     keys = [f"cosim-baseline-{m}-{L}-{s}" for m, L, s in calls]
     out: list[Any] = [None] * len(calls)
     for k, res in map_tasks(_baseline_task, calls, keys, opts["workers"], opts["scheduler"],
-                            opts["local_cluster"]):  # fmt: skip
+                            opts["local_cluster"], opts.get("threads")):  # fmt: skip
         if isinstance(res, BaseException):
             m, L, s = calls[k]
             raise ReproduceError(f"baseline {m} L={L} seed {s} failed: "

@@ -86,25 +86,29 @@ def _run_all(cfg: Config, out: Path, opts: dict[str, Any]) -> dict[str, Any]:
 
 def reproduce(out: Path, cfg: Config, workers: int = 2, scheduler: str | None = None,
               local_cluster: bool = False, quiet: bool = True, force: bool = False,
-              checked: bool = False) -> dict[str, Any]:  # fmt: skip
+              checked: bool = False, threads: int | None = None) -> dict[str, Any]:  # fmt: skip
     """Run everything, write figures, claims.json and REPRODUCTION.md; return a report.
     With `local_cluster`, one LocalCluster serves every sweep and the baselines.
     First (unless `checked`, or on a remote `scheduler`) every run's resources, as
-    `cosim run` checks one: per run × workers, refused in one line unless `force`."""
+    `cosim run` checks one: per run × workers, refused in one line unless `force`.
+    `threads` per run: `cosim.app.run_threads` (the cluster started here is local)."""
     if not checked and scheduler is None:
         from cosim.app.resources import check_sweep_resources
 
-        check_sweep_resources(planned_runs(cfg), workers, force=force, what="reproduction")
+        check_sweep_resources(planned_runs(cfg), workers, force=force, what="reproduction",
+                              threads=threads)  # fmt: skip
     if local_cluster:
+        from cosim.app.run_threads import threads_per_run
         from cosim.app.sweep import dask_client
 
+        per_run = threads_per_run(workers, threads, force=True)
         with dask_client(None, workers) as client:
             return reproduce(out, cfg, workers, client.scheduler.address, False, quiet,
-                             checked=True)  # fmt: skip
+                             checked=True, threads=per_run)  # fmt: skip
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     opts = {"workers": workers, "scheduler": scheduler, "local_cluster": False, "quiet": quiet,
-            "check": False}  # fmt: skip
+            "check": False, "threads": threads}  # fmt: skip
     data = _run_all(cfg, out, opts)
     res, comp, timings = data["res"], data["comp"], data["timings"]
     figures = [*plot_resilience(res, cfg, out), *plot_comparison(comp, cfg, out),
