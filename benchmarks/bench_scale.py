@@ -1,7 +1,7 @@
 """Cost per simulated second against the swarm's size, kernel and co-simulation.
 
     python benchmarks/bench_scale.py [--sizes 80,320,1000,3000,10000] [--modes kernel,cosim]
-                                     [--repeat 3] [--out benchmarks/scale.md]
+                                     [--threads 1,2] [--repeat 3] [--out benchmarks/scale.md]
 
 Each size is the paper's world with every length scaled by √(L/80) (as the built-in
 `scale-1000` and `scale-10000`; `scaled_overrides`), with M MSDs from `MSDS`. Each
@@ -10,7 +10,10 @@ transient's first `TRANSIENT_S` and over the whole duration; the loop's wall tim
 from summary.json, peak memory from the child's max RSS. Transient cost = wall(5 s) / 5 s;
 formed-swarm cost = (wall(T) − wall(5 s)) / (T − 5 s). Best of --repeat. The last column
 divides the cost by (M + L)·log₂ L, normalised to L = 80: it stays flat or falls when the
-cost grows no faster than that. Single core (the CLI pins BLAS to one thread).
+cost grows no faster than that. Each row runs with `--threads N` for every N of
+--threads (BLAS stays single-threaded); speed-up = whole cost on 1 thread / on N, parallel
+efficiency = speed-up / N. The last columns are the whole process (`/usr/bin/time`-like:
+from fork to exit, what a user waits for) and its peak memory.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import platform
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 MSDS = {80: 2000, 320: 32_000, 1000: 100_000, 3000: 200_000, 10_000: 250_000}
@@ -49,47 +53,60 @@ def scaled_overrides(L: int, M: int, duration_s: float) -> list[str]:
     ]  # fmt: skip
 
 
-def run_once(L: int, mode: str, duration_s: float) -> tuple[float, float]:
-    """(loop wall time [s], peak RSS [MiB]) of one fresh `cosim run` process."""
+def run_once(L: int, mode: str, duration_s: float, threads: int) -> tuple[float, float, float]:
+    """(loop wall time [s], whole process [s], peak RSS [MiB]) of one fresh `cosim run`."""
     with tempfile.TemporaryDirectory() as tmp:
         sets = [a for o in scaled_overrides(L, MSDS[L], duration_s) for a in ("--set", o)]
         cmd = [sys.executable, "-m", "cosim", "run", "paper", "--mode", mode, "--no-figures",
-               "--quiet", "--out", tmp, *sets]  # fmt: skip
+               "--quiet", "--out", tmp, "--threads", str(threads), *sets]  # fmt: skip
+        t0 = time.perf_counter()
         proc = subprocess.Popen(cmd)
         _, status, usage = os.wait4(proc.pid, 0)  # this child's own rusage
+        whole_s = time.perf_counter() - t0
         proc.returncode = os.waitstatus_to_exitcode(status)
         if proc.returncode != 0:
             raise SystemExit(f"bench_scale: {' '.join(cmd)} exited {proc.returncode}")
         summary = json.loads((Path(tmp) / "summary.json").read_text())
         peak_b = summary.get("peak_rss_bytes") or usage.ru_maxrss * 1024  # ru_maxrss: KiB
-        return summary["wall_time_s"], peak_b / 2**20
+        return summary["wall_time_s"], whole_s, peak_b / 2**20
 
 
-def measure(L: int, mode: str, repeat: int) -> dict[str, float]:
-    """Best-of-repeat transient and formed costs [wall s per simulated s] and peak memory."""
+def measure(L: int, mode: str, repeat: int, threads: int = 1) -> dict[str, float]:
+    """Best-of-repeat transient and formed costs [wall s per simulated s], the whole
+    process's best time and the peak memory, on `threads` threads."""
     T = DURATION_S[L]
-    short = [run_once(L, mode, TRANSIENT_S) for _ in range(repeat)]
-    full = [run_once(L, mode, T) for _ in range(repeat)]
-    w5, wT = min(w for w, _ in short), min(w for w, _ in full)
-    return {"L": L, "M": MSDS[L], "mode": mode, "T": T, "transient": w5 / TRANSIENT_S,
-            "formed": max(wT - w5, 0.0) / (T - TRANSIENT_S), "whole": wT / T,
-            "rt_factor": T / wT, "peak_mib": max(m for _, m in full)}  # fmt: skip
+    short = [run_once(L, mode, TRANSIENT_S, threads) for _ in range(repeat)]
+    full = [run_once(L, mode, T, threads) for _ in range(repeat)]
+    w5, wT = min(r[0] for r in short), min(r[0] for r in full)
+    return {"L": L, "M": MSDS[L], "mode": mode, "threads": threads, "T": T,
+            "transient": w5 / TRANSIENT_S, "formed": max(wT - w5, 0.0) / (T - TRANSIENT_S),
+            "whole": wT / T, "rt_factor": T / wT, "process_s": min(r[1] for r in full),
+            "peak_mib": max(r[2] for r in full)}  # fmt: skip
 
 
 def table(rows: list[dict[str, float]]) -> str:
-    """Markdown table; `norm` = whole cost / ((M + L)·log₂ L), relative to L = 80's."""
-    base = {}
+    """Markdown table; `norm` = whole cost / ((M + L)·log₂ L), relative to L = 80's (same
+    mode and threads); speed-up and efficiency against 1 thread at the same L and mode."""
+    base, one = {}, {}
     for r in rows:
         r["per_n"] = r["whole"] / ((r["M"] + r["L"]) * math.log2(r["L"]))
-        base.setdefault(r["mode"], r["per_n"])
-    cols = ("L", "M", "mode", "T [s]", "transient [s/s]", "formed [s/s]", "whole [s/s]",
-            "× real time", "peak RSS [MiB]", "cost / ((M+L)·log L), rel.")  # fmt: skip
+        base.setdefault((r["mode"], r["threads"]), r["per_n"])
+        if r["threads"] == 1:
+            one[(r["L"], r["mode"])] = r["whole"]
+    cols = ("L", "M", "mode", "threads", "T [s]", "transient [s/s]", "formed [s/s]",
+            "whole [s/s]", "× real time", "speed-up", "efficiency", "process [s]",
+            "peak RSS [MiB]", "cost / ((M+L)·log L), rel.")  # fmt: skip
     head = "| " + " | ".join(cols) + " |\n|" + "---|" * len(cols)
     lines = [head]
     for r in rows:
-        lines.append(f"| {r['L']} | {r['M']} | {r['mode']} | {r['T']:g} | {r['transient']:.3f} | "
-                     f"{r['formed']:.3f} | {r['whole']:.3f} | {r['rt_factor']:.2f} | "
-                     f"{r['peak_mib']:.0f} | {r['per_n'] / base[r['mode']]:.2f} |")  # fmt: skip
+        ref = one.get((r["L"], r["mode"]))
+        up = f"{ref / r['whole']:.2f}" if ref else "—"
+        eff = f"{ref / r['whole'] / r['threads']:.2f}" if ref else "—"
+        lines.append(f"| {r['L']} | {r['M']} | {r['mode']} | {r['threads']} | {r['T']:g} | "
+                     f"{r['transient']:.3f} | {r['formed']:.3f} | {r['whole']:.3f} | "
+                     f"{r['rt_factor']:.2f} | {up} | {eff} | {r['process_s']:.1f} | "
+                     f"{r['peak_mib']:.0f} | "
+                     f"{r['per_n'] / base[(r['mode'], r['threads'])]:.2f} |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -97,14 +114,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="80,320,1000,3000,10000")
     ap.add_argument("--modes", default="kernel,cosim")
+    ap.add_argument("--threads", default="1,2", help="thread counts, e.g. 1,2")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", type=Path, default=None, help="also write the table here")
     args = ap.parse_args()
     rows = []
     for L in (int(x) for x in args.sizes.split(",")):
         for mode in args.modes.split(","):
-            rows.append(measure(L, mode, args.repeat))
-            print(f"L={L} {mode}: {rows[-1]}", file=sys.stderr, flush=True)
+            for n in (int(x) for x in args.threads.split(",")):
+                rows.append(measure(L, mode, args.repeat, n))
+                print(f"L={L} {mode} threads={n}: {rows[-1]}", file=sys.stderr, flush=True)
     text = f"{platform.processor() or platform.machine()}, Python {platform.python_version()}\n\n"
     text += table(rows) + "\n"
     sys.stdout.write(text)

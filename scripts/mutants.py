@@ -90,8 +90,8 @@ MUTANTS: tuple[Mutant, ...] = (
       "        hint = last_slot[rid] + 1 if sender > last_sender[rid] >= 0 else 0",
       "        hint = last_slot[rid] + 1 if last_sender[rid] >= 0 else 0",
       "test_knowledge_sparse", "test_compiled_swarm"),
-    m("controller-timeout", LAW, "            if t_us < since_us:",
-      "            if t_us < since_us - 10_000_000:",
+    m("controller-timeout", LAW, "        if t_us < since_us:",
+      "        if t_us < since_us - 10_000_000:",
       "test_engine", "test_compiled_swarm"),
     # --- matching, clustering, metrics (method.md §3, §4, §10)
     m("matching-capacity", "cosim/swarm/matching.py",
@@ -271,6 +271,21 @@ MUTANTS: tuple[Mutant, ...] = (
       "        loose = [a for a in heard if not (heard[a] - first[a] >= SESSION_S and",
       "        loose = [a for a in heard if True or not (heard[a] - first[a] >= SESSION_S and",
       "test_peer_flood"),
+    # --- issue 23: threads
+    m("refresh-counts-not-kept", "cosim/swarm/nearest.py",
+      "    _recount(before, nearest, counts)\n    return searched",
+      "    return searched", "test_nearest_local", "test_matching"),
+    m("walk-chunk-offset", "cosim/swarm/underlay.py", "            bits.advance(a * width)",
+      "            bits.advance(a)", "test_threads"),
+    m("walk-stream-left-behind", "cosim/swarm/underlay.py",
+      "        self.rng.bit_generator.advance(y.size)", "        self.rng.bit_generator.advance(1)",
+      "test_threads"),
+    m("crc-block-short", "cosim/mavlink/wire.py",
+      "crc, b * CRC_BLOCK, min(n, (b + 1) * CRC_BLOCK))",
+      "crc, b * CRC_BLOCK, min(n, (b + 1) * CRC_BLOCK - 1))",
+      "test_mavcodec", "test_threads"),
+    m("sweep-threads-oversubscribed", "cosim/app/run_threads.py",
+      "    if workers * requested > cpus and not force:", "    if False:", "test_threads"),
 )  # fmt: skip
 
 

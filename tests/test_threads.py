@@ -192,3 +192,24 @@ def test_set_threads_in_the_api_and_the_default():
     assert cosim.set_threads(1) == 1 and threads.threads() == 1
     assert cosim.set_threads(None) == threads.default_threads()
     assert threads.default_threads() == min(len(os.sched_getaffinity(0)), threads.most_threads())
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_frames_packed_and_checked_in_blocks_match_pymavlink(parallel):
+    """600 frames (more than two CRC blocks of 256): every checksum is pymavlink's, and
+    every frame checks valid, serially and forced parallel."""
+    from pymavlink.dialects.v20 import common as mav
+
+    from cosim.mavlink.messages import LOCAL_POSITION
+
+    n = 600
+    with threads.threads_set(min(2, threads.most_threads())):
+        ctx = threads.every_call_parallel() if parallel else threads.threads_set(1)
+        with ctx:
+            batch = LOCAL_POSITION.pack({"x": np.arange(n, dtype=float), "vy": 0.5}, sysid=7)
+            parsed = LOCAL_POSITION.parse(batch)
+    assert parsed.valid.all() and len(parsed.valid) == n
+    reader = mav.MAVLink(None)
+    msgs = reader.parse_buffer(bytes(batch.buf)) or []
+    assert len(msgs) == n and reader.total_receive_errors == 0
+    assert [m.x for m in msgs] == list(range(n))
