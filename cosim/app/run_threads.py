@@ -5,7 +5,8 @@ Locally (a process pool or a LocalCluster) each run gets the CPUs divided among 
 workers unless told (`--threads`); more workers × threads than CPUs is refused in one
 line unless forced. On a remote dask scheduler each run follows its worker: the
 worker's `threads` resource if it declares one (`dask worker --resources threads=4`),
-else its host's CPUs divided among the worker's task slots.
+else its host's CPUs divided among the worker's task slots (one thread per run when
+the slots share one process and numba has no thread-safe layer).
 """
 
 from __future__ import annotations
@@ -14,7 +15,13 @@ from collections.abc import Callable
 from typing import Any
 
 from cosim.core.errors import ScenarioError
-from cosim.core.threads import available_cpus, check_threads, most_threads, set_threads
+from cosim.core.threads import (
+    available_cpus,
+    check_threads,
+    most_threads,
+    set_threads,
+    threadsafe_layer,
+)
 
 
 def threads_per_run(workers: int, requested: int | None, *, force: bool = False) -> int:
@@ -45,8 +52,11 @@ def worker_threads() -> int:
         worker = get_worker()
     except (ImportError, ValueError):
         return available_cpus()
+    slots = max(worker.state.nthreads, 1)
+    if slots > 1 and not threadsafe_layer():
+        return 1  # runs side by side in one process: numba's workqueue cannot share
     declared = worker.state.total_resources.get("threads")
-    share = int(declared) if declared else available_cpus() // max(worker.state.nthreads, 1)
+    share = int(declared) if declared else available_cpus() // slots
     return max(1, min(share, most_threads()))
 
 

@@ -42,6 +42,21 @@ def most_threads() -> int:
     return int(nb.config.NUMBA_NUM_THREADS)
 
 
+def threadsafe_layer() -> bool:
+    """Whether numba has a threading layer that several Python threads may launch
+    parallel loops on at once (TBB or OpenMP; its own `workqueue` aborts the process).
+    OpenMP needs libgomp, which most Linux systems have (Debian: libgomp1)."""
+    import importlib
+
+    for name in ("numba.np.ufunc.tbbpool", "numba.np.ufunc.omppool"):
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            continue
+        return True
+    return False
+
+
 def default_threads() -> int:
     """Every CPU this process may use, within what numba can run."""
     return max(1, min(available_cpus(), most_threads()))
