@@ -67,25 +67,28 @@ class RandomWalk:
 
     s_m: float
     rng: np.random.Generator
-    _copies: list[np.random.PCG64] = field(default_factory=list, repr=False)
+    _copies: list[np.random.Generator] = field(default_factory=list, repr=False)
     _chooser: threads.Chooser = field(default_factory=threads.Chooser, repr=False)
+    _draws: np.ndarray = field(default_factory=lambda: np.empty((0, 2)), repr=False)
 
     def step(self, y: np.ndarray) -> np.ndarray:
         # rng.uniform(-1, 1) is −1 + 2·(a double of rng.random); fused with the update
         y = np.ascontiguousarray(y, dtype=np.float64)
+        if self._draws.shape != y.shape:  # kept: a fresh 2·M doubles each step costs
+            self._draws = np.empty_like(y)  # the page faults of a new allocation
         if not threads.wants_parallel(len(y), PARALLEL_MSDS):
-            return walk_step(y, self.rng.random(y.shape), self.s_m)
+            return walk_step(y, self.rng.random(out=self._draws), self.s_m)
         out = np.empty_like(y)
         start = self.rng.bit_generator.state
         width = y.shape[1]
 
         def chunk(k: int, a: int, b: int) -> None:
             while len(self._copies) <= k:  # one per chunk, reused: building one seeds it
-                self._copies.append(np.random.PCG64(0))
-            bits = self._copies[k]
-            bits.state = start
-            bits.advance(a * width)
-            u = np.random.Generator(bits).random((b - a, width))
+                self._copies.append(np.random.Generator(np.random.PCG64(0)))
+            gen = self._copies[k]
+            gen.bit_generator.state = start
+            gen.bit_generator.advance(a * width)
+            u = gen.random(out=self._draws[a:b])
             walk_into(y[a:b], u, self.s_m, out[a:b])
 
         threads.in_chunks(chunk, len(y), PARALLEL_MSDS, self._chooser)
