@@ -13,9 +13,13 @@ from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
 import numpy as np
+from numba import prange
 
 from cosim.core.jit import jit, record
 from cosim.core.params import Params
+from cosim.core.threads import ROW_BLOCK, parallel_jit
+
+PARALLEL_VEHICLES = 2048  # fewer vehicles per step: `autopilot_step` runs serially
 
 
 @dataclass
@@ -152,21 +156,35 @@ def limit_norm(x, y, limit):
     return x, y
 
 
-@jit
+@parallel_jit(min_items=PARALLEL_VEHICLES, size_arg=8)
 def autopilot_step(
     q, p, sp_pos, sp_vel, sp_acc, use, t_target, accel, idx, gust, cfg_rec, t_s, dt_s
 ):
     """One step of the vehicles idx from t_s − dt_s to t_s (`AutopilotDynamics` doc);
-    gust: (len(idx), 2) white accelerations, or empty; cfg: an `AutopilotConfig` record."""
-    cfg = cfg_rec[0]
-    kp, kv, blend = cfg.kp, cfg.kv, cfg.blend
-    max_accel, max_speed = cfg.max_accel, cfg.max_speed
+    gust: (len(idx), 2) white accelerations, or empty; cfg: an `AutopilotConfig` record.
+    The vehicles (distinct) in blocks of ROW_BLOCK, one block per thread at a time."""
     full = True  # every axis of every vehicle uses all three: the controller's setpoints
     for v in idx:
         for ax in range(2):
             full = full and use[0, v, ax] and use[1, v, ax] and use[2, v, ax]
+    n = idx.shape[0]
+    for b in prange((n + ROW_BLOCK - 1) // ROW_BLOCK):
+        k0, k1 = b * ROW_BLOCK, min(n, (b + 1) * ROW_BLOCK)
+        _autopilot_rows(q, p, sp_pos, sp_vel, sp_acc, use, t_target, accel, idx, gust,
+                        cfg_rec, t_s, dt_s, full, k0, k1)  # fmt: skip
+
+
+@jit
+def _autopilot_rows(
+    q, p, sp_pos, sp_vel, sp_acc, use, t_target, accel, idx, gust, cfg_rec, t_s, dt_s, full,
+    k0, k1,
+):  # fmt: skip
+    """`autopilot_step` of idx[k0:k1]."""
+    cfg = cfg_rec[0]
+    kp, kv, blend = cfg.kp, cfg.kv, cfg.blend
+    max_accel, max_speed = cfg.max_accel, cfg.max_speed
     cmd = np.empty(2)
-    for k in range(idx.shape[0]):
+    for k in range(k0, k1):
         v = idx[k]
         tau = t_s - t_target[v]
         for ax in range(2):

@@ -23,9 +23,11 @@ from collections import Counter
 from typing import NamedTuple
 
 import numpy as np
+from numba import prange
 from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.jit import jit, record
+from cosim.core.threads import ROW_BLOCK, parallel_jit
 from cosim.mavlink import wire
 from cosim.mavlink.checks import WRONG_TARGET, count_reasons, refusal_reasons
 from cosim.mavlink.codec import FrameBatch, check_uint32, split_by_msgid
@@ -41,6 +43,7 @@ from cosim.mavlink.messages import (
     sysid_of,
 )
 from cosim.mavlink.px4modes import FORCE_BIT
+from cosim.mavlink.wire import PARALLEL_FRAMES
 from cosim.vehicles.dynamics import Setpoints
 
 log = logging.getLogger(__name__)
@@ -143,14 +146,23 @@ def receive_setpoint_rows(
     return verdict
 
 
-@jit
+@parallel_jit(min_items=PARALLEL_FRAMES)
 def pack_local_position(frames, at_rec, q, p, idx, t_ms, z, sysids, counter, compid):
     """Write LOCAL_POSITION_NED fields (vz = 0) and ids of vehicles idx into template
     frames (at: the `LocalPositionLayout`); each frame's seq is its vehicle's counter
-    (mod 256), then counted."""
+    (mod 256), then counted. The vehicles (distinct) in blocks of ROW_BLOCK frames."""
+    n = idx.shape[0]
+    for b in prange((n + ROW_BLOCK - 1) // ROW_BLOCK):
+        _local_position_rows(frames, at_rec, q, p, idx, t_ms, z, sysids, counter, compid,
+                             b * ROW_BLOCK, min(n, (b + 1) * ROW_BLOCK))  # fmt: skip
+
+
+@jit
+def _local_position_rows(frames, at_rec, q, p, idx, t_ms, z, sysids, counter, compid, k0, k1):
+    """`pack_local_position` of frames k0..k1."""
     at = at_rec[0]
     scratch = np.empty(1, dtype=np.float32)
-    for k in range(idx.shape[0]):
+    for k in range(k0, k1):
         v = idx[k]
         wire.write_uint(frames, k, at.time_boot_ms, 4, t_ms)
         wire.write_f32(frames, k, at.x, q[v, 0], scratch)

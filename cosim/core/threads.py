@@ -24,6 +24,9 @@ import numba as nb
 
 from cosim.core.jit import jit
 
+#: rows a parallel loop over frames or vehicles gives one thread at a time (`prange`
+#: over blocks: a block's scratch buffers are its own)
+ROW_BLOCK = 256
 _setting: int | None = None  # None: every CPU this process may use
 _forced = False  # `every_call_parallel`: the warm-up compiles the parallel copies
 _pool: ThreadPoolExecutor | None = None  # `in_chunks`' workers, made on first use

@@ -14,11 +14,14 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import prange
 from pymavlink.dialects.v20 import common as mav
 
 from cosim.core.jit import jit, record
+from cosim.core.threads import ROW_BLOCK, parallel_jit
 from cosim.mavlink import wire
 from cosim.mavlink.messages import AUTOPILOT_COMPID, COMPANION_COMPID, SETPOINT_TYPE_MASK
+from cosim.mavlink.wire import PARALLEL_FRAMES
 
 
 class SetpointHeader(NamedTuple):
@@ -77,21 +80,31 @@ def store_state_rows(
     return stored
 
 
-@jit
+@parallel_jit(min_items=PARALLEL_FRAMES)
 def pack_setpoints(frames, at_rec, head_rec, t_ms, own_q, own_p, u, ids, sysids, counter):
     """Write SET_POSITION_TARGET_LOCAL_NED fields and ids into template frames; each
     frame's seq is its sender's counter (mod 256), then counted.
 
     at: the message's `SetpointLayout`; head: the `SetpointHeader`; t_ms: time_boot_ms.
     Position q̂ + T p̂ + ½T²u and velocity p̂ + T u: the state the double integrator
-    reaches after one period T (module doc).
+    reaches after one period T (module doc). The senders (distinct) in blocks of
+    ROW_BLOCK frames, one block per thread at a time.
     """
+    n = ids.shape[0]
+    for b in prange((n + ROW_BLOCK - 1) // ROW_BLOCK):
+        _setpoint_rows(frames, at_rec, head_rec, t_ms, own_q, own_p, u, ids, sysids, counter,
+                       b * ROW_BLOCK, min(n, (b + 1) * ROW_BLOCK))  # fmt: skip
+
+
+@jit
+def _setpoint_rows(frames, at_rec, head_rec, t_ms, own_q, own_p, u, ids, sysids, counter, k0, k1):
+    """`pack_setpoints` of frames k0..k1."""
     at = at_rec[0]
     head = head_rec[0]
     period_s, z = head.period_s, head.z_m
     half_t2 = 0.5 * period_s * period_s
     scratch = np.empty(1, dtype=np.float32)
-    for k in range(ids.shape[0]):
+    for k in range(k0, k1):
         i = ids[k]
         q, p, a = own_q[i], own_p[i], u[k]
         wire.write_uint(frames, k, at.time_boot_ms, 4, t_ms)
