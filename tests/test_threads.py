@@ -109,6 +109,7 @@ def test_chunk_bounds_cover_every_item_once():
 
 def test_chooser_takes_the_faster_path_and_probes_the_other():
     c = threads.Chooser()
+    c.warm = [True, True]  # (each path's first call is not counted: tested below)
     first = [c.pick_parallel() for _ in range(1)]
     c.record(True, 1e-3, 100)  # parallel: 10 µs per item
     second = c.pick_parallel()
@@ -124,6 +125,13 @@ def test_chooser_takes_the_faster_path_and_probes_the_other():
     assert sum(c.pick_parallel() for _ in range(threads.Chooser.PROBE_EVERY)) >= (
         threads.Chooser.PROBE_EVERY - 1
     )
+    fresh = threads.Chooser()
+    order = []
+    for _ in range(4):  # a first call of each path (a pool starting) is not counted
+        p = fresh.pick_parallel()
+        order.append(p)
+        fresh.record(p, 1.0, 1)
+    assert order == [True, True, False, False] and fresh.cost == [1.0, 1.0]
 
 
 def test_below_the_threshold_or_on_one_thread_the_serial_copy_runs(monkeypatch):

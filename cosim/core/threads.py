@@ -130,6 +130,7 @@ class Chooser:
 
     def __init__(self) -> None:
         self.cost = [0.0, 0.0]  # serial, parallel: seconds per item (0: not yet known)
+        self.warm = [False, False]  # each path's first call (a thread pool starting) is not counted
         self.calls = 0
 
     def pick_parallel(self) -> bool:
@@ -143,8 +144,11 @@ class Chooser:
 
     def record(self, parallel: bool, seconds: float, items: int) -> None:
         """Fold one call's time into its path's running mean."""
-        per_item = max(seconds, 1e-9) / max(items, 1)
         k = int(parallel)
+        if not self.warm[k]:
+            self.warm[k] = True
+            return
+        per_item = max(seconds, 1e-9) / max(items, 1)
         self.cost[k] = per_item if not self.cost[k] else (
             (1 - self.WEIGHT) * self.cost[k] + self.WEIGHT * per_item
         )  # fmt: skip
