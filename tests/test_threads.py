@@ -110,21 +110,31 @@ def test_chunk_bounds_cover_every_item_once():
 def test_chooser_takes_the_faster_path_and_probes_the_other():
     c = threads.Chooser()
     c.warm = [True, True]  # (each path's first call is not counted: tested below)
-    first = [c.pick_parallel() for _ in range(1)]
+    assert c.pick_parallel() is True
     c.record(True, 1e-3, 100)  # parallel: 10 µs per item
-    second = c.pick_parallel()
+    assert c.pick_parallel() is False
     c.record(False, 1e-4, 100)  # serial: 1 µs per item, faster
     picks = []
-    for _ in range(3 * threads.Chooser.PROBE_EVERY):
+    for _ in range(4000):  # parallel stays slower: tried after 32 calls, then 64, 128, …
         p = c.pick_parallel()
         picks.append(p)
         c.record(p, 1e-3 if p else 1e-4, 100)
-    assert first == [True] and second is False
-    assert 0 < sum(picks) <= 3, "the slower path is only probed"
-    c.cost = [1e-5, 1e-6]  # now parallel is faster
-    assert sum(c.pick_parallel() for _ in range(threads.Chooser.PROBE_EVERY)) >= (
-        threads.Chooser.PROBE_EVERY - 1
-    )
+    tries = [k for k, p in enumerate(picks) if p]
+    assert 3 <= len(tries) <= 8, tries
+    assert all(b - a >= 60 for a, b in itertools.pairwise(tries[1:])), tries
+    c.cost = [1e-5, 1e-6]  # now parallel is faster: taken at the next try, then kept
+    c.next_probe = c.calls + 1
+    picks = []
+    for _ in range(200):
+        p = c.pick_parallel()
+        picks.append(p)
+        c.record(p, 1e-5 if p else 1e-3, 100)
+    assert picks[0] is False and all(picks[1:60])  # the due try of serial, then parallel
+    c.cost, c.interval = [1e-6, 1.1e-6], 512  # serial a little faster; a try of parallel
+    c.next_probe = c.calls + 1
+    assert c.pick_parallel() is True
+    c.record(True, 1e-5, 100)  # wins: parallel from now on, tries of serial every 32 again
+    assert c.pick_parallel() is True and c.interval == threads.Chooser.PROBE_EVERY
     fresh = threads.Chooser()
     order = []
     for _ in range(4):  # a first call of each path (a pool starting) is not counted

@@ -89,7 +89,9 @@ def _views() -> None:
 @cache
 def _exercise() -> None:
     _runs()
-    with threads.every_call_parallel():  # the parallel copies of the same loops
+    # the parallel copies of the same loops, on one thread: compiled or loaded, not
+    # waiting for threads (on a busy machine a parallel call can wait a time slice)
+    with threads.threads_set(1), threads.every_call_parallel():
         _runs()
     _public_law()
     _codec()

@@ -121,29 +121,37 @@ class Chooser:
     A parallel call waits for its slowest thread: on a machine whose other cores are
     busy, a thread may wait a whole time slice of another process (measured here:
     ~8 ms per call against 3 µs idle), and the serial path wins. So the faster path
-    (running mean of seconds per item) is taken, the other tried every PROBE_EVERY
-    calls. Both give the same bits, so this changes the speed only, never the outputs.
+    (running mean of seconds per item) is taken and the other tried now and then:
+    after PROBE_EVERY calls, twice as long after each try it loses (up to PROBE_MAX),
+    so a busy machine pays little for the tries. Both paths give the same bits: this
+    changes the speed only, never the outputs.
     """
 
     PROBE_EVERY = 32
+    PROBE_MAX = 2048
     WEIGHT = 0.25  # of the newest call in the running mean
 
     def __init__(self) -> None:
         self.cost = [0.0, 0.0]  # serial, parallel: seconds per item (0: not yet known)
-        self.warm = [False, False]  # each path's first call (a thread pool starting) is not counted
+        self.warm = [False, False]  # a path's first call (a pool starting) is not counted
         self.calls = 0
+        self.interval = self.PROBE_EVERY  # calls between two tries of the slower path
+        self.next_probe = self.PROBE_EVERY
+        self.probing = False
 
     def pick_parallel(self) -> bool:
         """Whether the next call should take the parallel path."""
         self.calls += 1
         serial, parallel = self.cost
         if not parallel or not serial:
-            return not parallel  # each path once first: parallel, then serial
+            return not parallel  # each path first: parallel, then serial
         faster = parallel <= serial
-        return not faster if self.calls % self.PROBE_EVERY == 0 else faster
+        self.probing = self.calls >= self.next_probe
+        return not faster if self.probing else faster
 
     def record(self, parallel: bool, seconds: float, items: int) -> None:
-        """Fold one call's time into its path's running mean."""
+        """Fold one call's time into its path's running mean; after a try of the slower
+        path, set when to try it next."""
         k = int(parallel)
         if not self.warm[k]:
             self.warm[k] = True
@@ -152,6 +160,11 @@ class Chooser:
         self.cost[k] = per_item if not self.cost[k] else (
             (1 - self.WEIGHT) * self.cost[k] + self.WEIGHT * per_item
         )  # fmt: skip
+        if self.probing:
+            self.probing = False
+            lost = self.cost[k] > self.cost[1 - k]
+            self.interval = min(2 * self.interval, self.PROBE_MAX) if lost else self.PROBE_EVERY
+            self.next_probe = self.calls + self.interval
 
     def run(self, items: int, serial: Callable[[], Any], parallel: Callable[[], Any]) -> Any:
         """serial() or parallel(), whichever this chooser picks, timed."""
