@@ -31,8 +31,9 @@ from tests.cli_process import ENV, ROOT
 MACHINE = {"wall_time_s", "total_wall_time_s", "load_s", "steps_per_s", "realtime_factor",
            "started_at", "ended_at", "pid", "host", "peak_rss_bytes", "estimate", "tlog",
            "threads"}  # fmt: skip
-#: past every loop's threshold: 500 MAPs (control law), 60 000 MSDs (walk, matching)
-BIG = ("L=500", "M=60000", "n_max=150", "duration_s=0.4", "init_pos_box_m=[-250.0, 250.0]")
+#: past every loop's threshold: 600 MAPs (control law, frames, vehicles), 60 000 MSDs
+#: (walk, matching)
+BIG = ("L=600", "M=60000", "n_max=150", "duration_s=0.4", "init_pos_box_m=[-250.0, 250.0]")
 SMALL = Params(M=3000, L=30, duration_s=0.6, init_pos_box_m=(-60.0, 60.0),
                failures=(FailureEvent(t_s=0.4, fraction=0.2),))  # fmt: skip
 
@@ -76,7 +77,7 @@ def _run_cli(tmp_path, n: int) -> dict[str, bytes]:
 
 
 def test_cli_threads_1_2_4_byte_identical(tmp_path):
-    """`cosim run --threads N` for N = 1, 2, 4 on 500 MAPs and 60 000 MSDs."""
+    """`cosim run --threads N` for N = 1, 2, 4 on 600 MAPs and 60 000 MSDs."""
     outputs = {n: _run_cli(tmp_path, n) for n in (1, 2, 4)}
     for n in (2, 4):
         for name, data in outputs[1].items():

@@ -19,7 +19,7 @@ from cosim.core.jit import jit, record
 from cosim.core.params import Params
 from cosim.core.threads import ROW_BLOCK, parallel_jit
 
-PARALLEL_VEHICLES = 2048  # fewer vehicles per step: `autopilot_step` runs serially
+PARALLEL_VEHICLES = 512  # fewer vehicles per step: `autopilot_step` runs serially
 
 
 @dataclass

@@ -35,7 +35,7 @@ MAX_PAYLOAD_LEN = 255  # the len byte's largest value
 MAX_UNSIGNED_FRAME_LEN = HEADER_LEN + MAX_PAYLOAD_LEN + CRC_LEN  # 267
 MAX_FRAME_LEN = MAX_UNSIGNED_FRAME_LEN + SIGNATURE_LEN  # 280: the longest MAVLink 2 frame
 CRC_BLOCK = 256  # rows whose checksums run side by side (a block per thread at a time)
-PARALLEL_FRAMES = 2048  # fewer frames per batch: packing and checking run serially
+PARALLEL_FRAMES = 512  # fewer frames per batch: packing and checking run serially
 
 
 @jit

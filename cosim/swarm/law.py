@@ -30,7 +30,7 @@ from cosim.swarm.grid import neighbor_pairs, pair_mates
 #: d² > r²·BEYOND means d > r by far more than rounding: the bump is exactly 0 there
 #: (its σ-ratio is ≥ 1 with a margin of ~1e-9 against errors of ~1e-16)
 BEYOND = 1.0 + 4e-9
-PARALLEL_MAPS = 400  # fewer MAPs per tick: `control_heard` runs serially (bench_threads.py)
+PARALLEL_MAPS = 200  # fewer MAPs per tick: `control_heard` runs serially (bench_threads.py)
 
 # ----------------------------------------------------------------------------- method.md §1
 

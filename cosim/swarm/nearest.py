@@ -30,7 +30,7 @@ Y0X, Y0Y, HEAD = 0, 1, 2  # columns of the per-point floats: searched at, far bu
 BRUTE_SITES = 4  # at most this many sites (cluster centres): `refresh_few`, scan them all
 REGION_CELLS = 256  # most region cells along an axis
 TRAVEL_LIMIT_M = 1.0e5  # accumulated travel beyond which every point is searched afresh
-PARALLEL_POINTS = 20_000  # fewer points: `refresh` runs serially (bench_threads.py)
+PARALLEL_POINTS = 10_000  # fewer points: `refresh` runs serially (bench_threads.py)
 
 
 @jit
