@@ -285,6 +285,9 @@ MUTANTS: tuple[Mutant, ...] = (
       "crc, b * CRC_BLOCK, min(n, (b + 1) * CRC_BLOCK))",
       "crc, b * CRC_BLOCK, min(n, (b + 1) * CRC_BLOCK - 1))",
       "test_mavcodec", "test_threads"),
+    m("sweep-pool-forked", "cosim/app/sweep.py",
+      '    context = multiprocessing.get_context("spawn") if threaded else None',
+      "    context = None", "test_threads"),
     m("sweep-threads-oversubscribed", "cosim/app/run_threads.py",
       "    if workers * requested > cpus and not force:", "    if False:", "test_threads"),
 )  # fmt: skip

@@ -232,3 +232,25 @@ def test_frames_packed_and_checked_in_blocks_match_pymavlink(parallel):
     msgs = reader.parse_buffer(bytes(batch.buf)) or []
     assert len(msgs) == n and reader.total_receive_errors == 0
     assert [m.x for m in msgs] == list(range(n))
+
+
+def _pack_forced(n: int) -> int:
+    """In a pool worker: a batch packed with every loop forced parallel (OpenMP used)."""
+    from cosim.mavlink.messages import LOCAL_POSITION
+
+    with threads.every_call_parallel():
+        return len(LOCAL_POSITION.pack({"x": np.arange(float(n))}, sysid=1).buf)
+
+
+def test_threaded_pool_workers_are_spawned_not_forked():
+    """After this process used OpenMP (a parallel loop on 2 threads), a pool whose runs
+    use threads still works: its workers are spawned — GNU OpenMP aborts a forked child
+    that uses it after its parent did (`cosim.run`, then `cosim.run_sweep`)."""
+    from cosim.app.sweep import process_pool
+
+    if threads.most_threads() < 2:
+        pytest.skip("one thread here")
+    with threads.threads_set(2):
+        expected = _pack_forced(3000)
+        with process_pool(1, Threaded(_pack_forced, 2)) as pool:
+            assert list(pool.map(Threaded(_pack_forced, 2), [3000, 3000])) == [expected] * 2

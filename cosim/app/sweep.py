@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import multiprocessing
 import os
 import statistics
 import sys
@@ -72,6 +73,15 @@ def run_one(spec: str, overrides: tuple[str, ...], mode: str, seed: int) -> dict
     return out
 
 
+def process_pool(workers: int, task: Callable[..., Any]) -> ProcessPoolExecutor:
+    """A local pool for `task`: forked workers (they start at once), or spawned ones when
+    its runs use threads — GNU OpenMP aborts a forked child that uses it after its parent
+    did (a `cosim.run` before a `cosim.run_sweep` in one process)."""
+    threaded = isinstance(task, Threaded) and (task.threads or 1) > 1
+    context = multiprocessing.get_context("spawn") if threaded else None
+    return ProcessPoolExecutor(max_workers=workers, mp_context=context)
+
+
 def sweep(
     spec: str,
     seeds: list[int],
@@ -94,7 +104,7 @@ def sweep(
     if announce is not None:
         announce(header(spec, [mode], seeds, len(seeds), workers))
     task = Threaded(run_one, threads_per_run(workers, threads, force=True))
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with process_pool(workers, task) as pool:
         rows = list(
             pool.map(task, *zip(*[(spec, overrides, mode, s) for s in seeds], strict=True))
         )
@@ -240,7 +250,7 @@ def _describe(run: Run) -> str:
 
 def pool_map(fn: Callable[..., Any], calls: list[tuple], workers: int) -> Iterator[tuple[int, Any]]:
     """(index, result or exception) of fn(*calls[index]) as each finishes, on a local pool."""
-    pool = ProcessPoolExecutor(max_workers=workers)
+    pool = process_pool(workers, fn)
     try:
         futures = {pool.submit(fn, *args): k for k, args in enumerate(calls)}
         for fut in pool_completed(futures):
