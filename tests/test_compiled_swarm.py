@@ -302,3 +302,26 @@ def test_compiled_beacon_frames_equal_the_codec():
     ids = np.arange(fast.n)[::2]
     for t_us in (0, 123_456, 2**40 + 3):
         assert fast.beacons(ids, t_us).frames() == ref_controller.beacons(slow, ids, t_us).frames()
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_control_mated_with_unsorted_pairs_sums_in_the_pairs_order(parallel):
+    """Pairs not sorted by i (no mates): the terms summed in the pairs' order, as the
+    numpy reference's bincount does, serially and in parallel (rows summed per MAP only
+    when the pairs are sorted)."""
+    from cosim.core import threads
+
+    params = Params(**LAWS["no-plateau"])
+    q, p, n_users, centers = _swarm(5, 60, 90.0)
+    i, j = neighbor_pairs(q, params.r + 3.0)
+    order = np.random.default_rng(2).permutation(len(i))
+    i, j = i[order], j[order]
+    neighbor = ((q[j] - q[i]) ** 2).sum(axis=1) <= params.r**2
+    want = ref_law.control_from_pairs(q, p, n_users, centers, i, j, neighbor, params)
+    mate = np.full(len(i), -1, dtype=np.int64)
+    with threads.threads_set(min(2, threads.most_threads())):
+        run = threads.every_call_parallel() if parallel else threads.threads_set(1)
+        with run:
+            got = swarm_law.control_mated(q, p, n_users, centers, i, j, mate, params.law_record)
+    np.testing.assert_array_equal(got[:, 0], want.real)
+    np.testing.assert_array_equal(got[:, 1], want.imag)

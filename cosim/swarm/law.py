@@ -148,71 +148,105 @@ def navigation_of(qx, qy, px, py, centers, law):
     return law.c1 * (gx - qx) - law.c2 * px, law.c1 * (gy - qy) - law.c2 * py
 
 
-@jit
 def control_pairs(q, p, n_users, centers, i, j, law_rec):
     """u = f + g + h (L×2) of MAPs that see each other exactly, from directed pairs (i, j)
     sorted by i (a superset of the neighbours is fine: pairs beyond r add exact zeros)."""
     return control_mated(q, p, n_users, centers, i, j, pair_mates(i, j, q.shape[0]), law_rec)
 
 
-@jit
+@parallel_jit(min_items=PARALLEL_MAPS)
 def control_mated(q, p, n_users, centers, i, j, mate, law_rec):
     """`control_pairs` given `pair_mates`: the shape of a pair (square root, cosine, Ψ)
     is computed once for both directions. The mirrored pair's differences are the exact
     negatives, so its term is the one `pair_term` gives; the terms are then summed in
-    the pairs' order, bit for bit as one `pair_term` per directed pair."""
-    law = law_rec[0]
-    u = pair_sums(q, p, n_users, i, j, mate, law)
-    for a in range(q.shape[0]):
-        hx, hy = navigation_of(q[a, 0], q[a, 1], p[a, 0], p[a, 1], centers, law)
-        u[a, 0] += hx
-        u[a, 1] += hy
+    the pairs' order, bit for bit as one `pair_term` per directed pair. In parallel:
+    the pairs (each mate pair by its first), then the MAPs (each its own row's pairs,
+    in order)."""
+    tx, ty = np.empty(i.shape[0]), np.empty(i.shape[0])
+    for k in prange(i.shape[0]):
+        _pair_into(k, q, p, n_users, i, j, mate, law_rec, tx, ty)
+    starts = _row_starts(i, q.shape[0])
+    u = np.zeros((q.shape[0], 2))
+    _unsorted_rows(starts, i, tx, ty, u)
+    for a in prange(q.shape[0]):
+        _row_into(a, starts, i, tx, ty, q, p, centers, law_rec, u)
     return u
 
 
-@jit
+@parallel_jit(min_items=PARALLEL_MAPS)
 def control_mated_each(q, p, n_users, centers, i, j, mate, law_rec):
     """`control_mated` where each MAP has its own centres: `centers` is L×K×2 (the
     consensus estimates, one row per MAP of q)."""
-    law = law_rec[0]
-    u = pair_sums(q, p, n_users, i, j, mate, law)
-    for a in range(q.shape[0]):
-        hx, hy = navigation_of(q[a, 0], q[a, 1], p[a, 0], p[a, 1], centers[a], law)
-        u[a, 0] += hx
-        u[a, 1] += hy
+    tx, ty = np.empty(i.shape[0]), np.empty(i.shape[0])
+    for k in prange(i.shape[0]):
+        _pair_into(k, q, p, n_users, i, j, mate, law_rec, tx, ty)
+    starts = _row_starts(i, q.shape[0])
+    u = np.zeros((q.shape[0], 2))
+    _unsorted_rows(starts, i, tx, ty, u)
+    for a in prange(q.shape[0]):
+        _row_into(a, starts, i, tx, ty, q, p, centers[a], law_rec, u)
     return u
 
 
 @jit
-def pair_sums(q, p, n_users, i, j, mate, law):
-    """Σ over the pairs (i, j) of f + g per MAP (L×2): `control_mated` without h."""
-    n = q.shape[0]
-    tx = np.empty(i.shape[0])
-    ty = np.empty(i.shape[0])
-    for k in range(i.shape[0]):
-        m = mate[k]
-        if 0 <= m < k:
-            continue  # done with its mate
-        a, b = i[k], j[k]
-        dx, dy = q[b, 0] - q[a, 0], q[b, 1] - q[a, 1]
-        dpx, dpy = p[b, 0] - p[a, 0], p[b, 1] - p[a, 1]
-        sq = dx * dx + dy * dy
-        if sq > law.r2 * BEYOND:  # surely past r: exact zeros both ways
-            tx[k] = ty[k] = 0.0
-            if m >= 0:
-                tx[m] = ty[m] = 0.0
-            continue
-        root, a_ij, psi = pair_shape(sq, law)
-        tx[k], ty[k] = pair_finish(dx, dy, dpx, dpy, n_users[b], sq, root, a_ij, psi, law)
+def _pair_into(k, q, p, n_users, i, j, mate, law_rec, tx, ty):
+    """Pair k's f + g into tx[k], ty[k], and its mate's (the mirrored pair) if k is the
+    first of the two; the second does nothing (its slots are the first's to write)."""
+    law = law_rec[0]
+    m = mate[k]
+    if 0 <= m < k:
+        return  # done with its mate
+    a, b = i[k], j[k]
+    dx, dy = q[b, 0] - q[a, 0], q[b, 1] - q[a, 1]
+    dpx, dpy = p[b, 0] - p[a, 0], p[b, 1] - p[a, 1]
+    sq = dx * dx + dy * dy
+    if sq > law.r2 * BEYOND:  # surely past r: exact zeros both ways
+        tx[k] = ty[k] = 0.0
         if m >= 0:
-            tx[m], ty[m] = pair_finish(
-                -dx, -dy, -dpx, -dpy, n_users[a], sq, root, a_ij, psi, law
-            )  # fmt: skip
-    u = np.zeros((n, 2))
+            tx[m] = ty[m] = 0.0
+        return
+    root, a_ij, psi = pair_shape(sq, law)
+    tx[k], ty[k] = pair_finish(dx, dy, dpx, dpy, n_users[b], sq, root, a_ij, psi, law)
+    if m >= 0:
+        tx[m], ty[m] = pair_finish(-dx, -dy, -dpx, -dpy, n_users[a], sq, root, a_ij, psi, law)
+
+
+@jit
+def _row_starts(i, n):
+    """Where each MAP's pairs start in i (n + 1 entries), or an empty array if i is not
+    sorted (then `_unsorted_rows` sums them in the pairs' order)."""
+    starts = np.zeros(n + 1, dtype=np.int64)
+    for k in range(i.shape[0]):
+        if k and i[k] < i[k - 1]:
+            return np.empty(0, dtype=np.int64)
+        starts[i[k] + 1] += 1
+    for a in range(n):
+        starts[a + 1] += starts[a]
+    return starts
+
+
+@jit
+def _row_into(a, starts, i, tx, ty, q, p, centers, law_rec, u):
+    """MAP a's u: its pairs' terms in order (if `starts`: else `_unsorted_rows` summed
+    them already), then h with its centres."""
+    if starts.shape[0]:
+        for k in range(starts[a], starts[a + 1]):
+            u[a, 0] += tx[k]
+            u[a, 1] += ty[k]
+    hx, hy = navigation_of(q[a, 0], q[a, 1], p[a, 0], p[a, 1], centers, law_rec[0])
+    u[a, 0] += hx
+    u[a, 1] += hy
+
+
+@jit
+def _unsorted_rows(starts, i, tx, ty, u):
+    """Pairs not sorted by i (`starts` empty): their terms summed into u in the pairs'
+    order, before `_row_into` adds each MAP's h."""
+    if starts.shape[0]:
+        return
     for k in range(i.shape[0]):
         u[i[k], 0] += tx[k]
         u[i[k], 1] += ty[k]
-    return u
 
 
 @parallel_jit(min_items=PARALLEL_MAPS)
