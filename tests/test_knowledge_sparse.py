@@ -10,7 +10,7 @@ import pytest
 from cosim.core.params import Params
 from cosim.mavlink.messages import DEBUG_ARRAY
 from cosim.sim.controller import ControllerBank
-from cosim.swarm.law import control_heard
+from cosim.swarm.law import _heard_row
 from tests.reference import controller as ref_controller
 
 SPACING_M = 6.0  # grid spacing of the spread MAPs: a handful within radio reach
@@ -46,10 +46,11 @@ def _heard_us_reads(bank: ControllerBank, ids: np.ndarray, t_us: int) -> int:
     heard_us = k.heard_us.view(CountingReads)
     CountingReads.reads = 0
     centers = bank.centers.view(np.float64).reshape(bank.n, -1, 2)
-    control_heard.py_func(
-        ids, k.cols, k.count, k.floor_us, heard_us, t_us - bank.timeout_us, k.q, k.p, k.nu,
-        bank.own_q, bank.own_p, centers, bank.params.law_record,
-    )  # fmt: skip
+    for i in ids:  # `control_heard`'s rows, uncompiled (a row per MAP: `_heard_row`)
+        _heard_row.py_func(
+            i, k.cols, k.count, k.floor_us, heard_us, t_us - bank.timeout_us, k.q, k.p, k.nu,
+            bank.own_q, bank.own_p, centers, bank.params.law_record,
+        )  # fmt: skip
     return CountingReads.reads
 
 
