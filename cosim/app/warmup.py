@@ -87,12 +87,11 @@ def _views() -> None:
 
 
 @cache
-def _exercise() -> None:
+def _exercise(parallel: bool = True) -> None:
     _runs()
-    # the parallel copies of the same loops, on one thread: compiled or loaded, not
-    # waiting for threads (on a busy machine a parallel call can wait a time slice)
-    with threads.threads_set(1), threads.every_call_parallel():
-        _runs()
+    if parallel:  # the parallel copies, on one thread (a busy machine's threads wait)
+        with threads.threads_set(1), threads.every_call_parallel():
+            _runs()
     _public_law()
     _codec()
     _tlog()
@@ -117,7 +116,7 @@ def warm_up(announce: bool = True) -> float:
     warning) when it has to compile, unless `announce` is False.
     """
     t0 = time.perf_counter()
-    if not _exercise.cache_info().currsize:
+    if not _exercise.cache_info().currsize:  # once per process
         if jit.cache_stale():
             dropped = jit.clear_cache()
             if dropped and announce:
@@ -127,7 +126,9 @@ def warm_up(announce: bool = True) -> float:
                 "compiling the simulator's hot loops once (about 20 s here; "
                 "scripts/setup.sh does this at install); later runs load them from numba's cache"
             )
-    _exercise()
+    # cached: the parallel copies load when first called (only past their thresholds,
+    # never in a paper-sized run); compiling: every copy now, so runs find them cached
+    _exercise(parallel=not jit.cache_ready())
     jit.stamp_cache()
     return time.perf_counter() - t0
 
