@@ -67,16 +67,6 @@ def _crcs_into(frames, ends, crc_extra, table, crc, r0, r1):
         crc[r] = (c >> 8) ^ table[(c ^ crc_extra) & 0xFF]
 
 
-@jit
-def _crcs_blocks(frames, ends, crc_extra, table):
-    """`_crcs` in blocks of CRC_BLOCK rows, one block per thread at a time."""
-    n = frames.shape[0]
-    crc = np.empty(n, dtype=np.int64)
-    for b in prange((n + CRC_BLOCK - 1) // CRC_BLOCK):
-        _crcs_into(frames, ends, crc_extra, table, crc, b * CRC_BLOCK, min(n, (b + 1) * CRC_BLOCK))
-    return crc
-
-
 @parallel_jit(min_items=PARALLEL_FRAMES)
 def finish_frames(frames, crc_extra, table):
     """Truncate, checksum and concatenate (n, 12+P) untruncated frames (len byte ignored).
@@ -93,7 +83,11 @@ def finish_frames(frames, crc_extra, table):
             plen -= 1
         frames[r, 1] = plen
         ends[r] = HEADER_LEN + plen
-    crc = _crcs_blocks(frames, ends, crc_extra, table)
+    crc = np.empty(n, dtype=np.int64)
+    # blocks of rows, in this body: `prange` is parallel only where compiled so
+    for b in prange((n + CRC_BLOCK - 1) // CRC_BLOCK):
+        lo, hi = b * CRC_BLOCK, min(n, (b + 1) * CRC_BLOCK)
+        _crcs_into(frames, ends, crc_extra, table, crc, lo, hi)
     offsets = np.empty(n + 1, dtype=np.int64)
     pos = 0
     width = ends[0] + CRC_LEN if n else -1
@@ -131,7 +125,11 @@ def check_uniform(frames, msg_id, crc_extra, table):
     n, width = frames.shape
     plen = width - HEADER_LEN - CRC_LEN
     end = HEADER_LEN + plen
-    crc = _crcs_blocks(frames, np.full(n, end, dtype=np.int64), crc_extra, table)
+    ends = np.full(n, end, dtype=np.int64)
+    crc = np.empty(n, dtype=np.int64)
+    for b in prange((n + CRC_BLOCK - 1) // CRC_BLOCK):
+        r0, r1 = b * CRC_BLOCK, min(n, (b + 1) * CRC_BLOCK)
+        _crcs_into(frames, ends, crc_extra, table, crc, r0, r1)
     valid = np.zeros(n, dtype=np.bool_)
     for r in prange(n):
         f = frames[r]
