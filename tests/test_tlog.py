@@ -71,6 +71,57 @@ def test_writer_and_reader_round_trip(tmp_path):
     assert [(round(m._timestamp * 1e6), m.get_msgbuf()) for m in msgs] == expected
 
 
+def _owned(t_us: int, owner: list[int], writer: TlogWriter) -> list[bytes]:
+    """Frames of the MAPs `owner` (−1: the ground station's, every network's) written at t_us."""
+    frames = []
+    for i, o in enumerate(owner):
+        link = mav.MAVLink(None, srcSystem=255 if o < 0 else o % 254 + 1, srcComponent=1)
+        frames.append(link.heartbeat_encode(2, 0, 0, 0, 4).pack(link) if o < 0 else
+                      link.local_position_ned_encode(t_us // 1000, 1.0 * i, 2.0, -20.0, 0.5,
+                                                     0.0, 0.0).pack(link))  # fmt: skip
+    writer.write(t_us, FrameBatch.from_frames(frames), np.array(owner))
+    return frames
+
+
+@pytest.mark.parametrize("networks", [None, 2, 3])
+def test_late_network_file_starts_with_the_shared_records(tmp_path, networks):
+    """A network's file opened late (its first MAP frame after many of the ground
+    station's) starts with every shared record so far, in order, then gets the rest as
+    they come: read back with pymavlink. The shared records are spooled on disk (the
+    writer holds no growing buffer), and no file but the tlogs is left behind."""
+    path = tmp_path / "run.tlog"
+    w = TlogWriter(path, flush_every=1, networks=networks)
+    shared, net0, net1 = [], [], []
+    for k in range(200):  # network 0 and the ground station only
+        t = 1000 * k
+        f = _owned(t, [3, -1], w)
+        net0 += [(t, f[0]), (t, f[1])]
+        shared.append((t, f[1]))
+    assert not (tmp_path / "run.net1.tlog").exists()
+    f = _owned(200_000, [-1, 300, 3], w)  # MAP 300 (network 1): its file opens now
+    net0 += [(200_000, f[0]), (200_000, f[2])]
+    net1 += [*shared, (200_000, f[0]), (200_000, f[1])]
+    f = _owned(201_000, [-1, 300], w)
+    net0.append((201_000, f[0]))
+    net1 += [(201_000, f[0]), (201_000, f[1])]
+    w.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.net1.tlog", "run.tlog"]
+    for file, expected in ((path, net0), (tmp_path / "run.net1.tlog", net1)):
+        msgs = read_mavutil(file)
+        assert [(round(m._timestamp * 1e6), m.get_msgbuf()) for m in msgs] == expected
+        assert read_tlog(file) == expected
+    assert not hasattr(w, "_everyone")
+
+
+def test_one_network_keeps_no_spool(tmp_path):
+    """A writer told the run has one network (every served run) never spools the
+    ground station's records: nothing can open later."""
+    w = TlogWriter(tmp_path / "run.tlog", networks=1)
+    _owned(0, [0, -1], w)
+    assert w._shared is None
+    w.close()
+
+
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """A short co-simulated paper run written through TlogWriter, with a recording tap."""

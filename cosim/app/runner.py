@@ -31,6 +31,7 @@ from cosim.app.summary import (
 from cosim.app.warmup import warm_up
 from cosim.core.errors import ScenarioError
 from cosim.core.types import ProgressHook, Snapshot
+from cosim.mavlink.messages import networks_for
 from cosim.mavlink.tlog import TlogWriter
 from cosim.observe.output import write_summary
 from cosim.scenarios import Scenario
@@ -38,6 +39,15 @@ from cosim.scenarios import Scenario
 log = logging.getLogger(__name__)
 
 __all__ = ["MODES", "check_resources", "make_summary", "run_scenario"]
+
+
+def tlog_writer(tlog: Path | None, n_maps: int) -> TlogWriter | None:
+    """The run's tlog writer (None without --tlog), flushed at every batch; told how many
+    networks the run has, so that it spools the shared frames only while a network's
+    file may still open (a run of ≤ 254 MAPs, every served one: never)."""
+    if tlog is None:
+        return None
+    return TlogWriter(tlog, flush_every=1, networks=networks_for(n_maps))
 
 
 def run_scenario(
@@ -99,7 +109,7 @@ def run_scenario(
         if summary_path is not None:
             write_summary(summary_path, start_summary(scenario, seed, mode, info))
         load_s = warm_up()  # compiled code loaded before the clock starts
-        writer = TlogWriter(tlog, flush_every=1) if tlog is not None else None  # every batch
+        writer = tlog_writer(tlog, params.L)
         taps = [lambda t_us, _link, b, owner: writer.write(t_us, b, owner)] if writer else []
         sim = (factory or MODES[mode])(params, seed, taps)
         if out_dir is not None:

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import logging
 import re
+import shutil
+import tempfile
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -133,18 +135,24 @@ class TlogWriter:
     """Appends batches to a run's tlogs, one per MAVLink network (module doc), opening a
     network's file at its first frame; flushes now and then so a crash loses little.
 
-    Frames of every network (owner −1, the ground station's) go to every open file and
-    are kept, so that a file opened later starts with them too (one such frame per
-    centre update: small).
+    Frames of every network (owner −1, the ground station's; every UDP datagram of
+    `cosim serve`) go to every open file as they come. A file opened later must start
+    with them too: they are spooled to an unnamed temporary file beside the tlog (on disk,
+    never in memory: a served session writes them for hours) and copied from it into
+    the new file. With `networks` (how many the run has) the spool is kept only while
+    some network's file is not open yet: none for a run of one network.
     """
 
-    def __init__(self, path: Path, flush_every: int = 2000) -> None:
+    def __init__(self, path: Path, flush_every: int = 2000, networks: int | None = None) -> None:
         self.path = path
         self.frames = 0  # frames handed in (a frame of every network counts once)
         self.flush_every = flush_every
+        self.networks = networks  # how many networks the run has (None: not known)
         self._since_flush = 0
         self._files: dict[int, IO[bytes]] = {0: path.open("wb")}
-        self._everyone = bytearray()  # records of every network's frames so far
+        self._shared: IO[bytes] | None = None  # the spool of every-network records
+        if networks is None or networks > 1:
+            self._shared = tempfile.TemporaryFile(dir=path.parent, prefix=f".{path.name}.")  # noqa: SIM115 (closed by close())
         self._closed = False
 
     @property
@@ -173,8 +181,8 @@ class TlogWriter:
         everyone = net < 0
         for g in np.unique(net[~everyone]).tolist():
             self._open(g)
-        if everyone.any():
-            self._everyone += tlog_records(t_us, batch.select(np.flatnonzero(everyone)))
+        if everyone.any() and self._shared is not None:
+            self._shared.write(tlog_records(t_us, batch.select(np.flatnonzero(everyone))))
         for g in sorted(self._files):
             mine = (net == g) | everyone
             if mine.all():
@@ -183,20 +191,32 @@ class TlogWriter:
                 self._append(g, tlog_records(t_us, batch.select(np.flatnonzero(mine))))
 
     def _open(self, network: int) -> None:
-        """Open a network's file at its first frame, starting with every-network frames."""
-        if network not in self._files:
-            self._files[network] = network_path(self.path, network).open("wb")
-            self._files[network].write(self._everyone)
+        """Open a network's file at its first frame, starting with the every-network
+        records so far (copied from the spool); the spool goes once every network's
+        file is open."""
+        if network in self._files:
+            return
+        fh = self._files[network] = network_path(self.path, network).open("wb")
+        if self._shared is not None:
+            self._shared.seek(0)
+            shutil.copyfileobj(self._shared, fh)  # leaves the spool at its end
+        every_open = self.networks is not None and len(self._files) >= self.networks
+        if self._shared is not None and every_open:
+            self._shared.close()
+            self._shared = None
 
     def _append(self, network: int, records: bytes) -> None:
         self._files[network].write(records)
 
     def close(self) -> None:
-        """Flush and close every file (safe to call twice)."""
+        """Flush and close every file, drop the spool (safe to call twice)."""
         if not self._closed:
             self._closed = True
             for fh in self._files.values():
                 fh.close()
+            if self._shared is not None:
+                self._shared.close()
+                self._shared = None
 
 
 # ----------------------------------------------------------------------------- compiled scan
