@@ -1,6 +1,6 @@
 """The ways of running a scenario, looked up by name: the bare kernel or the co-simulation.
 
-Modes are small classes with one `run(on_sample, progress)` method, so adding a mode
+Modes are small classes with one `run(on_sample, progress, keep)` method, so adding a mode
 never threads a flag through the code.
 """
 
@@ -11,13 +11,21 @@ from typing import TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:  # the engines are imported when a mode is built: the CLI starts fast
     from cosim.core.params import Params
-    from cosim.core.types import ProgressHook, RunResult, SampleHook
+    from cosim.core.types import ProgressHook, RunResult, SampleHook, SampleSink
 
 
 class Mode(Protocol):
     """A way of running a scenario: the bare kernel or the co-simulation."""
 
-    def run(self, on_sample: SampleHook | None, progress: ProgressHook | None) -> RunResult: ...
+    def run(
+        self,
+        on_sample: SampleHook | None,
+        progress: ProgressHook | None,
+        keep: SampleSink | None = None,
+    ) -> RunResult:
+        """Run; the samples go to `keep` (None: every one, as `SampleColumns`), which
+        the result's `samples` is."""
+        ...
 
 
 #: what every entry point runs unless told otherwise (cosim run, sweeps, sweep files)

@@ -7,9 +7,10 @@ import logging
 from pathlib import Path
 from typing import Protocol
 
+from cosim.core.params import Params
 from cosim.core.types import Snapshot
 from cosim.mavlink.tlog import TlogWriter
-from cosim.observe.output import MetricsCsv
+from cosim.observe.output import MetricsCsv, SummarySamples
 
 log = logging.getLogger(__name__)
 
@@ -36,15 +37,18 @@ class CsvObserver:
 
 
 class Collector:
-    """Keeps the samples and events seen so far, for a partial summary on interruption."""
+    """Keeps what a summary needs of the samples (`SummarySamples`: the last one, the
+    recovery windows; a bounded few, however long the run) and the latest events and
+    world, for a partial summary on interruption. The run itself puts its samples in
+    `samples` (the mode's sink), so they are held once."""
 
-    def __init__(self) -> None:
-        self.samples: list = []
+    def __init__(self, params: Params) -> None:
+        t_fail = min((e.t_s for e in params.failures), default=None)
+        self.samples = SummarySamples(t_fail, params.window_s)
         self.events: tuple[dict, ...] = ()
         self.world = None
 
     def on_sample(self, snap: Snapshot) -> None:
-        self.samples.append(snap.sample)
         self.events = snap.events
         self.world = snap.world
 

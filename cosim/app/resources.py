@@ -28,7 +28,9 @@ PAIR_SLOT_BYTES = 100  # per MAP and neighbour candidate: Verlet matrix, pair li
 #: (40 B and their merge), a round's links and deliveries, the RXCOUNT key log
 LINK_BYTES = 2 * 56 + 2 * 40 + 60 + 16
 MAP_BYTES = 2000  # per MAP (cosim): its generator, dynamics, endpoint, frames of one tick
-SAMPLE_BYTES = 300  # per metrics sample: the Sample kept for the summary (twice referenced)
+SAMPLE_BYTES = 1000  # per kept metrics sample: a Sample object and its boxed numbers
+#: the samples a run keeps for its summary (`SummarySamples`): two windows of window_s
+SUMMARY_WINDOWS = 2
 SAMPLE_FIGURE_BYTES = 600  # per sample, when the figures read metrics.csv back
 RRD_MSD_BYTES = 9 + 50  # per MSD and buffered frame: float32 xy + class, and the send copies
 RRD_FLUSH_WALL_S = 5.0  # the CLI's recorder sends every simulated second or 5 s of wall time
@@ -95,7 +97,7 @@ def estimate_resources(
            + cosim: 268 · L · W_radio + 2000 · L           knowledge, links, per-vehicle state
            + rrd: F · min(M, 20 000) · 59 + min(264 · L · W_radio, 64 MB)   frames, delivery
            + figures: 148 · M + 600 · samples              snapshots, scatter, CSV read
-           + 300 · samples                                 the samples the summary keeps
+           + 1000 · min(samples, 2 · window_s / sample_period_s + 2)   the summary's windows
     W_map is the most MAPs within r + 2 m of a point (`_disk_count`), W_radio within the
     radio's reach r (every MAP with the ideal radio), F
     the frames the recorder buffers (a simulated second's, fewer when samples are slow,
@@ -108,6 +110,7 @@ def estimate_resources(
     w_map = _disk_count(params, params.r + MAP_SKIN_M)
     cosim = mode != "kernel"
     samples = params.duration_s / params.sample_period_s + 1
+    kept = min(samples, SUMMARY_WINDOWS * params.window_s / params.sample_period_s + 2)
     steps = params.n_steps
     kind = "kernel" if mode == "kernel" else "cosim"
     w_radio = float(L) if params.radio_model == "ideal" else _disk_count(params, params.r)
@@ -123,12 +126,12 @@ def estimate_resources(
         "MSDs": M * (MSD_BYTES + MSD_LLOYD_BYTES * k),
         "MAP pairs": L * w_map * PAIR_SLOT_BYTES,
         "MAP tables": (LINK_BYTES * L * w_radio + MAP_BYTES * L) if cosim else 0.0,
-        "samples": SAMPLE_BYTES * samples,
+        "samples": SAMPLE_BYTES * kept,  # streamed: bounded whatever the duration
     }
     lloyd = MSD_LLOYD_BYTES * k > 0.5 * parts["MSDs"] / max(M, 1)  # many centres
     drivers = {"MSDs": ("M", "k") if lloyd else ("M",), "MAP pairs": ("L", "r")}
     drivers["MAP tables"] = ("L", "r")
-    drivers["samples"] = ("duration_s", "sample_period_s")
+    drivers["samples"] = ("window_s", "sample_period_s")
     if recording:
         per_second = max(1.0, round(1.0 / params.sample_period_s))
         frames = min(per_second, max(1.0, RRD_FLUSH_WALL_S / max(sample_s, 1e-9)))

@@ -93,7 +93,7 @@ def run_scenario(
             params, mode, recording=bool(observers), figures=figures and out_dir is not None,
             force=force, paced=factory is not None,
         )  # fmt: skip
-    collector = Collector()
+    collector = Collector(params)
     obs: list[Observer] = [collector, *(observers or [])]
     writer: TlogWriter | None = None
     started = False
@@ -137,7 +137,7 @@ def run_scenario(
         t0 = time.perf_counter()
         started = True
         with held:
-            result = sim.run(on_sample, on_progress)
+            result = sim.run(on_sample, on_progress, keep=collector.samples)
             held.act()
     except BaseException as exc:
         with signals_deferred(redeliver=False):

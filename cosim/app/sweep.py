@@ -43,7 +43,7 @@ from cosim.app.options import add_mode, add_overrides
 from cosim.app.resources import check_sweep_resources
 from cosim.app.sweepfile import DEFAULT_MODE, Run, SweepPlan, load_sweep
 from cosim.core.errors import ScenarioError
-from cosim.core.types import Sample
+from cosim.core.types import Sample, SampleColumns
 from cosim.scenarios import load
 
 log = logging.getLogger(__name__)
@@ -195,15 +195,24 @@ def run_task(scenario: str, overrides: tuple[str, ...], mode: str, seed: int) ->
     """One run of a sweep file (in a worker): final metrics, every sample, parameters."""
     sc = load(scenario, overrides)
     result = MODES[mode](sc.params, seed, []).run(None, None)
-    rows = [asdict(x) for x in result.samples]
+    samples = result.samples  # every sample, as columns (`SampleColumns`)
     return {
         "params": sc.params.model_dump(mode="json"),
         "wall_s": result.wall_s,
         "steps": result.steps,
-        "final": rows[-1] if rows else {},
+        "final": asdict(samples[-1]) if len(samples) else {},
         "stats": {k: v for k, v in result.stats.items() if isinstance(v, int | float)},
-        "samples": {c: [r[c] for r in rows] for c in Sample.columns()},
+        "samples": sample_lists(samples),
     }
+
+
+def sample_lists(samples) -> dict[str, list]:
+    """{column: values} of a run's samples: read off `SampleColumns` directly, built
+    from the `Sample`s of any other sequence."""
+    if isinstance(samples, SampleColumns):
+        return {c: col.tolist() for c, col in samples.columns().items()}
+    rows = [asdict(x) for x in samples]
+    return {c: [r[c] for r in rows] for c in Sample.columns()}
 
 
 Task = Callable[[str, tuple[str, ...], str, int], dict[str, Any]]

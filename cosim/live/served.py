@@ -31,7 +31,7 @@ import numpy as np
 from cosim.core.clock import US
 from cosim.core.errors import ScenarioError
 from cosim.core.params import Params
-from cosim.core.types import ProgressHook, RunResult, SampleHook
+from cosim.core.types import ProgressHook, RunResult, SampleColumns, SampleHook, SampleSink
 from cosim.live.clock import LAG_WARN_S, PacedEnvironment
 from cosim.live.external import ExternalError, ExternalVehicle
 from cosim.live.radio_ports import RadioBridge, RadioPorts
@@ -467,10 +467,16 @@ class Served(Edge):
 
     # ------------------------------------------------------------------ the loop
 
-    def run(self, on_sample: SampleHook | None, progress: ProgressHook | None) -> RunResult:
-        """Run paced to the wall clock until the scenario's end (or an interruption)."""
+    def run(
+        self,
+        on_sample: SampleHook | None,
+        progress: ProgressHook | None,
+        keep: SampleSink | None = None,
+    ) -> RunResult:
+        """Run paced to the wall clock until the scenario's end (or an interruption); the
+        samples go to `keep` (None: every one, as compact columns)."""
         sim = self.sim
-        samples: list = []
+        samples = SampleColumns() if keep is None else keep
         sampler = sim.start(on_sample, progress, samples)
         slice_us = max(1, round(self.params.ts * US))  # the simulation advances in steps of ts
         self.px4.time_base = TimeBase(time.time(), self.env.speed, lambda: self.env.now / US)

@@ -12,6 +12,8 @@ import json
 import math
 import os
 import threading
+from collections import deque
+from collections.abc import Iterator, Sequence
 from dataclasses import astuple
 from pathlib import Path
 from typing import IO, Any
@@ -97,7 +99,52 @@ def read_metrics(path: Path) -> dict[str, np.ndarray]:
     return {name: data[:, k] for k, name in enumerate(header)}
 
 
-def recovery(samples: list[Sample], t_fail_s: float, window_s: float) -> dict[str, float]:
+class SummarySamples(Sequence):
+    """The samples a run's summary reads, and no more: the last one ("final"), and for
+    `recovery` the window before the first failure and the last window. A served
+    session runs for hours: holding every sample grew ~17 KB per simulated second.
+
+    Holds the samples in [t_fail_s − window_s, t_fail_s) and those within window_s of
+    the newest, in time order; `recovery` over them equals `recovery` over every
+    sample (the same samples fall in its windows, in the same order).
+    """
+
+    def __init__(self, t_fail_s: float | None, window_s: float) -> None:
+        self.t_fail_s, self.window_s = t_fail_s, window_s
+        self.taken = 0  # samples seen
+        self._before: list[Sample] = []
+        self._tail: deque[Sample] = deque()
+
+    def append(self, sample: Sample) -> None:
+        """See one sample; keep it while a window may need it."""
+        self.taken += 1
+        t_fail = self.t_fail_s
+        if t_fail is not None and t_fail - self.window_s <= sample.t_s < t_fail:
+            self._before.append(sample)
+        self._tail.append(sample)
+        while sample.t_s - self._tail[0].t_s > self.window_s:
+            self._tail.popleft()
+
+    def _kept(self) -> list[Sample]:
+        """The kept samples in time order (the before-window first, no sample twice)."""
+        if not self._before:
+            return list(self._tail)
+        last = self._before[-1].t_s
+        return self._before + [s for s in self._tail if s.t_s > last]
+
+    def __len__(self) -> int:
+        return len(self._kept())
+
+    def __getitem__(self, k):
+        if k == -1 and self._tail:
+            return self._tail[-1]  # "final": the newest, without building the list
+        return self._kept()[k]
+
+    def __iter__(self) -> Iterator[Sample]:
+        return iter(self._kept())
+
+
+def recovery(samples: Sequence[Sample], t_fail_s: float, window_s: float) -> dict[str, float]:
     """method.md §10.4: each metric's mean over the last window over its mean over the
     window before the failure (NaN where a window is empty or its mean is 0)."""
     t = np.array([s.t_s for s in samples])

@@ -29,7 +29,14 @@ from cosim.core.clock import US, us
 from cosim.core.errors import ScenarioError
 from cosim.core.params import Params
 from cosim.core.rng import stream
-from cosim.core.types import ProgressHook, RunResult, SampleHook, Snapshot
+from cosim.core.types import (
+    ProgressHook,
+    RunResult,
+    SampleColumns,
+    SampleHook,
+    SampleSink,
+    Snapshot,
+)
 from cosim.mavlink.codec import FrameBatch, ParsedBatch
 from cosim.mavlink.messages import (
     DEBUG_ARRAY,
@@ -406,7 +413,7 @@ class CoSimulation:
             self.events.extend(self.endpoint.refusals)
             self.endpoint.refusals.clear()
 
-    def _sample(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
+    def _sample(self, hook: SampleHook | None, progress: ProgressHook | None, out: SampleSink):
         def act() -> None:
             self._match()
             prm, w = self.params, self.world
@@ -489,11 +496,11 @@ class CoSimulation:
 
     # ------------------------------------------------------------------ run
 
-    def start(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
+    def start(self, hook: SampleHook | None, progress: ProgressHook | None, out: SampleSink):
         """Start every process; the sampler's process (it ends at duration_s)."""
         return self._start(hook, progress, out)
 
-    def _start(self, hook: SampleHook | None, progress: ProgressHook | None, out: list):
+    def _start(self, hook: SampleHook | None, progress: ProgressHook | None, out: SampleSink):
         prm, env = self.params, self.env
         for edge in self.edges:  # first: the edges' processes were the first started
             for period_s, phase, action in edge.periodic():
@@ -521,10 +528,14 @@ class CoSimulation:
         return env.process(self._every(prm.sample_period_s, Phase.SAMPLE, sampler, at_end=True))
 
     def run(
-        self, on_sample: SampleHook | None = None, progress: ProgressHook | None = None
+        self,
+        on_sample: SampleHook | None = None,
+        progress: ProgressHook | None = None,
+        keep: SampleSink | None = None,
     ) -> RunResult:
-        """Run the whole scenario as fast as the CPU allows."""
-        samples: list = []
+        """Run the whole scenario as fast as the CPU allows; the samples go to `keep`
+        (None: every one, as compact columns), the result's `samples`."""
+        samples = SampleColumns() if keep is None else keep
         sampler = self._start(on_sample, progress, samples)
         t0 = time.perf_counter()
         self.env.run(until=sampler)  # its last sample is at duration_s exactly

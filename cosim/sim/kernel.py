@@ -19,7 +19,15 @@ import numpy as np
 from cosim.core.clock import us
 from cosim.core.params import Params
 from cosim.core.rng import stream
-from cosim.core.types import ProgressHook, RunResult, Sample, SampleHook, Snapshot
+from cosim.core.types import (
+    ProgressHook,
+    RunResult,
+    Sample,
+    SampleColumns,
+    SampleHook,
+    SampleSink,
+    Snapshot,
+)
 from cosim.sim.agreement import (
     center_columns,
     consensus_bank,
@@ -132,13 +140,17 @@ class Kernel:
         bank.receive(idx[i], idx[j], epochs[j], totals[j], np.full(len(i), t_us))
 
     def run(
-        self, on_sample: SampleHook | None = None, progress: ProgressHook | None = None
+        self,
+        on_sample: SampleHook | None = None,
+        progress: ProgressHook | None = None,
+        keep: SampleSink | None = None,
     ) -> RunResult:
-        """Integrate the whole run; return samples taken every `sample_period_s`."""
+        """Integrate the whole run; return samples taken every `sample_period_s` (into
+        `keep`; None: every one, as compact columns)."""
         prm, w = self.params, self.world
         n_steps, every = prm.n_steps, prm.sample_every
         due = failure_steps(prm)
-        samples: list[Sample] = []
+        samples = SampleColumns() if keep is None else keep
         progress_every = max(1, n_steps // 100)
         t0 = time.perf_counter()
         for k in range(n_steps + 1):
