@@ -346,3 +346,43 @@ def test_recording_thread_writes_what_the_inline_recorder_writes(tmp_path):
                 np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=entity)
     _, shown = inline["/world/msds"]["Points3D:positions"]
     assert all(len(rows) == 500 for rows in shown)  # every 3rd of 1 500
+
+
+def test_recording_period_keeps_one_sample_per_period_and_msds_less_often(tmp_path, cosim_run):
+    """--rrd-period-s 0.5 on a 3 s run: the MAPs, links and metrics at 0, 0.5, …, 3 s
+    (7 of the 31 samples), the MSDs every 10 periods (at 0 s only), every event line of
+    the full recording still there at its own time, the file smaller and valid."""
+    scenario = scenarios.load("paper", OVERRIDES)
+    rrd = tmp_path / "slow.rrd"
+    obs = RerunObserver(rrd, scenario.params, title="test", period_s=0.5)
+    run_scenario(scenario, 0, tmp_path, "cosim", observers=[obs], figures=False)
+    data = read_rrd(rrd)
+    expected = np.arange(0.0, 3.01, 0.5)
+    for entity, comp in [("/world/maps", "Points3D:positions"),
+                         ("/world/links", "LineStrips3D:strips"),
+                         ("/metrics/coverage", "Scalars:scalars")]:  # fmt: skip
+        np.testing.assert_allclose(data[entity][comp][0], expected, atol=1e-9)
+    np.testing.assert_allclose(data["/world/msds"]["Points3D:positions"][0], [0.0], atol=1e-9)
+    full_t, full_text = _temporal(cosim_run, "/events", "TextLog:text")
+    t, text = data["/events"]["TextLog:text"]
+    lines = sorted(zip(t.tolist(), [v[0] for v in text], strict=True))
+    assert lines == sorted(zip(full_t.tolist(), [v[0] for v in full_text], strict=True))
+    assert rrd.stat().st_size < 0.5 * cosim_run.rrd.stat().st_size
+    res = subprocess.run([RERUN, "rrd", "verify", str(rrd)], capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "fast", ""])
+def test_bad_recording_period_is_one_line_and_exit_2(tmp_path, capsys, value):
+    """`--rrd-period-s` ≤ 0 or not a number: `cosim: error: --rrd-period-s …`, exit 2,
+    nothing run (on cosim run and on cosim serve)."""
+    from cosim.app.cli import main
+
+    for argv in (["run", "paper", "--out", str(tmp_path / "r"), "--rrd", str(tmp_path / "a.rrd")],
+                 ["serve", "paper", "--out", str(tmp_path / "s"), "--gcs", "none",
+                  "--vehicle-base-port", "1", "--duration-s", "1"]):  # fmt: skip
+        assert main([*argv, f"--rrd-period-s={value}"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("cosim: error: --rrd-period-s "), err
+    assert not (tmp_path / "r").exists() and not (tmp_path / "s").exists()

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 from cosim.app.modes import MODES
 from cosim.app.progress import Progress
 from cosim.app.recording import rerun_observer
+from cosim.app.recording import rrd_period_s as checked_period_s
 from cosim.app.resources import check_resources
 from cosim.core.errors import ScenarioError
 from cosim.core.toml_text import toml_literal
@@ -125,13 +126,15 @@ def run(
     rrd_msds: int | None = None,
     force: bool = False,
     keep_snapshots: bool = True,
+    rrd_period_s: float | None = None,
 ) -> Run:
     """Run a scenario as `cosim run` does and return the `Run`.
 
     `seed`: default the scenario's own, else 0. `mode`: "cosim" (MAVLink vehicles, radio,
     controllers) or "kernel" (the paper's bare loop). Files only where asked: `out` (a
     directory: metrics.csv, summary.json, and the figures if `figures`), `tlog`, `rrd`
-    (`spawn` shows it in a viewer; `rings`, `rrd_msds` as the CLI's flags). `observers`:
+    (`spawn` shows it in a viewer; `rings`, `rrd_msds`, `rrd_period_s` as the CLI's
+    flags). `observers`:
     objects with `on_sample(snapshot)` and `close()`. `progress`: True for a progress
     line on stderr, or a callable taking the fraction done. A run whose memory estimate
     exceeds what is available raises `ScenarioError` unless `force`. `keep_snapshots`
@@ -143,6 +146,7 @@ def run(
     if mode not in MODES:
         raise ScenarioError(f"mode {mode!r}: one of {', '.join(sorted(MODES))}")
     out_dir, tlog_path, rrd_path = (None if p is None else Path(p) for p in (out, tlog, rrd))
+    rrd_period_s = checked_period_s(rrd_period_s)
     if rrd_path is not None and rrd_path.is_dir():
         raise ScenarioError(f"--rrd {rrd_path}: is a directory; give a file name")
     resources = check_resources(  # before any output is opened
@@ -155,7 +159,7 @@ def run(
         keeping = shown or keep_snapshots
         keep = _snapshot_keeper(out_dir if shown else scratch, scn) if keeping else None
         recording = rerun_observer(rrd_path, scn, seed, mode, spawn=spawn, rings=rings,
-                                   msds=rrd_msds)  # fmt: skip
+                                   msds=rrd_msds, period_s=rrd_period_s)  # fmt: skip
         bar = _progress(progress, scn, seed)
         try:
             summary = run_scenario(

@@ -69,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="rerun: show at most N MSDs (a fixed 1-in-k subset; default 20000, 0: none); "
         "the metrics always count every MSD",
     )
+    run.add_argument("--rrd-period-s", default=None, metavar="S", help=RRD_PERIOD_HELP)
     run.add_argument(
         "--no-figures",
         dest="figures",
@@ -118,6 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 FORCE_HELP = "run even if the memory estimate exceeds the memory available"
+RRD_PERIOD_HELP = (
+    "rerun: record one sample every S simulated seconds (default: every sample), the "
+    "MSDs every 10·S; for long sessions (README: Long sessions), e.g. 1"
+)
 SWEEP_FORCE_HELP = (
     "run even if the memory estimate (per run × workers) exceeds the memory available"
 )
@@ -150,6 +155,7 @@ SERVE_FLAGS: tuple[tuple[str, dict], ...] = (
     ("--out", {"type": Path, "default": None, "help": "output directory (default out/NAME-serve)"}),
     ("--tlog", {"type": Path, "default": None, "help": "record every MAVLink frame, UDP too"}),
     ("--rrd", {"type": Path, "default": None, "help": "write a rerun recording (.rrd)"}),
+    ("--rrd-period-s", {"default": None, "metavar": "S", "help": RRD_PERIOD_HELP}),
     ("--spawn", {"action": "store_true", "help": "show the run live in a rerun viewer"}),
     ("--endpoints-json", {"type": Path, "default": None, "metavar": "FILE",
                           "help": "also write the endpoint table as JSON"}),

@@ -46,7 +46,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     result = run(scenario, seed=seed, mode=args.mode, out=out, tlog=args.tlog, rrd=args.rrd,
                  progress=not args.quiet, figures=args.figures, spawn=args.spawn,
                  rings=args.rings, rrd_msds=args.rrd_msds, force=args.force,
-                 keep_snapshots=False)  # fmt: skip
+                 keep_snapshots=False, rrd_period_s=args.rrd_period_s)  # fmt: skip
     if not args.quiet:
         _print_summary(result.summary, out)
         if args.rrd is not None:
@@ -90,7 +90,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     recording = args.rrd is not None or args.spawn
     resources = serve_resources(scenario, args.duration_s is None, recording=recording,
                                 figures=args.figures, force=args.force)  # fmt: skip
-    observers = rerun_observer(args.rrd, scenario, seed, "serve", spawn=args.spawn)
+    observers = rerun_observer(args.rrd, scenario, seed, "serve", spawn=args.spawn,
+                               period_s=args.rrd_period_s)  # fmt: skip
     try:
         summary = run_scenario(scenario, seed, out, "serve", observers=observers,
                                tlog=args.tlog, figures=args.figures, factory=factory,

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cosim.app.recording import rrd_period_s as checked_period_s
 from cosim.app.resources import Estimate, check_resources
 from cosim.core.errors import ScenarioError
 from cosim.scenarios import Scenario, load
@@ -48,7 +49,8 @@ def serve_resources(
     scenario: Scenario, open_end: bool, *, recording: bool, figures: bool, force: bool
 ) -> Estimate:
     """The memory check of a served run (paced: no time estimate); an open-ended one
-    counts the samples of its first day (they grow by ~300 B each)."""
+    counts its first day (the figures read that much of metrics.csv back; the samples
+    themselves are streamed, a bounded few kept)."""
     params = scenario.params
     if open_end:
         horizon = min(params.duration_s, SERVE_MEMORY_HORIZON_S)
@@ -123,9 +125,11 @@ class _Server(threading.Thread):
     """Runs the served scenario; reports its endpoints, or the error that prevented them."""
 
     def __init__(self, scenario: Scenario, seed: int, options, out: Path, tlog: Path | None,
-                 rrd: Path | None, resources: Estimate) -> None:  # fmt: skip
+                 rrd: Path | None, resources: Estimate,
+                 rrd_period_s: float | None = None) -> None:  # fmt: skip
         super().__init__(name="cosim-serve", daemon=True)
         self.args = (scenario, seed, options, out, tlog, rrd, resources)
+        self.rrd_period_s = rrd_period_s
         self.ready = threading.Event()
         self.served = None
         self.error: BaseException | None = None
@@ -137,7 +141,8 @@ class _Server(threading.Thread):
         from cosim.live.served import Served
 
         scenario, seed, options, out, tlog, rrd, resources = self.args
-        observers = rerun_observer(rrd, scenario, seed, "serve")  # as `cosim serve --rrd`
+        # as `cosim serve --rrd [--rrd-period-s]`
+        observers = rerun_observer(rrd, scenario, seed, "serve", period_s=self.rrd_period_s)
 
         def factory(params, seed_, taps):
             self.served = Served(params, seed_, taps, options)
@@ -168,6 +173,7 @@ def serve(
     out: str | Path | None = None,
     tlog: str | Path | None = None,
     rrd: str | Path | None = None,
+    rrd_period_s: float | None = None,
     force: bool = False,
     **edge: Any,
 ) -> Iterator[Swarm]:
@@ -177,13 +183,15 @@ def serve(
     `edge`: the serve flags as keywords — `vehicle_base_port`, `api_base_port`,
     `radio_base_port`, `gcs` ("HOST:PORT" or None), `bind`, `signing_key` (bytes),
     `companions`, `vehicles` (the `--companion`/`--vehicle` texts). Files only where
-    asked (`out`: summary.json, metrics.csv; `tlog`; `rrd`). Ports that cannot be bound,
+    asked (`out`: summary.json, metrics.csv; `tlog`; `rrd`, one sample every
+    `rrd_period_s` if given: `--rrd-period-s`). Ports that cannot be bound,
     bad values or a swarm too big for memory raise `ScenarioError` here."""
     from cosim.app.api import _as_scenario, _seed
 
     scn = _as_scenario(scenario)
     seed = _seed(seed, scn)
     scn = open_ended(scn, duration_s)
+    rrd_period_s = checked_period_s(rrd_period_s)
     options = serve_options(scn.params.L, speed=speed, **edge)
     paths = [None if p is None else Path(p) for p in (out, tlog, rrd)]
     resources = serve_resources(scn, duration_s is None, recording=paths[2] is not None,
@@ -191,7 +199,8 @@ def serve(
     with ExitStack() as stack:
         out_dir = paths[0] or Path(stack.enter_context(tempfile.TemporaryDirectory(
             prefix="cosim-serve-")))  # fmt: skip
-        server = _Server(scn, seed, options, out_dir, paths[1], paths[2], resources)
+        server = _Server(scn, seed, options, out_dir, paths[1], paths[2], resources,
+                         rrd_period_s)  # fmt: skip
         server.start()
         if not server.ready.wait(READY_TIMEOUT_S) or server.served is None:
             _join(server)

@@ -31,6 +31,11 @@ from cosim.observe.views import MSD_DISPLAY_MAX, held_centers, link_pairs, serve
 CENTER_SERIES = ("center_error_m", "center_error_max_m", "center_disagreement_m")
 CONSENSUS_SERIES = ("consensus_bytes_per_s",)
 
+#: with a recording period (`RerunObserver.period_s`), the MSD layer (most of a frame's
+#: bytes: 2 000 MSDs are ~28 KB a frame) is drawn once every this many recorded samples
+MSD_EVERY = 10
+SLACK_S = 1e-9  # a sample this much before a recording instant is still due at it
+
 #: swarms from which frames are built on a recording thread (measured: +57 % → +12 %
 #: at 1 000 MAPs with two cores; for the paper's 80 the handover cost more, +19 % → +51 %)
 THREAD_FROM_MAPS, THREAD_FROM_MSDS = 300, 50_000
@@ -72,8 +77,16 @@ class RerunObserver:
         delivery_window_s: float = 1.0,
         msd_display_max: int = MSD_DISPLAY_MAX,
         threaded: bool | None = None,
+        period_s: float | None = None,
     ) -> None:
         self.params = params
+        #: None: every sample recorded; else one every period_s at most (the samples
+        #: between are skipped but for their event lines), and the MSDs every
+        #: MSD_EVERY · period_s: a long session's recording stays small (README)
+        self.period_s = period_s
+        self._next_s = -math.inf  # the next recording instant, and the MSD layer's
+        self._next_msds_s = -math.inf
+        self._lines: list[tuple[float, str, str]] = []  # event lines not yet recorded
         #: build frames on a recording thread: worth it for big swarms only (for small
         #: ones the handover and the GIL cost more than the frame; None: decide by size)
         big = params.L >= THREAD_FROM_MAPS or params.M > THREAD_FROM_MSDS
@@ -98,9 +111,8 @@ class RerunObserver:
             title=title,
             msds=len(self._msds) > 0,
         )
-        self.window = DeliveryWindow(
-            params.L, max(1, round(delivery_window_s / params.sample_period_s))
-        )
+        recorded_s = max(period_s or 0.0, params.sample_period_s)
+        self.window = DeliveryWindow(params.L, max(1, round(delivery_window_s / recorded_s)))
         self.events = EventLog(title)
         self._ids = np.arange(params.L)
         #: one recording thread: frames are built and sent in sample order, off the run's
@@ -115,6 +127,12 @@ class RerunObserver:
     def on_sample(self, snap: Snapshot) -> None:
         """Copy what the recording needs from the snapshot; the recording thread turns it
         into a frame (links, delivery, served MSDs) and buffers it, while the run goes on."""
+        lines = self.events.lines(snap)  # every sample: no split or merge goes unseen
+        if not self._due(snap.t_s):
+            self._lines += lines
+            return
+        lines, self._lines = self._lines + lines, []
+        msds = self._msds_due(snap.t_s)
         w = snap.world
         cls, users = self._map_classes(snap)
         taken = _Taken(
@@ -125,13 +143,33 @@ class RerunObserver:
             users=users,
             centers=np.array(w.centers, dtype=float),
             metrics=_metrics(snap),
-            events=self.events.lines(snap),
+            events=lines,
             counts=None if snap.link_counts is None else snap.link_counts(),
-            msd_xy=self._msd_xy(w.y),
-            served=self._served_inputs(snap),
+            msd_xy=self._msd_xy(w.y) if msds else None,
+            served=self._served_inputs(snap) if msds else None,
             held=_held(snap),
         )
         self._submit(taken)
+
+    def _due(self, t_s: float) -> bool:
+        """Whether the sample at t_s is recorded (every one without a period); moves the
+        next recording instant to the period's next multiple."""
+        if self.period_s is None:
+            return True
+        if t_s + SLACK_S < self._next_s:
+            return False
+        self._next_s = (math.floor((t_s + SLACK_S) / self.period_s) + 1) * self.period_s
+        return True
+
+    def _msds_due(self, t_s: float) -> bool:
+        """Whether a recorded sample at t_s draws the MSDs (every one without a period)."""
+        if self.period_s is None:
+            return True
+        if t_s + SLACK_S < self._next_msds_s:
+            return False
+        every_s = MSD_EVERY * self.period_s
+        self._next_msds_s = (math.floor((t_s + SLACK_S) / every_s) + 1) * every_s
+        return True
 
     def _map_classes(self, snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
         """(class, user count or −1 if failed) of every MAP at this sample."""
@@ -218,7 +256,12 @@ class RerunObserver:
         finally:
             if self._pool is not None:
                 self._pool.shutdown(wait=True)
-            self.recorder.close()
+            try:
+                if self._lines:  # the run ended between two recording instants
+                    self.recorder.add_events(self._lines)
+                    self._lines = []
+            finally:
+                self.recorder.close()
 
 
 def centre_series(params: Params) -> list[str]:

@@ -291,8 +291,11 @@ class TopologyRecorder:
     def _send(self, frames: list[Frame]) -> None:
         """Send the frames' MSDs, MAPs, links, centres, rings, metrics and events."""
         index = [rr.TimeColumn(TIMELINE, duration=np.array([f.t_s for f in frames]))]
-        if frames[0].msds_xy is not None:
+        drawn = [f for f in frames if f.msds_xy is not None]  # a long session's: some
+        if len(drawn) == len(frames):
             self._send_msds(frames, index)
+        elif drawn:
+            self._send_msds(drawn, [rr.TimeColumn(TIMELINE, duration=[f.t_s for f in drawn])])
         self._send_maps(frames, index)
         self._send_links(frames, index)
         self._send_centers(frames, index)
@@ -424,9 +427,19 @@ class TopologyRecorder:
             ),
         )
 
+    def add_events(self, events: list[tuple[float, str, str]]) -> None:
+        """Event lines that came after the last frame (a run sampled more often than it
+        is recorded ends between two recorded samples): sent now, with what is buffered."""
+        self.flush()
+        self._send_lines(events)
+
     def _send_events(self, frames: list[Frame]) -> None:
         """The frames' events, in time order, on the event log."""
-        events = sorted((e for f in frames for e in f.events), key=lambda e: e[0])
+        self._send_lines([e for f in frames for e in f.events])
+
+    def _send_lines(self, lines: list[tuple[float, str, str]]) -> None:
+        """(t_s, level, text) lines, in time order, on the event log."""
+        events = sorted(lines, key=lambda e: e[0])
         if not events:
             return
         self.rec.send_columns(
