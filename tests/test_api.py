@@ -52,6 +52,22 @@ def test_the_issue_example_equals_the_cli(tmp_path):
     assert again.final["coverage"] == run.metrics["coverage"].iloc[-1]
 
 
+@pytest.mark.parametrize("mode", ["kernel", "cosim"])
+def test_metrics_kept_as_columns_equal_the_csv(tmp_path, mode):
+    """Without `out`, `Run.metrics` is built from the compact columns the run kept
+    (`MetricsTable`), equal to its metrics.csv read by pandas, dtypes included, with a
+    failure in the run; `keep_metrics=False` keeps none and says so in one line."""
+    scn = cosim.scenario("paper", failures=[{"t_s": 0.5, "fraction": 0.2}], **SMALL)
+    run = cosim.run(scn, seed=2, mode=mode)
+    on_disk = cosim.run(scn, seed=2, mode=mode, out=tmp_path / mode)
+    pd.testing.assert_frame_equal(run.metrics, pd.read_csv(tmp_path / mode / "metrics.csv"))
+    assert len(run.metrics) == 11 and run.summary["recovery"] == on_disk.summary["recovery"]
+    bare = cosim.run(scn, seed=2, mode=mode, keep_metrics=False)
+    assert bare.final == run.final
+    with pytest.raises(cosim.ScenarioError, match="not kept"):
+        _ = bare.metrics
+
+
 def test_run_writes_nothing_unasked(tmp_path, monkeypatch):
     """Without out/tlog/rrd no file appears (the scratch directory is removed)."""
     monkeypatch.chdir(tmp_path)

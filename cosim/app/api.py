@@ -89,8 +89,12 @@ class Run:
     @property
     def metrics(self) -> pd.DataFrame:
         """metrics.csv as a DataFrame: a row per sample, the file's columns (read from the
-        run's directory the first time it is asked for, when the run wrote one)."""
+        run's directory the first time it is asked for, when the run wrote one; without
+        one, built from the compact columns the run kept, unless `keep_metrics` was
+        False: then `ScenarioError`)."""
         if self._metrics is None:
+            if self.out is None:
+                raise ScenarioError("Run.metrics: not kept (keep_metrics=False, no out)")
             self._metrics = read_metrics_table(self.out / "metrics.csv")
         return self._metrics
 
@@ -127,6 +131,7 @@ def run(
     force: bool = False,
     keep_snapshots: bool = True,
     rrd_period_s: float | None = None,
+    keep_metrics: bool = True,
 ) -> Run:
     """Run a scenario as `cosim run` does and return the `Run`.
 
@@ -138,7 +143,10 @@ def run(
     objects with `on_sample(snapshot)` and `close()`. `progress`: True for a progress
     line on stderr, or a callable taking the fraction done. A run whose memory estimate
     exceeds what is available raises `ScenarioError` unless `force`. `keep_snapshots`
-    False leaves `Run.snapshots` empty (nothing kept at the figures' times; the CLI)."""
+    False leaves `Run.snapshots` empty (nothing kept at the figures' times; the CLI).
+    `Run.metrics` is read from `out`'s metrics.csv; without `out` it is kept in memory
+    as compact columns (`MetricsTable`, ~8 B a cell) unless `keep_metrics` is False:
+    a long run then holds no per-sample data at all."""
     from cosim.app.runner import run_scenario  # the engine's imports only when running
 
     scn = _as_scenario(scenario)
@@ -161,9 +169,12 @@ def run(
         recording = rerun_observer(rrd_path, scn, seed, mode, spawn=spawn, rings=rings,
                                    msds=rrd_msds, period_s=rrd_period_s)  # fmt: skip
         bar = _progress(progress, scn, seed)
+        table = _metrics_table() if keep_metrics and out_dir is None else None
+        kept_table = [table] if table is not None else []
         try:
             summary = run_scenario(
-                scn, seed, out_dir or scratch, mode, observers=[*recording, *observers],
+                scn, seed, out_dir or scratch, mode,
+                observers=[*recording, *kept_table, *observers],
                 progress=bar, tlog=tlog_path, figures=shown, resources=resources,
                 rrd=rrd_path, snapshots=keep,
             )  # fmt: skip
@@ -172,7 +183,7 @@ def run(
                 bar.done()
             for o in recording:  # closed by run_scenario unless it never started
                 o.close()
-        metrics = None if out_dir else read_metrics_table(scratch / "metrics.csv")
+        metrics = table.frame() if table is not None else None
     kept = _plain(keep.kept) if keep is not None else []
     return Run(scn, seed, mode, summary, kept, out_dir, metrics)
 
@@ -197,6 +208,13 @@ def _progress(progress: bool | Callable[[float], None], scn: Scenario, seed: int
     if callable(progress):
         return progress
     return Progress(f"{scn.name} seed {seed}", bool(progress))
+
+
+def _metrics_table():
+    """The observer keeping `Run.metrics` as compact columns (no file read back)."""
+    from cosim.observe.output import MetricsTable
+
+    return MetricsTable()
 
 
 def _snapshot_keeper(folder: Path, scn: Scenario):

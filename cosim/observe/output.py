@@ -16,11 +16,14 @@ from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import astuple
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
-from cosim.core.types import Sample
+from cosim.core.types import Sample, SampleColumns, Snapshot
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 def format_value(v: object) -> str:
@@ -97,6 +100,48 @@ def read_metrics(path: Path) -> dict[str, np.ndarray]:
     rows = [[float(c) if c else math.nan for c in line.split(",")] for line in lines[1:] if line]
     data = np.array(rows, dtype=float).reshape(-1, len(header))
     return {name: data[:, k] for k, name in enumerate(header)}
+
+
+class MetricsTable:
+    """metrics.csv's table kept in memory as compact columns, for a library caller who
+    asked for it (`cosim.run`'s `Run.metrics`): the samples as `SampleColumns`, the
+    mode's extra columns (`Snapshot.extra`, in their order) as float64 arrays grown by
+    doubling; ~8 bytes a cell, no object per sample. `frame()` gives the DataFrame
+    pandas reads from metrics.csv: an extra column of integers only is int64, NaN
+    (an empty cell) makes a column float64."""
+
+    def __init__(self) -> None:
+        self.samples = SampleColumns()
+        self._extra: dict[str, np.ndarray] = {}
+        self._ints: dict[str, bool] = {}  # extra columns that held integers only
+
+    def on_sample(self, snap: Snapshot) -> None:
+        """Append one sample's row."""
+        n = len(self.samples)
+        self.samples.append(snap.sample)
+        for name, value in (snap.extra or {}).items():
+            col = self._extra.get(name)
+            if col is None:  # NaN where earlier rows had no such column (metrics.csv: empty)
+                col = self._extra[name] = np.full(max(16, n + 1), np.nan)
+                self._ints[name] = n == 0
+            elif n >= len(col):
+                col = self._extra[name] = np.concatenate([col, np.full(len(col), np.nan)])
+            col[n] = value
+            self._ints[name] &= isinstance(value, int | np.integer | np.bool_)
+
+    def close(self) -> None:
+        pass
+
+    def frame(self) -> pd.DataFrame:
+        """The table as a DataFrame, metrics.csv's columns in its order."""
+        import pandas as pd
+
+        n = len(self.samples)
+        data: dict[str, np.ndarray] = dict(self.samples.columns())
+        for name, col in self._extra.items():
+            values = col[:n]
+            data[name] = values.astype(np.int64) if self._ints[name] else values.copy()
+        return pd.DataFrame({k: np.array(v) for k, v in data.items()})
 
 
 class SummarySamples(Sequence):
