@@ -131,3 +131,31 @@ def test_sparse_knowledge_equals_dense_semantics(seed):
             bank.rx_reports(reporters, t_us)
             dense.rx_count[reporters] = 0
     assert bank.known.cols.shape[1] > 16  # some row outgrew the first slots
+
+
+def test_rx_tally_folds_its_keys_and_counts_as_a_raw_log_would(monkeypatch):
+    """The RXCOUNT tally folds the stored beacons' keys into counts (a run without a tlog
+    never reports: a raw key log grew without end); counts and `take` are what a plain
+    log of every key gives, across folds."""
+    from cosim.sim import reports
+
+    monkeypatch.setattr(reports, "FOLD_AT", 50)
+    rng = np.random.default_rng(4)
+    tally, log = reports.RxTally(9), []
+    for _ in range(40):
+        r, s = rng.integers(0, 9, 7), rng.integers(0, 9, 7)
+        tally.add(r, s)
+        log.append(r * 9 + s)
+    assert len(tally._keys) <= 81 and tally._pending_len < 50  # folded, bounded by n²
+    keys, counts = np.unique(np.concatenate(log), return_counts=True)
+    receiver, sender, got = tally.counts()
+    np.testing.assert_array_equal(receiver * 9 + sender, keys)
+    np.testing.assert_array_equal(got, counts)
+    ids = np.array([0, 3, 8])
+    receiver, sender, got = tally.take(ids)
+    mine = np.isin(keys // 9, ids)
+    np.testing.assert_array_equal(receiver * 9 + sender, keys[mine])
+    np.testing.assert_array_equal(got, counts[mine])
+    receiver, sender, got = tally.counts()
+    np.testing.assert_array_equal(receiver * 9 + sender, keys[~mine])
+    np.testing.assert_array_equal(got, counts[~mine])

@@ -20,35 +20,56 @@ from cosim.mavlink.messages import (
     sysid_of,
 )
 
+#: stored beacons logged before they are folded into the counts: a run without a tlog
+#: never reports, and its log of raw keys grew ~13 KB per simulated second (paper)
+FOLD_AT = 65_536
+
 
 class RxTally:
-    """The beacons stored since the last report, as keys receiver · n + sender."""
+    """The beacons stored since the last report, counted per key receiver · n + sender:
+    a sorted array of the keys heard and their counts (at most n² of them, however long
+    since the last report), and the keys of the latest beacons not yet folded in."""
 
     def __init__(self, n: int) -> None:
         """An empty tally of n MAPs."""
         self.n = n
-        self._keys: list[np.ndarray] = []
+        self._keys = np.zeros(0, np.int64)  # sorted, unique
+        self._counts = np.zeros(0, np.int64)
+        self._pending: list[np.ndarray] = []
+        self._pending_len = 0
 
     def add(self, receiver: np.ndarray, sender: np.ndarray) -> None:
         """One stored beacon per (receiver[k], sender[k])."""
-        self._keys.append(receiver * self.n + sender)
+        keys = np.asarray(receiver * self.n + sender, dtype=np.int64)
+        self._pending.append(keys)
+        self._pending_len += len(keys)
+        if self._pending_len >= FOLD_AT:
+            self._fold()
+
+    def _fold(self) -> None:
+        """The pending keys into the counts."""
+        if not self._pending:
+            return
+        keys = np.concatenate([self._keys, *self._pending])
+        weights = np.concatenate([self._counts, np.ones(self._pending_len, np.int64)])
+        self._pending, self._pending_len = [], 0
+        self._keys, slot = np.unique(keys, return_inverse=True)
+        self._counts = np.zeros(len(self._keys), np.int64)
+        np.add.at(self._counts, slot, weights)
 
     def counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(receiver, sender, count) of the beacons stored since the last report, sorted
         by receiver, then sender."""
-        keys = np.concatenate(self._keys) if self._keys else np.zeros(0, np.int64)
-        self._keys = [keys] if len(keys) else []
-        keys, counts = np.unique(keys, return_counts=True)
-        receiver, sender = np.divmod(keys, self.n)
-        return receiver, sender, counts
+        self._fold()
+        receiver, sender = np.divmod(self._keys, self.n)
+        return receiver, sender, self._counts.copy()
 
     def take(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`counts` of the receivers among ids, forgotten here; the others keep theirs
         for a later report."""
         receiver, sender, counts = self.counts()
         mine = np.isin(receiver, ids)
-        rest = receiver[~mine] * self.n + sender[~mine]
-        self._keys = [np.repeat(rest, counts[~mine])] if len(rest) else []
+        self._keys, self._counts = self._keys[~mine], self._counts[~mine]
         return receiver[mine], sender[mine], counts[mine]
 
 
