@@ -20,6 +20,7 @@ skipped is counted (`TlogDamage`), so a damaged log replays what is valid.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import re
 import shutil
@@ -87,11 +88,20 @@ def dialect_tables() -> tuple[np.ndarray, np.ndarray]:
 # ----------------------------------------------------------------------------- writing
 
 
+#: batches up to this many frames are stamped in plain Python (a served run taps one
+#: datagram at a time: the array path cost ~100 µs a call, most of a session's CPU)
+SMALL_BATCH = 16
+
+
 def tlog_records(t_us: int, batch: FrameBatch) -> bytes:
     """The tlog bytes of every frame of `batch`, all stamped t_us."""
     n = len(batch)
     if n == 0:
         return b""
+    if n <= SMALL_BATCH:
+        stamp = int(t_us).to_bytes(STAMP_LEN, "big")
+        data, bounds = batch.buf, batch.offsets.tolist()
+        return b"".join(stamp + data[a:b].tobytes() for a, b in itertools.pairwise(bounds))
     lengths = batch.lengths()
     out = np.empty(int(lengths.sum()) + STAMP_LEN * n, dtype=np.uint8)
     starts = np.concatenate([[0], np.cumsum(lengths + STAMP_LEN)[:-1]])
@@ -131,6 +141,12 @@ def network_paths(path: Path) -> dict[int, Path]:
     return dict(sorted(found.items()))
 
 
+def _all_shared(owner: np.ndarray) -> bool:
+    """Whether every frame's owner is every network (−1)."""
+    owner = np.asarray(owner)
+    return len(owner) > 0 and int(owner.max()) < 0
+
+
 class TlogWriter:
     """Appends batches to a run's tlogs, one per MAVLink network (module doc), opening a
     network's file at its first frame; flushes now and then so a crash loses little.
@@ -167,6 +183,8 @@ class TlogWriter:
             return
         if owner is None:
             self._append(0, tlog_records(t_us, batch))
+        elif _all_shared(owner):  # every served datagram: one set of records for all
+            self._shared_only(tlog_records(t_us, batch))
         else:
             self._split(t_us, batch, np.asarray(network_of(owner)))
         self.frames += len(batch)
@@ -189,6 +207,14 @@ class TlogWriter:
                 self._append(g, tlog_records(t_us, batch))
             elif mine.any():
                 self._append(g, tlog_records(t_us, batch.select(np.flatnonzero(mine))))
+
+    def _shared_only(self, records: bytes) -> None:
+        """Records of every network's frames only: to the spool and every open file
+        (what `_split` writes for such a batch, without splitting it)."""
+        if self._shared is not None:
+            self._shared.write(records)
+        for g in sorted(self._files):
+            self._append(g, records)
 
     def _open(self, network: int) -> None:
         """Open a network's file at its first frame, starting with the every-network
