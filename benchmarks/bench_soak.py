@@ -283,10 +283,11 @@ def report(points: list[Point], args) -> dict[str, float]:
     print(f"soak: {args.scenario} at {args.speed:g}x, {sim_end:.0f} s simulated, "
           f"{len(points)} samples ({len(late)} after {WARM_S:g} s)")  # fmt: skip
     rss_ok = slopes["rss_b"] <= RSS_TARGET_B_PER_S
+    first_mib, last_mib = (late[k].rss_b / 2**20 if late else 0.0 for k in (0, -1))
     print(
         f"  RSS        {slopes['rss_b']:10.1f} B per simulated s   (target ≤ "
         f"{RSS_TARGET_B_PER_S:.0f}: {'ok' if rss_ok else 'OVER'}); "
-        f"{late[0].rss_b / 2**20 if late else 0:.1f} → {points[-1].rss_b / 2**20:.1f} MiB"
+        f"{first_mib:.1f} → {last_mib:.1f} MiB"
     )
     print(
         f"  descriptors {slopes['fds']:9.5f} per simulated s   "

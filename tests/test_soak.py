@@ -4,16 +4,16 @@
 hundred simulated seconds with a tlog, the GCS link (a socket here reads it) and
 pymavlink clients that come and go from new source ports, streaming setpoints. The
 server's resident memory (VmRSS, /proc/PID/status) is sampled against its simulated
-time (metrics.csv's last row); the least-squares slope after the first simulated minute
-must stay under `RSS_SLOPE_MAX_B_PER_S`. Before issue 24 the tlog writer kept every
-every-network record in memory (+110–130 KB per simulated second with these outputs)
-and every sample was held to the end (+~17 KB per simulated second); the fixed server
-measures ~0–1 KB (benchmarks/soak.md). The longer, fuller soak is
+time (metrics.csv's last row); past the first `WARM_S` (start-up) the least-squares
+slope must stay under `RSS_SLOPE_MAX_B_PER_S`. Before issue 24 the tlog writer kept
+every served datagram in memory (+600–700 KB per simulated second with these outputs,
+benchmarks/soak.md); the fixed server measures ≤ 1 KB. The longer, fuller soak is
 benchmarks/bench_soak.py.
 """
 
 from __future__ import annotations
 
+import os
 import socket
 import threading
 import time
@@ -21,12 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.serve_client import Client, Server, Streamer
+from tests.serve_client import Client, Server, Streamer, allocate_block
 
 SIM_S = 400.0  # simulated seconds asked for
-WALL_MAX_S = 40.0  # the test's own bound: it stops the server if still running by then
-WARM_S = 60.0  # simulated seconds of start-up left out of the slope
-MIN_SPAN_S = 120.0  # simulated seconds the slope must span to be believed
+#: the test's own bound: it stops the server if still running by then (COSIM_SOAK_WALL_S
+#: lengthens it, e.g. to soak a slower server long enough to judge it)
+WALL_MAX_S = float(os.environ.get("COSIM_SOAK_WALL_S", "33"))
+WARM_S = 20.0  # simulated seconds of start-up left out of the slope
+#: simulated seconds the slope must span to be believed (the served paper with a tlog
+#: runs ~2–3× real time on the 2-core VM: ~90 s simulated in the wall-clock bound)
+MIN_SPAN_S = 30.0
 #: the stated bound, between the fixed server (~0–1 KB/s) and the old writer (>100 KB/s),
 #: with room for the allocator's noise over a short window
 RSS_SLOPE_MAX_B_PER_S = 20_000.0
@@ -76,10 +80,17 @@ def clients(port: int, stop: threading.Event) -> None:
 
 
 def test_served_memory_does_not_grow_with_simulated_time(tmp_path):
-    """RSS slope per simulated second after the first minute ≤ RSS_SLOPE_MAX_B_PER_S."""
+    """RSS slope per simulated second after start-up ≤ RSS_SLOPE_MAX_B_PER_S."""
     stop = threading.Event()
-    server = Server("paper", tmp_path, duration_s=SIM_S, speed=200.0, gcs=True,
-                    extra=("--tlog", str(tmp_path / "run.tlog")))  # fmt: skip
+    # paper's 80 vehicles need more ports than a Server's block: one more block (of the
+    # same grid, so the locks keep every test's blocks apart) for each kind of port
+    vehicles, pushes, radios = (allocate_block() for _ in range(3))
+    server = Server("paper", tmp_path, duration_s=SIM_S, speed=200.0, gcs=True, extra=(
+        "--tlog", str(tmp_path / "run.tlog"),  # the last of a repeated flag wins:
+        "--vehicle-base-port", str(vehicles), "--api-base-port", str(pushes),
+        "--radio-base-port", str(radios),
+    ))  # fmt: skip
+    server.vehicle_base, server.api_base = vehicles, pushes
     threads = [threading.Thread(target=gcs_reader, args=(server.gcs_port, stop), daemon=True)]
     t_s, rss = [], []
     try:
@@ -101,9 +112,9 @@ def test_served_memory_does_not_grow_with_simulated_time(tmp_path):
             t.join(timeout=3)
         server.stop()
     span_s = t_s[-1] - t_s[0] if t_s else 0.0
-    assert span_s >= MIN_SPAN_S, f"only {span_s:.0f} s simulated after warm-up\n{server.output()}"
-    slope = float(np.polyfit(t_s, rss, 1)[0])
+    slope = float(np.polyfit(t_s, rss, 1)[0]) if len(t_s) >= 3 else float("nan")
     growth = f"{slope:.0f} B per simulated s over {span_s:.0f} s ({len(t_s)} samples)"
-    print(f"RSS slope: {growth}; {rss[0] / 2**20:.1f} → {rss[-1] / 2**20:.1f} MiB")
+    print(f"RSS slope: {growth}; {rss[0] / 2**20:.1f} → {rss[-1] / 2**20:.1f} MiB" if rss else "")
+    assert span_s >= MIN_SPAN_S, f"only {span_s:.0f} s simulated after warm-up\n{server.output()}"
     assert slope <= RSS_SLOPE_MAX_B_PER_S, f"served RSS grows {growth}"
     assert (tmp_path / "run.tlog").stat().st_size > 0
