@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 from cosim.app.modes import MODES
 from cosim.app.progress import Progress
 from cosim.app.recording import rerun_observer
+from cosim.app.recording import rrd_period_s as checked_period_s
 from cosim.app.resources import check_resources
 from cosim.core.errors import ScenarioError
 from cosim.core.toml_text import toml_literal
@@ -109,8 +110,12 @@ class Run:
     @property
     def metrics(self) -> pd.DataFrame:
         """metrics.csv as a DataFrame: a row per sample, the file's columns (read from the
-        run's directory the first time it is asked for, when the run wrote one)."""
+        run's directory the first time it is asked for, when the run wrote one; without
+        one, built from the compact columns the run kept, unless `keep_metrics` was
+        False: then `ScenarioError`)."""
         if self._metrics is None:
+            if self.out is None:
+                raise ScenarioError("Run.metrics: not kept (keep_metrics=False, no out)")
             self._metrics = read_metrics_table(self.out / "metrics.csv")
         return self._metrics
 
@@ -146,6 +151,8 @@ def run(
     rrd_msds: int | None = None,
     force: bool = False,
     keep_snapshots: bool = True,
+    rrd_period_s: float | None = None,
+    keep_metrics: bool = True,
     threads: int | None = None,
 ) -> Run:
     """Run a scenario as `cosim run` does and return the `Run`.
@@ -153,13 +160,17 @@ def run(
     `seed`: default the scenario's own, else 0. `mode`: "cosim" (MAVLink vehicles, radio,
     controllers) or "kernel" (the paper's bare loop). Files only where asked: `out` (a
     directory: metrics.csv, summary.json, and the figures if `figures`), `tlog`, `rrd`
-    (`spawn` shows it in a viewer; `rings`, `rrd_msds` as the CLI's flags). `observers`:
+    (`spawn` shows it in a viewer; `rings`, `rrd_msds`, `rrd_period_s` as the CLI's
+    flags). `observers`:
     objects with `on_sample(snapshot)` and `close()`. `progress`: True for a progress
     line on stderr, or a callable taking the fraction done. A run whose memory estimate
     exceeds what is available raises `ScenarioError` unless `force`. `keep_snapshots`
     False leaves `Run.snapshots` empty (nothing kept at the figures' times; the CLI).
-    `threads`: for this process's compiled loops from now on, as `set_threads` (None:
-    leave the setting; by default every CPU). The outputs do not depend on it."""
+    `Run.metrics` is read from `out`'s metrics.csv; without `out` it is kept in memory
+    as compact columns (`MetricsTable`, ~8 B a cell) unless `keep_metrics` is False:
+    a long run then holds no per-sample data at all. `threads`: for this process's
+    compiled loops from now on, as `set_threads` (None: leave the setting; by default
+    every CPU). The outputs do not depend on it."""
     from cosim.app.runner import run_scenario  # the engine's imports only when running
 
     scn = _as_scenario(scenario)
@@ -168,6 +179,7 @@ def run(
     if mode not in MODES:
         raise ScenarioError(f"mode {mode!r}: one of {', '.join(sorted(MODES))}")
     out_dir, tlog_path, rrd_path = (None if p is None else Path(p) for p in (out, tlog, rrd))
+    rrd_period_s = checked_period_s(rrd_period_s)
     if rrd_path is not None and rrd_path.is_dir():
         raise ScenarioError(f"--rrd {rrd_path}: is a directory; give a file name")
     resources = check_resources(  # before any output is opened
@@ -180,11 +192,14 @@ def run(
         keeping = shown or keep_snapshots
         keep = _snapshot_keeper(out_dir if shown else scratch, scn) if keeping else None
         recording = rerun_observer(rrd_path, scn, seed, mode, spawn=spawn, rings=rings,
-                                   msds=rrd_msds)  # fmt: skip
+                                   msds=rrd_msds, period_s=rrd_period_s)  # fmt: skip
         bar = _progress(progress, scn, seed)
+        table = _metrics_table() if keep_metrics and out_dir is None else None
+        kept_table = [table] if table is not None else []
         try:
             summary = run_scenario(
-                scn, seed, out_dir or scratch, mode, observers=[*recording, *observers],
+                scn, seed, out_dir or scratch, mode,
+                observers=[*recording, *kept_table, *observers],
                 progress=bar, tlog=tlog_path, figures=shown, resources=resources,
                 rrd=rrd_path, snapshots=keep,
             )  # fmt: skip
@@ -193,7 +208,7 @@ def run(
                 bar.done()
             for o in recording:  # closed by run_scenario unless it never started
                 o.close()
-        metrics = None if out_dir else read_metrics_table(scratch / "metrics.csv")
+        metrics = table.frame() if table is not None else None
     kept = _plain(keep.kept) if keep is not None else []
     return Run(scn, seed, mode, summary, kept, out_dir, metrics)
 
@@ -218,6 +233,13 @@ def _progress(progress: bool | Callable[[float], None], scn: Scenario, seed: int
     if callable(progress):
         return progress
     return Progress(f"{scn.name} seed {seed}", bool(progress))
+
+
+def _metrics_table():
+    """The observer keeping `Run.metrics` as compact columns (no file read back)."""
+    from cosim.observe.output import MetricsTable
+
+    return MetricsTable()
 
 
 def _snapshot_keeper(folder: Path, scn: Scenario):

@@ -20,8 +20,11 @@ skipped is counted (`TlogDamage`), so a damaged log replays what is valid.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import re
+import shutil
+import tempfile
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -85,11 +88,20 @@ def dialect_tables() -> tuple[np.ndarray, np.ndarray]:
 # ----------------------------------------------------------------------------- writing
 
 
+#: batches up to this many frames are stamped in plain Python (a served run taps one
+#: datagram at a time: the array path cost ~100 µs a call, most of a session's CPU)
+SMALL_BATCH = 16
+
+
 def tlog_records(t_us: int, batch: FrameBatch) -> bytes:
     """The tlog bytes of every frame of `batch`, all stamped t_us."""
     n = len(batch)
     if n == 0:
         return b""
+    if n <= SMALL_BATCH:
+        stamp = int(t_us).to_bytes(STAMP_LEN, "big")
+        data, bounds = batch.buf, batch.offsets.tolist()
+        return b"".join(stamp + data[a:b].tobytes() for a, b in itertools.pairwise(bounds))
     lengths = batch.lengths()
     out = np.empty(int(lengths.sum()) + STAMP_LEN * n, dtype=np.uint8)
     starts = np.concatenate([[0], np.cumsum(lengths + STAMP_LEN)[:-1]])
@@ -129,22 +141,34 @@ def network_paths(path: Path) -> dict[int, Path]:
     return dict(sorted(found.items()))
 
 
+def _all_shared(owner: np.ndarray) -> bool:
+    """Whether every frame's owner is every network (−1)."""
+    owner = np.asarray(owner)
+    return len(owner) > 0 and int(owner.max()) < 0
+
+
 class TlogWriter:
     """Appends batches to a run's tlogs, one per MAVLink network (module doc), opening a
     network's file at its first frame; flushes now and then so a crash loses little.
 
-    Frames of every network (owner −1, the ground station's) go to every open file and
-    are kept, so that a file opened later starts with them too (one such frame per
-    centre update: small).
+    Frames of every network (owner −1, the ground station's; every UDP datagram of
+    `cosim serve`) go to every open file as they come. A file opened later must start
+    with them too: they are spooled to an unnamed temporary file beside the tlog (on disk,
+    never in memory: a served session writes them for hours) and copied from it into
+    the new file. With `networks` (how many the run has) the spool is kept only while
+    some network's file is not open yet: none for a run of one network.
     """
 
-    def __init__(self, path: Path, flush_every: int = 2000) -> None:
+    def __init__(self, path: Path, flush_every: int = 2000, networks: int | None = None) -> None:
         self.path = path
         self.frames = 0  # frames handed in (a frame of every network counts once)
         self.flush_every = flush_every
+        self.networks = networks  # how many networks the run has (None: not known)
         self._since_flush = 0
         self._files: dict[int, IO[bytes]] = {0: path.open("wb")}
-        self._everyone = bytearray()  # records of every network's frames so far
+        self._shared: IO[bytes] | None = None  # the spool of every-network records
+        if networks is None or networks > 1:
+            self._shared = tempfile.TemporaryFile(dir=path.parent, prefix=f".{path.name}.")  # noqa: SIM115 (closed by close())
         self._closed = False
 
     @property
@@ -159,6 +183,8 @@ class TlogWriter:
             return
         if owner is None:
             self._append(0, tlog_records(t_us, batch))
+        elif _all_shared(owner):  # every served datagram: one set of records for all
+            self._shared_only(tlog_records(t_us, batch))
         else:
             self._split(t_us, batch, np.asarray(network_of(owner)))
         self.frames += len(batch)
@@ -173,8 +199,8 @@ class TlogWriter:
         everyone = net < 0
         for g in np.unique(net[~everyone]).tolist():
             self._open(g)
-        if everyone.any():
-            self._everyone += tlog_records(t_us, batch.select(np.flatnonzero(everyone)))
+        if everyone.any() and self._shared is not None:
+            self._shared.write(tlog_records(t_us, batch.select(np.flatnonzero(everyone))))
         for g in sorted(self._files):
             mine = (net == g) | everyone
             if mine.all():
@@ -182,21 +208,41 @@ class TlogWriter:
             elif mine.any():
                 self._append(g, tlog_records(t_us, batch.select(np.flatnonzero(mine))))
 
+    def _shared_only(self, records: bytes) -> None:
+        """Records of every network's frames only: to the spool and every open file
+        (what `_split` writes for such a batch, without splitting it)."""
+        if self._shared is not None:
+            self._shared.write(records)
+        for g in sorted(self._files):
+            self._append(g, records)
+
     def _open(self, network: int) -> None:
-        """Open a network's file at its first frame, starting with every-network frames."""
-        if network not in self._files:
-            self._files[network] = network_path(self.path, network).open("wb")
-            self._files[network].write(self._everyone)
+        """Open a network's file at its first frame, starting with the every-network
+        records so far (copied from the spool); the spool goes once every network's
+        file is open."""
+        if network in self._files:
+            return
+        fh = self._files[network] = network_path(self.path, network).open("wb")
+        if self._shared is not None:
+            self._shared.seek(0)
+            shutil.copyfileobj(self._shared, fh)  # leaves the spool at its end
+        every_open = self.networks is not None and len(self._files) >= self.networks
+        if self._shared is not None and every_open:
+            self._shared.close()
+            self._shared = None
 
     def _append(self, network: int, records: bytes) -> None:
         self._files[network].write(records)
 
     def close(self) -> None:
-        """Flush and close every file (safe to call twice)."""
+        """Flush and close every file, drop the spool (safe to call twice)."""
         if not self._closed:
             self._closed = True
             for fh in self._files.values():
                 fh.close()
+            if self._shared is not None:
+                self._shared.close()
+                self._shared = None
 
 
 # ----------------------------------------------------------------------------- compiled scan
