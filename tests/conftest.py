@@ -40,6 +40,7 @@ if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
 WALL_CLOCK_MODULES = frozenset({
     "test_serve", "test_radio_ports", "test_serve_clients", "test_vehicle_external",
     "test_companion_external", "test_external_link",
+    "test_soak",  # not timed, but it needs ~50 s simulated from a served run in 33 s
 })  # fmt: skip
 
 
