@@ -4,7 +4,7 @@
 
 A tiny kernel run and a tiny co-simulation pass every compiled loop with the argument
 types a real run uses, plus one call of each public law function; numba then either
-compiles and caches the machine code (first time, about 20 s on a 2-core machine) or
+compiles and caches the machine code (first time, about a minute on a 2-core machine) or
 loads it (about 0.4 s). `cosim run` calls `warm_up` before it starts the clock, so a
 run's real-time factor counts simulation only and `summary.json` reports `load_s`.
 """
@@ -123,7 +123,7 @@ def warm_up(announce: bool = True) -> float:
                 log.warning("sources changed since numba's cache was built: recompiling")
         if announce and not jit.cache_ready():
             log.warning(
-                "compiling the simulator's hot loops once (about 20 s here; "
+                "compiling the simulator's hot loops once (about a minute here; "
                 "scripts/setup.sh does this at install); later runs load them from numba's cache"
             )
     # cached: the parallel copies load when first called (only past their thresholds,
@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     log.setLevel(logging.INFO)
     ready = jit.cache_ready() and not jit.cache_stale()
     if not ready:
-        log.info("compiling the simulator's hot loops into numba's cache (once; about 20 s)")
+        log.info("compiling the simulator's hot loops into numba's cache (once; about a minute)")
     seconds = warm_up(announce=False)
     missing = [fn.py_func.__qualname__ for fn in jit.declared() if not jit.cache_files(fn)]
     verb = "all cached already, loaded" if ready else "compiled into numba's cache"
