@@ -90,9 +90,11 @@ MUTANTS: tuple[Mutant, ...] = (
       "        hint = last_slot[rid] + 1 if sender > last_sender[rid] >= 0 else 0",
       "        hint = last_slot[rid] + 1 if last_sender[rid] >= 0 else 0",
       "test_knowledge_sparse", "test_compiled_swarm"),
-    m("controller-timeout", LAW, "        if t_us < since_us:",
-      "        if t_us < since_us - 10_000_000:",
+    m("controller-timeout", LAW, "\n            if t_us < since_us:",
+      "\n            if t_us < since_us - 10_000_000:",
       "test_engine", "test_compiled_swarm"),
+    m("controller-timeout-parallel", LAW, "\n        if t_us < since_us:",
+      "\n        if t_us < since_us - 10_000_000:", "test_threads"),
     # --- matching, clustering, metrics (method.md §3, §4, §10)
     m("matching-capacity", "cosim/swarm/matching.py",
       "    keep = keep_nearest(mp, _pair_d2(c, msd, mp), c.n_maps, n_max)",
@@ -118,8 +120,12 @@ MUTANTS: tuple[Mutant, ...] = (
       "    return served / (m_total + 1) if m_total else 0.0", "test_metrics", "test_kernel"),
     # --- MAVLink: CRC, field layouts, sequence numbers, type_mask
     m("crc-extra", "cosim/mavlink/wire.py",
-      "        crc[r] = (c >> 8) ^ table[(c ^ crc_extra) & 0xFF]", "        crc[r] = c",
-      "test_mavcodec"),
+      "        crc[r] = (c >> 8) ^ table[(c ^ crc_extra) & 0xFF]\n    return crc",
+      "        crc[r] = c\n    return crc", "test_mavcodec"),
+    m("crc-extra-blocks", "cosim/mavlink/wire.py",
+      "    for r in range(r0, r1):\n        c = crc[r]\n"
+      "        crc[r] = (c >> 8) ^ table[(c ^ crc_extra) & 0xFF]",
+      "    for r in range(r0, r1):\n        c = crc[r]\n        crc[r] = c", "test_threads"),
     m("setpoint-x-field", "cosim/sim/vehicle_link.py",
       "        wire.write_f32(frames, k, at.x, x, scratch)",
       "        wire.write_f32(frames, k, at.x, y, scratch)", "test_compiled_swarm",

@@ -28,6 +28,7 @@ from cosim.core.jit import jit
 #: over blocks: a block's scratch buffers are its own)
 ROW_BLOCK = 256
 _setting: int | None = None  # None: every CPU this process may use
+_default: int | None = None  # `default_threads()`, once asked
 _forced = False  # `every_call_parallel`: the warm-up compiles the parallel copies
 _pool: ThreadPoolExecutor | None = None  # `in_chunks`' workers, made on first use
 
@@ -88,8 +89,14 @@ def set_threads(n: int | None) -> int:
 
 
 def threads() -> int:
-    """The thread count the compiled loops use now."""
-    return default_threads() if _setting is None else _setting
+    """The thread count the compiled loops use now (asked before every parallel loop:
+    the default is looked up once)."""
+    global _default
+    if _setting is not None:
+        return _setting
+    if _default is None:
+        _default = default_threads()
+    return _default
 
 
 @contextmanager
@@ -180,8 +187,10 @@ class ParallelLoop:
     its `size_arg`-th argument (its first axis), the thread count and, above
     `min_items`, which has been faster lately (`Chooser`)."""
 
-    def __init__(self, fn: Callable, min_items: int, size_arg: int) -> None:
-        self.serial = jit(fn)
+    def __init__(
+        self, fn: Callable, min_items: int, size_arg: int, serial: Callable | None = None
+    ) -> None:
+        self.serial = serial if serial is not None else jit(fn)
         self.parallel = jit(_renamed(fn, "_parallel"), parallel=True)
         self.min_items, self.size_arg = min_items, size_arg
         self.chooser = Chooser()
@@ -203,12 +212,16 @@ def wants_parallel(n_items: int, min_items: int) -> bool:
     return _forced or (threads() > 1 and n_items >= min_items)
 
 
-def parallel_jit(min_items: int, size_arg: int = 0) -> Callable[[Callable], ParallelLoop]:
+def parallel_jit(
+    min_items: int, size_arg: int = 0, serial: Callable | None = None
+) -> Callable[[Callable], ParallelLoop]:
     """Declare a loop over independent items (`prange`) compiled serially and in
-    parallel; below min_items items of argument `size_arg` it runs serially."""
+    parallel; below min_items items of argument `size_arg` it runs serially. `serial`:
+    a compiled serial body of its own, where the parallel one's layout (blocks, a call
+    per row) costs the single thread more; the tests hold the two to the same bits."""
 
     def declare(fn: Callable) -> ParallelLoop:
-        return ParallelLoop(fn, min_items, size_arg)
+        return ParallelLoop(fn, min_items, size_arg, serial)
 
     return declare
 

@@ -40,9 +40,24 @@ PARALLEL_FRAMES = 512  # fewer frames per batch: packing and checking run serial
 
 @jit
 def _crcs(frames, ends, crc_extra, table):
-    """CRC-16/MCRF4XX of frames[r, 1:ends[r]] followed by the CRC_EXTRA byte, per row."""
-    crc = np.empty(frames.shape[0], dtype=np.int64)
-    _crcs_into(frames, ends, crc_extra, table, crc, 0, frames.shape[0])
+    """CRC-16/MCRF4XX of frames[r, 1:ends[r]] followed by the CRC_EXTRA byte, per row.
+
+    Column by column across rows: the rows' CRC chains are independent, so the CPU
+    overlaps their table look-ups (a single chain waits on every load).
+    """
+    n = frames.shape[0]
+    crc = np.full(n, 0xFFFF, dtype=np.int64)
+    longest = 0
+    for r in range(n):
+        longest = max(longest, ends[r])
+    for k in range(1, longest):
+        for r in range(n):
+            if k < ends[r]:
+                c = crc[r]
+                crc[r] = (c >> 8) ^ table[(c ^ frames[r, k]) & 0xFF]
+    for r in range(n):
+        c = crc[r]
+        crc[r] = (c >> 8) ^ table[(c ^ crc_extra) & 0xFF]
     return crc
 
 
@@ -67,7 +82,40 @@ def _crcs_into(frames, ends, crc_extra, table, crc, r0, r1):
         crc[r] = (c >> 8) ^ table[(c ^ crc_extra) & 0xFF]
 
 
-@parallel_jit(min_items=PARALLEL_FRAMES)
+@jit
+def _finish_frames_serial(frames, crc_extra, table):
+    """`finish_frames` on one thread: the checksums of all rows side by side (`_crcs`).
+
+    Returns (buf, offsets, width): width is the common frame length, or −1 if they differ.
+    """
+    n, size = frames.shape
+    payload_size = size - HEADER_LEN - CRC_LEN
+    ends = np.empty(n, dtype=np.int64)
+    for r in range(n):
+        plen = payload_size
+        while plen > 1 and frames[r, HEADER_LEN + plen - 1] == 0:
+            plen -= 1
+        frames[r, 1] = plen
+        ends[r] = HEADER_LEN + plen
+    crc = _crcs(frames, ends, crc_extra, table)
+    out = np.empty(n * size, dtype=np.uint8)
+    offsets = np.empty(n + 1, dtype=np.int64)
+    pos = 0
+    width = ends[0] + CRC_LEN if n else -1
+    for r in range(n):
+        end = ends[r]
+        offsets[r] = pos
+        out[pos : pos + end] = frames[r, :end]
+        out[pos + end] = crc[r] & 0xFF
+        out[pos + end + 1] = crc[r] >> 8
+        pos += end + CRC_LEN
+        if end + CRC_LEN != width:
+            width = -1
+    offsets[n] = pos
+    return out[:pos], offsets, width
+
+
+@parallel_jit(min_items=PARALLEL_FRAMES, serial=_finish_frames_serial)
 def finish_frames(frames, crc_extra, table):
     """Truncate, checksum and concatenate (n, 12+P) untruncated frames (len byte ignored).
 
@@ -115,7 +163,27 @@ def _header_ok(frame, msg_id):
     return frame_id == msg_id
 
 
-@parallel_jit(min_items=PARALLEL_FRAMES)
+@jit
+def _check_uniform_serial(frames, msg_id, crc_extra, table):
+    """`check_uniform` on one thread: the checksums of all rows side by side.
+
+    Valid: magic 0xFD, the len byte equal to len, no incompat flags, this message id and
+    a matching checksum.
+    """
+    n, width = frames.shape
+    plen = width - HEADER_LEN - CRC_LEN
+    end = HEADER_LEN + plen
+    crc = _crcs(frames, np.full(n, end, dtype=np.int64), crc_extra, table)
+    valid = np.zeros(n, dtype=np.bool_)
+    for r in range(n):
+        f = frames[r]
+        if f[1] != plen or not _header_ok(f, msg_id):
+            continue
+        valid[r] = f[end] == (crc[r] & 0xFF) and f[end + 1] == (crc[r] >> 8)
+    return valid
+
+
+@parallel_jit(min_items=PARALLEL_FRAMES, serial=_check_uniform_serial)
 def check_uniform(frames, msg_id, crc_extra, table):
     """Validity of (n, 12+len+2) received frames carrying len payload bytes each.
 

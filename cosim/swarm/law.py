@@ -249,7 +249,51 @@ def _unsorted_rows(starts, i, tx, ty, u):
         u[i[k], 1] += ty[k]
 
 
-@parallel_jit(min_items=PARALLEL_MAPS)
+@jit
+def _control_heard_serial(
+    ids, heard, count, floor_us, heard_us, since_us, kq, kp, knu, own_q, own_p, centers,
+    law_rec,
+):  # fmt: skip
+    """u (complex, per MAP in ids) of MAPs that know only what reached them (method.md §5).
+
+    Row i lists the MAPs that MAP i heard, `heard[i, :count[i]]` ascending, and in the
+    same slots what it heard of each (kq/kp complex x + iy, knu, heard_us); slots heard
+    at or after `since_us` are its neighbour candidates, its own id excepted. A tick
+    costs the entries heard, not L; the expired ones are dropped from the row on the way
+    (order kept, so the terms are summed in ascending j as over a full row) and
+    floor_us[i] raised to `since_us`: what is listed from then on.
+    `centers` is L×K×2: the centres each MAP received.
+    """
+    law = law_rec[0]
+    u = np.zeros(ids.shape[0], dtype=np.complex128)
+    for row in range(ids.shape[0]):
+        i = ids[row]
+        qi, pi = own_q[i], own_p[i]
+        sx = sy = 0.0
+        kept = 0
+        for s in range(count[i]):
+            j, t_us = heard[i, s], heard_us[i, s]
+            if t_us < since_us:
+                continue  # expired: dropped from the row
+            q, p, nu = kq[i, s], kp[i, s], knu[i, s]
+            if kept < s:  # compact: the kept slots stay first, in order
+                heard[i, kept], heard_us[i, kept] = j, t_us
+                kq[i, kept], kp[i, kept], knu[i, kept] = q, p, nu
+            kept += 1
+            if j == i:
+                continue
+            dq, dp = q - qi, p - pi
+            ux, uy = pair_term(dq.real, dq.imag, dp.real, dp.imag, nu, law)
+            sx += ux
+            sy += uy
+        count[i] = kept
+        floor_us[i] = max(floor_us[i], since_us)
+        hx, hy = navigation_of(qi.real, qi.imag, pi.real, pi.imag, centers[i], law)
+        u[row] = complex(sx + hx, sy + hy)
+    return u
+
+
+@parallel_jit(min_items=PARALLEL_MAPS, serial=_control_heard_serial)
 def control_heard(
     ids, heard, count, floor_us, heard_us, since_us, kq, kp, knu, own_q, own_p, centers,
     law_rec,
