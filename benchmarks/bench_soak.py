@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.testing import free_base_ports
+
 log = logging.getLogger("bench_soak")
 
 REPO = Path(__file__).resolve().parents[1]
@@ -63,22 +65,6 @@ class Point:
     tlog_b: int
     rrd_b: int
     csv_b: int
-
-
-def free_block(size: int) -> int:
-    """A base port with `size` consecutive free UDP ports in 33000–39999."""
-    for base in range(33000 + (os.getpid() % 50) * 130, 40000 - size, size):
-        ok = True
-        for port in range(base, base + size):
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                try:
-                    s.bind(("127.0.0.1", port))
-                except OSError:
-                    ok = False
-                    break
-        if ok:
-            return base
-    raise SystemExit("bench_soak: no free block of UDP ports")
 
 
 def proc_rss_b(pid: int) -> int:
@@ -206,7 +192,7 @@ def soak(args) -> list[Point]:
     """Run the server and sample it until it ends; the samples."""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    base = free_block(310)
+    base = free_base_ports(310, kinds=1)[0]  # the block every port below is offset in
     stop = threading.Event()
     threads = []
     gcs = None
